@@ -1,0 +1,24 @@
+"""Shared fixtures: the reference vehicle and its models, built once per session."""
+from __future__ import annotations
+
+import pytest
+
+from train_track_monitor.modal import reduced_model
+from train_track_monitor.statespace import continuous_model
+from train_track_monitor.vehicle import load_vehicle
+
+
+@pytest.fixture(scope="session")
+def vehicle():
+    return load_vehicle()
+
+
+@pytest.fixture(scope="session")
+def full_ss(vehicle):
+    return continuous_model(vehicle)
+
+
+@pytest.fixture(scope="session")
+def reduced(vehicle, full_ss):
+    """(reduced StateSpace, ModalModel, kept groups) with 16 modes."""
+    return reduced_model(vehicle, full_ss, 16)

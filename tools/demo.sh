@@ -1,0 +1,7 @@
+#!/usr/bin/env bash
+# The README's main command: set up from nothing if needed, then run the main job.
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+source "$ROOT/tools/env.sh"
+cd "$ROOT"
+train-track-monitor model --modes 16

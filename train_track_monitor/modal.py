@@ -1,0 +1,179 @@
+"""Modal analysis and modal reduction in real modal form (Eq. 11.8–11.12).
+
+The full model's A_c is diagonalised, A_c = Ψ Λ Ψ⁻¹, and rewritten in real
+modal form: a complex pair λ = σ ± jω with eigenvector a ± jb becomes the
+2×2 block [[σ, ω], [−ω, σ]] on the real basis [a, b]; a real (overdamped)
+eigenvalue stays a 1×1 block. A *mode* is one such group (a complex pair
+counts once, a real eigenvalue once), so the reference vehicle has 39.
+
+Selection of the kept modes (documented rule, no hand-picked indices):
+
+1. *Vertical and roll modes*: those whose kinetic energy, Σ M_ii |λψ_i|²,
+   lies at least half in the vertical DOFs (z, roll phi, pitch theta).
+2. Ranked by *modal participation* in the input–output map p → y: the
+   mean squared Frobenius norm, over a log-spaced grid of the fidelity band
+   (default 0.3–50 Hz), of the group's own contribution
+   C_i (jωI − A_i)⁻¹ B_i to the 8×8 frequency response.
+3. The ``n_modes`` largest are kept (default 16).
+
+The dropped modes' static contribution is added to the feedthrough
+(residual static correction, D_r = D_c − Σ_dropped C_d A_d⁻¹ B_d), so the
+reduced model keeps the full model's DC gain (zero: a static rail lift
+gives no acceleration).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import linalg
+
+from .statespace import StateSpace, freqresp
+from .vehicle import DOFS_PER_BODY, MOTION_NAMES, Vehicle
+
+VERTICAL_DOFS = (1, 2, 3)  # z, phi, theta within a body's five DOFs
+DEFAULT_BAND_HZ = (0.3, 50.0)
+DEFAULT_MODES = 16
+
+
+@dataclass
+class ModeGroup:
+    """One mode: a complex pair or a real eigenvalue of A_c."""
+
+    index: int
+    eigenvalue: complex          # the representative (Im ≥ 0), 1/s
+    cols: slice                  # columns of the real modal basis
+    dominant_body: str
+    dominant_motion: str         # bounce, pitch, roll, lateral, yaw
+    vertical_fraction: float     # kinetic energy share in z, phi, theta
+    participation: float = 0.0   # mean ‖H_i‖²_F over the band, (m/s²/N)²
+
+    @property
+    def kind(self) -> str:
+        return "pair" if self.cols.stop - self.cols.start == 2 else "real"
+
+    @property
+    def frequency_Hz(self) -> float:
+        return float(abs(self.eigenvalue) / (2 * np.pi))
+
+    @property
+    def damping_ratio(self) -> float:
+        z = float(-self.eigenvalue.real / abs(self.eigenvalue))
+        return 0.0 if abs(z) < 1e-9 else z  # undamped modes: no "-0.000"
+
+    @property
+    def is_vertical(self) -> bool:
+        return self.vertical_fraction >= 0.5
+
+
+@dataclass
+class ModalModel:
+    """Full model in real modal form: ẋ_m = A_m x_m + B_m p, y = C_m x_m + D p."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    T: np.ndarray                # x = T x_m
+    groups: list[ModeGroup]
+
+    def block(self, g: ModeGroup) -> StateSpace:
+        c = g.cols
+        return StateSpace(self.A[c, c], self.B[c], self.C[:, c], np.zeros_like(self.D))
+
+
+def real_modal_form(ss: StateSpace, vehicle: Vehicle, band_Hz: tuple[float, float] = DEFAULT_BAND_HZ,
+                    n_freq: int = 200) -> ModalModel:
+    """Real modal form of the full model, its groups classified and ranked."""
+    lam, psi = linalg.eig(ss.A)
+    n_dof = vehicle.n_dof
+    tol = 1e-9 * np.maximum(np.abs(lam), 1.0)
+    order = np.argsort(np.abs(lam))
+    cols: list[np.ndarray] = []
+    blocks: list[np.ndarray] = []
+    groups: list[ModeGroup] = []
+    mass = np.diag(vehicle.M)
+    for i in order:
+        li = lam[i]
+        if li.imag < -tol[i]:
+            continue  # the conjugate of a pair already taken
+        v = psi[:, i]
+        disp = v[:n_dof]
+        k = int(np.argmax(np.abs(disp)))
+        v = v / disp[k]                       # unit largest displacement, real there
+        energy = mass * np.abs(li * v[:n_dof]) ** 2
+        dom = int(np.argmax(energy))
+        vertical = energy.reshape(-1, DOFS_PER_BODY)[:, VERTICAL_DOFS].sum() / energy.sum()
+        start = sum(c.shape[1] for c in cols)
+        if li.imag > tol[i]:
+            cols.append(np.column_stack([v.real, v.imag]))
+            blocks.append(np.array([[li.real, li.imag], [-li.imag, li.real]]))
+            width = 2
+        else:
+            cols.append(v.real[:, None])
+            blocks.append(np.array([[li.real]]))
+            width = 1
+        groups.append(ModeGroup(len(groups), complex(li.real, abs(li.imag) if width == 2 else 0.0),
+                                slice(start, start + width), vehicle.body_names[dom // DOFS_PER_BODY],
+                                MOTION_NAMES[dom % DOFS_PER_BODY], float(vertical)))
+    T = np.hstack(cols)
+    if T.shape[1] != ss.n_states:
+        raise RuntimeError(f"real modal basis has {T.shape[1]} columns for {ss.n_states} states")
+    Am = linalg.block_diag(*blocks)
+    Bm = linalg.solve(T, ss.B)
+    Cm = ss.C @ T
+    model = ModalModel(Am, Bm, Cm, ss.D.copy(), T, groups)
+    f = np.geomspace(*band_Hz, n_freq)
+    for g in groups:
+        H = freqresp(model.block(g), f)
+        g.participation = float(np.mean(np.sum(np.abs(H) ** 2, axis=(1, 2))))
+    return model
+
+
+def select_modes(model: ModalModel, n_modes: int = DEFAULT_MODES) -> list[ModeGroup]:
+    """The kept modes: vertical/roll groups with the largest participation."""
+    if n_modes < 1:
+        raise ValueError(f"the number of modes must be at least 1, got {n_modes}")
+    candidates = [g for g in model.groups if g.is_vertical]
+    if n_modes > len(candidates):
+        raise ValueError(f"{n_modes} modes asked for, the vehicle has {len(candidates)} vertical/roll modes")
+    ranked = sorted(candidates, key=lambda g: g.participation, reverse=True)[:n_modes]
+    return sorted(ranked, key=lambda g: g.index)
+
+
+def reduce(model: ModalModel, keep: list[ModeGroup], static_correction: bool = True) -> StateSpace:
+    """Reduced model on the kept modes (Eq. 11.8–11.12), block-diagonal A_r."""
+    idx = np.concatenate([np.arange(g.cols.start, g.cols.stop) for g in keep])
+    D = model.D.copy()
+    if static_correction:
+        kept = {g.index for g in keep}
+        for g in model.groups:
+            if g.index not in kept and abs(g.eigenvalue) > 0:
+                b = model.block(g)
+                D -= b.C @ linalg.solve(b.A, b.B)
+    info = {"model": "reduced", "modes": [g.index for g in keep], "static_correction": static_correction,
+            "T": model.T[:, idx]}
+    return StateSpace(model.A[np.ix_(idx, idx)], model.B[idx], model.C[:, idx], D, info=info)
+
+
+def fidelity(full: StateSpace, reduced: StateSpace, band_Hz: tuple[float, float] = DEFAULT_BAND_HZ,
+             n_freq: int = 400) -> dict[str, float]:
+    """Relative error of the reduced model's frequency response p → y.
+
+    e(f) = ‖H_r(f) − H(f)‖_F / ‖H(f)‖_F on a log grid of the band; returns
+    its maximum and RMS and the band.
+    """
+    f = np.geomspace(*band_Hz, n_freq)
+    Hf = freqresp(full, f)
+    Hr = freqresp(reduced, f)
+    e = np.linalg.norm(Hr - Hf, axis=(1, 2)) / np.linalg.norm(Hf, axis=(1, 2))
+    return {"max_rel_error": float(e.max()), "rms_rel_error": float(np.sqrt(np.mean(e ** 2))),
+            "f_at_max_Hz": float(f[int(np.argmax(e))]), "band_lo_Hz": band_Hz[0], "band_hi_Hz": band_Hz[1]}
+
+
+def reduced_model(vehicle: Vehicle, full: StateSpace, n_modes: int = DEFAULT_MODES,
+                  static_correction: bool = True) -> tuple[StateSpace, ModalModel, list[ModeGroup]]:
+    """Convenience: modal form, selection and reduction in one call."""
+    model = real_modal_form(full, vehicle)
+    keep = select_modes(model, n_modes)
+    return reduce(model, keep, static_correction), model, keep

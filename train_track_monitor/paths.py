@@ -1,0 +1,36 @@
+"""Where the package's shipped files (config/*.yaml, bags/) are found.
+
+One copy of each file lives in the repository's ``config/`` folder; it is
+installed by ``setup.py`` to ``share/train_track_monitor/config`` (colcon and
+pip alike). Looked up in order: the source tree (editable installs and
+checkouts), the ament index (colcon/ROS installs), then ``sys.prefix/share``
+(pip installs).
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+PACKAGE = "train_track_monitor"
+_SOURCE_ROOT = Path(__file__).resolve().parent.parent
+
+
+def share_dirs() -> list[Path]:
+    """Candidate roots holding ``config/`` and ``bags/``, most specific first."""
+    dirs = [_SOURCE_ROOT]
+    try:  # only present with a ROS/colcon install
+        from ament_index_python.packages import get_package_share_directory
+        dirs.append(Path(get_package_share_directory(PACKAGE)))
+    except Exception:  # noqa: BLE001 - not found or not installed: fall through
+        pass
+    dirs.append(Path(sys.prefix) / "share" / PACKAGE)
+    return dirs
+
+
+def config_path(name: str) -> Path:
+    """Path of a shipped config file, e.g. ``config_path('vehicle_ice3.yaml')``."""
+    for root in share_dirs():
+        p = root / "config" / name
+        if p.is_file():
+            return p
+    raise FileNotFoundError(f"config file {name!r} not found under {[str(d) for d in share_dirs()]}")

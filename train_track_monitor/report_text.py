@@ -1,0 +1,38 @@
+"""Plain-text reports printed by the commands (modal table, fidelity)."""
+from __future__ import annotations
+
+from .modal import DEFAULT_BAND_HZ, fidelity, reduce, real_modal_form, select_modes
+from .statespace import continuous_model
+from .vehicle import load_vehicle
+
+
+def model_report(vehicle_path: str | None = None, n_modes: int = 16) -> str:
+    """The modal table of a vehicle, the kept modes and the reduced model's fidelity."""
+    veh = load_vehicle(vehicle_path)
+    full = continuous_model(veh)
+    modal = real_modal_form(full, veh)
+    keep = select_modes(modal, n_modes)
+    kept = {g.index for g in keep}
+    red = reduce(modal, keep)
+    fid = fidelity(full, red)
+    lines = [
+        f"vehicle: {veh.name} ({veh.source})",
+        f"{veh.n_dof} DOFs, {full.n_states} states, {len(modal.groups)} modes "
+        f"({sum(g.kind == 'pair' for g in modal.groups)} complex pairs, "
+        f"{sum(g.kind == 'real' for g in modal.groups)} real)",
+        "",
+        f"{'#':>3} {'f [Hz]':>8} {'zeta':>6} {'kind':<5} {'dominant':<18} {'vert.':>5} {'particip.':>10} kept",
+    ]
+    for g in modal.groups:
+        lines.append(f"{g.index:>3} {g.frequency_Hz:8.2f} {g.damping_ratio:6.3f} {g.kind:<5} "
+                     f"{g.dominant_body + ' ' + g.dominant_motion:<18} {g.vertical_fraction:5.2f} "
+                     f"{g.participation:10.2e} {'yes' if g.index in kept else ''}")
+    lines += [
+        "",
+        f"reduced model: {n_modes} vertical/roll modes by participation, {red.n_states} states, "
+        "residual static correction",
+        f"fidelity p -> y over {DEFAULT_BAND_HZ[0]}-{DEFAULT_BAND_HZ[1]} Hz: "
+        f"RMS relative error {fid['rms_rel_error']:.4f}, max {fid['max_rel_error']:.4f} "
+        f"at {fid['f_at_max_Hz']:.2f} Hz",
+    ]
+    return "\n".join(lines)
