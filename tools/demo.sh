@@ -5,3 +5,6 @@ ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 source "$ROOT/tools/env.sh"
 cd "$ROOT"
 train-track-monitor model --modes 16
+out="${TTM_OUT:-$ROOT/out/demo}"
+mkdir -p "$(dirname "$out")"
+train-track-monitor simulate --scenario S5 --duration 12 --seed 2 --out "$out/run" --overwrite

@@ -46,11 +46,80 @@ def _cmd_model(args: argparse.Namespace) -> int:
     return 0
 
 
+def _non_negative(text: str) -> float:
+    try:
+        val = float(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from exc
+    if val < 0 or val != val:
+        raise argparse.ArgumentTypeError(f"must not be negative, got {text}")
+    return val
+
+
+def _speed_profile(text: str) -> tuple[float, float]:
+    try:
+        a, b = (float(x) for x in text.split(":"))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected A:B in km/h, got {text!r}") from exc
+    if not (a > 0 and b > 0):
+        raise argparse.ArgumentTypeError(f"speeds must be positive, got {text}")
+    return a, b
+
+
+def _defect(text: str) -> dict:
+    parts = text.split(":")
+    if len(parts) != 5:
+        raise argparse.ArgumentTypeError(f"expected KIND:RAIL:CHAINAGE_M:AMPLITUDE_MM:LENGTH_M, got {text!r}")
+    try:
+        return {"kind": parts[0], "rail": parts[1], "chainage_m": float(parts[2]),
+                "amplitude_mm": float(parts[3]), "length_m": float(parts[4])}
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"bad number in defect {text!r}") from exc
+
+
+def _add_simulate(sub) -> None:
+    from .scenarios import SCENARIOS
+    p = sub.add_parser("simulate", help="full-model run over random rails, written as a bag with ground truth")
+    p.add_argument("--out", required=True, help="output bag folder (must not exist unless --overwrite)")
+    p.add_argument("--scenario", choices=sorted(SCENARIOS), help="preset of evaluation.md (S0-S6); "
+                   "options given explicitly override it")
+    p.add_argument("--duration", type=_positive(), help="seconds (default 10)")
+    sp = p.add_mutually_exclusive_group()
+    sp.add_argument("--speed", type=_positive(), help="constant speed, km/h (default 150)")
+    sp.add_argument("--speed-profile", type=_speed_profile, metavar="A:B", help="linear ramp from A to B km/h")
+    p.add_argument("--seed", type=int, default=1, help="seed of the rails and the noise (default 1)")
+    p.add_argument("--noise-rel", type=_non_negative, help="noise std / channel RMS (default 0)")
+    p.add_argument("--noise-sigma", type=_non_negative, help="absolute noise std, m/s^2 (instead of --noise-rel)")
+    p.add_argument("--welds", type=int, help="number of random weld dips (a 0.2-0.8 mm, 0.5-1.2 m long)")
+    p.add_argument("--defect", type=_defect, action="append", default=[],
+                   metavar="KIND:RAIL:X:A:L", help="add a defect: kind weld|dipped_joint|squat, rail left|right, "
+                   "chainage m, amplitude mm, length m (repeatable)")
+    p.add_argument("--spectrum", choices=["low", "high"], default="low", help="German spectrum level")
+    p.add_argument("--vehicle", help="vehicle YAML (default: reference ICE3-type car)")
+    p.add_argument("--input", choices=["block", "imu"], default="block", help="axle-box topic form")
+    p.add_argument("--fs", type=_positive(), default=1000.0, help="sampling rate, Hz (default 1000)")
+    p.add_argument("--oversample", type=_positive(int), default=1, help="simulate at fs x N, then decimate")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing bag")
+    p.set_defaults(func=_cmd_simulate)
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from .sim_command import run_simulate
+    return run_simulate(args)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line error (no usage block) and exit code 2."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="train-track-monitor", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="train-track-monitor", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
-    sub = parser.add_subparsers(dest="command", required=True)
-    for add in (_add_model,):
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    for add in (_add_model, _add_simulate):
         add(sub)
     return parser
 
@@ -59,7 +128,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the exit code."""
     from .vehicle import VehicleError
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # bad usage (2) or --help/--version (0)
+        return int(exc.code or 0)
     try:
         return int(args.func(args) or 0)
     except (UsageError, VehicleError) as exc:

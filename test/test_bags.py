@@ -1,0 +1,159 @@
+"""Bags written by `simulate`: read back by the project, by rosbags and by the
+official mcap + mcap-ros2-support decoder, for both input forms."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from train_track_monitor import messages as m
+from train_track_monitor.cli import main
+from train_track_monitor.recording import load_recording
+
+FS = 1000.0
+DURATION = 2.0
+
+
+@pytest.fixture(scope="module", params=["block", "imu"])
+def bag(request, tmp_path_factory):
+    out = tmp_path_factory.mktemp("bags") / f"run_{request.param}"
+    assert main(["simulate", "--out", str(out), "--duration", str(DURATION), "--seed", "4", "--input",
+                 request.param, "--noise-rel", "0.01", "--defect", "weld:left:40:0.5:1.0"]) == 0
+    return request.param, out
+
+
+def test_project_reader(bag):
+    form, path = bag
+    rec = load_recording(path)
+    assert rec.input_form == form
+    n = int(DURATION * FS)
+    assert rec.accel.shape == (n, 8) and np.isfinite(rec.accel).all()
+    np.testing.assert_array_equal(np.diff(rec.stamps_ns), 1_000_000)
+    assert rec.fs_Hz == pytest.approx(FS)
+    # odometry: 100 Hz, chainage is the integral of speed
+    assert rec.odom_stamps_ns.size == n // 10
+    dt = np.diff(rec.odom_stamps_ns) * 1e-9
+    integ = rec.odom_chainage_m[0] + np.concatenate([[0], np.cumsum(rec.odom_speed_mps[:-1] * dt)])
+    np.testing.assert_allclose(rec.odom_chainage_m, integ, atol=1e-9)
+    assert rec.has_truth and rec.truth_x_m[0] <= 0.0 + 1e-9
+    assert rec.truth_defects == [{"chainage_m": 40.0, "rail": "left", "kind": "weld", "amplitude_mm": 0.5,
+                                  "length_m": 1.0, "score": 1.0, "level": 0}]
+
+
+def _rosbags_messages(path: Path):
+    from rosbags.highlevel import AnyReader
+    out = {}
+    with AnyReader([path]) as reader:
+        for conn, ts, raw in reader.messages():
+            out.setdefault(conn.topic, []).append((ts, reader.deserialize(raw, conn.msgtype)))
+        qos = {c.topic: c.ext.offered_qos_profiles for c in reader.connections}
+    return out, qos
+
+
+def _mcap_messages(path: Path):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    out = {}
+    (f,) = path.glob("*.mcap")
+    with open(f, "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        for schema, channel, message, decoded in reader.iter_decoded_messages():
+            out.setdefault(channel.topic, []).append((message.log_time, decoded))
+    return out
+
+
+def _accel_from(msgs_by_topic, form):
+    if form == "block":
+        t, a = [], []
+        for _, msg in msgs_by_topic[m.ACCEL_TOPIC]:
+            blk = m.decode_accel_block(msg)
+            t.append(blk.stamp_ns + np.round(blk.t_s * 1e9).astype(np.int64))
+            a.append(blk.accel)
+        return np.concatenate(t), np.vstack(a)
+    cols = []
+    for c in m.CHANNELS:
+        msgs = msgs_by_topic[m.imu_topic(c)]
+        assert all(x.header.frame_id == m.imu_frame(c) for _, x in msgs)
+        assert all(x.orientation_covariance[0] == -1 for _, x in msgs)
+        cols.append(([m.stamp_ns(x.header) for _, x in msgs], [x.linear_acceleration.z for _, x in msgs]))
+    for s, _ in cols[1:]:
+        assert s == cols[0][0]  # the eight samples of one instant carry the same stamp
+    return np.array(cols[0][0]), np.column_stack([z for _, z in cols])
+
+
+def test_rosbags_reads_the_same(bag):
+    form, path = bag
+    rec = load_recording(path)
+    msgs, qos = _rosbags_messages(path)
+    st, acc = _accel_from(msgs, form)
+    np.testing.assert_array_equal(st, rec.stamps_ns)
+    np.testing.assert_array_equal(acc, rec.accel)
+    assert qos[m.TRUTH_DEFECTS_TOPIC][0].durability.name == "TRANSIENT_LOCAL"
+    assert qos["odom"][0].reliability.name == "RELIABLE"
+    assert len(msgs["odom"]) == rec.odom_stamps_ns.size
+
+
+def test_official_mcap_decoder_reads_the_same(bag):
+    form, path = bag
+    rec = load_recording(path)
+    msgs = _mcap_messages(path)
+    st, acc = _accel_from(msgs, form)
+    np.testing.assert_array_equal(st, rec.stamps_ns)
+    np.testing.assert_array_equal(acc, rec.accel)
+    od = msgs["odom"]
+    np.testing.assert_array_equal([o.pose.pose.position.x for _, o in od], rec.odom_chainage_m)
+    assert all(o.header.frame_id == "track" and o.child_frame_id == "base_link" for _, o in od)
+    truth = msgs[m.TRUTH_PROFILE_TOPIC]
+    assert sum(t.width for _, t in truth) == 2 * rec.truth_x_m.size
+
+
+def test_metadata_complete(bag):
+    from train_track_monitor.yamlio import load_yaml
+    form, path = bag
+    info = load_yaml((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["storage_identifier"] == "mcap" and info["version"] == 9
+    counts = {t["topic_metadata"]["name"]: t["message_count"] for t in info["topics_with_message_count"]}
+    n = int(DURATION * FS)
+    if form == "block":
+        assert counts[m.ACCEL_TOPIC] == n // 50
+    else:
+        assert all(counts[m.imu_topic(c)] == n for c in m.CHANNELS)
+    assert info["message_count"] == sum(counts.values())
+    assert "train_track_monitor/simulation" in info["custom_data"]
+
+
+def test_same_seed_same_bag(tmp_path):
+    a, b = tmp_path / "a" / "run", tmp_path / "b" / "run"
+    for p in (a, b):
+        p.parent.mkdir()
+        assert main(["simulate", "--out", str(p), "--duration", "1", "--seed", "9"]) == 0
+    assert (a / "run.mcap").read_bytes() == (b / "run.mcap").read_bytes()
+
+
+def test_zstd_chunks(bag):
+    from mcap.reader import make_reader
+    _, path = bag
+    (f,) = path.glob("*.mcap")
+    with open(f, "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary.chunk_indexes and all(c.compression == "zstd" for c in summary.chunk_indexes)
+
+
+def test_truncated_bag_reads_what_is_complete(tmp_path):
+    path = tmp_path / "long"
+    assert main(["simulate", "--out", str(path), "--duration", "8"]) == 0
+    cut = tmp_path / "cut"
+    cut.mkdir()
+    (f,) = path.glob("*.mcap")
+    data = f.read_bytes()
+    (cut / f.name).write_bytes(data[: len(data) // 2])
+    (cut / "metadata.yaml").write_bytes((path / "metadata.yaml").read_bytes())
+    rec = load_recording(cut)
+    assert rec.truncated and any("truncated" in n for n in rec.notes)
+    full = load_recording(path)
+    assert 0.3 * full.stamps_ns.size < rec.stamps_ns.size < 0.7 * full.stamps_ns.size
+    # truth was written as the train reached it: the cut keeps it up to the data
+    reached = np.interp(rec.stamps_ns[-1], rec.odom_stamps_ns, rec.odom_chainage_m)
+    assert rec.has_truth and reached - 20.0 <= rec.truth_x_m[-1] <= reached + 2 * 20.0  # blocks of 20 m
+    np.testing.assert_array_equal(rec.accel, full.accel[: rec.stamps_ns.size])

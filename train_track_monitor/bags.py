@@ -1,0 +1,186 @@
+"""rosbag2 MCAP bags: writing (rosbags) and reading back to numpy.
+
+Bags are rosbag2 folders (``metadata.yaml`` + one ``.mcap``, zstd chunks)
+that ``ros2 bag``, ``rosbags`` and the ``mcap`` + ``mcap-ros2-support``
+readers all read. A bag is written into a hidden temporary folder beside the
+target and renamed into place on success, so a crash never leaves a
+half-written bag under the final name.
+
+Reading goes record by record through the ``mcap`` stream reader, so a bag
+whose tail is missing (a crash, a copy cut short) yields everything up to
+the last complete chunk, and says so (``BagContents.truncated``).
+"""
+from __future__ import annotations
+
+import shutil
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator
+
+from .messages import typestore
+
+
+class BagError(ValueError):
+    """A path that is not a readable bag, or a bag that cannot be written."""
+
+
+def qos(reliable: bool = True, depth: int = 100, transient_local: bool = False):
+    """A rosbags Qos record for the offered QoS of a topic."""
+    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+    zero = QosTime(0, 0)
+    return Qos(QosHistory.KEEP_LAST, depth,
+               QosReliability.RELIABLE if reliable else QosReliability.BEST_EFFORT,
+               QosDurability.TRANSIENT_LOCAL if transient_local else QosDurability.VOLATILE,
+               zero, zero, QosLiveliness.AUTOMATIC, zero, False)
+
+
+CHUNK_BYTES = 128 * 1024  # uncompressed; small chunks lose little when a recording is cut
+
+
+class BagWriter:
+    """Write CDR messages to a new rosbag2 MCAP bag (zstd chunk compression).
+
+    Use as a context manager; on an exception the partial bag is removed.
+    ``overwrite=True`` replaces an existing bag at ``path`` only on success.
+    """
+
+    def __init__(self, path: str | Path, overwrite: bool = False):
+        self.path = Path(path)
+        if self.path.exists() and not overwrite:
+            raise BagError(f"{self.path} exists (use --overwrite to replace it)")
+        parent = self.path.parent
+        if not parent.is_dir():
+            raise BagError(f"folder {parent} does not exist")
+        try:
+            self._tmp = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.", suffix=".partial", dir=parent))
+        except OSError as exc:
+            raise BagError(f"cannot write in {parent}: {exc.strerror}") from exc
+        from rosbags.rosbag2 import Writer
+        from rosbags.rosbag2.enums import CompressionFormat, CompressionMode, StoragePlugin
+        self._writer = Writer(self._tmp / self.path.name, version=9, storage_plugin=StoragePlugin.MCAP)
+        self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        self._writer.open()
+        self._conns: dict[str, object] = {}
+
+    def add_topic(self, topic: str, msgtype: str, offered_qos=None) -> None:
+        self._conns[topic] = self._writer.add_connection(
+            topic, msgtype, typestore=typestore(), offered_qos_profiles=[offered_qos or qos()])
+
+    def write(self, topic: str, stamp_ns: int, data: bytes) -> None:
+        self._writer.write(self._conns[topic], int(stamp_ns), data)
+        # rosbags closes MCAP chunks at 1 MiB; closing them sooner bounds what
+        # a crash can lose (uses its storage's close_chunk where it has one)
+        storage = getattr(self._writer, "storage", None)
+        chunk = getattr(storage, "chunk", None)
+        if chunk is not None and hasattr(storage, "close_chunk") and chunk.bio.tell() > CHUNK_BYTES:
+            storage.close_chunk()
+
+    def set_custom_data(self, key: str, value: str) -> None:
+        self._writer.set_custom_data(key, value)
+
+    def close(self) -> None:
+        self._writer.close()
+        if self.path.exists():
+            shutil.rmtree(self.path)
+        (self._tmp / self.path.name).rename(self.path)
+        shutil.rmtree(self._tmp, ignore_errors=True)
+
+    def abort(self) -> None:
+        try:
+            self._writer.close()
+        except Exception:  # noqa: BLE001 - the bag is being thrown away
+            pass
+        shutil.rmtree(self._tmp, ignore_errors=True)
+
+    def __enter__(self) -> "BagWriter":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+
+@dataclass
+class RawMessage:
+    topic: str
+    msgtype: str
+    log_time_ns: int
+    data: bytes
+
+
+@dataclass
+class BagContents:
+    """All messages of a bag, in file order, and what the reading found."""
+
+    path: Path
+    messages: list[RawMessage] = field(default_factory=list)
+    topics: dict[str, str] = field(default_factory=dict)   # topic → type
+    truncated: bool = False
+    truncation_reason: str = ""
+    file_size: int = 0
+
+    def of(self, topic: str) -> list[RawMessage]:
+        return [m for m in self.messages if m.topic == topic]
+
+
+def mcap_files(path: str | Path) -> list[Path]:
+    """The .mcap files of a rosbag2 folder (from metadata.yaml where readable)."""
+    p = Path(path)
+    if p.is_file() and p.suffix == ".mcap":
+        return [p]
+    if not p.is_dir():
+        raise BagError(f"{p} is not a bag (no such folder)")
+    files: list[Path] = []
+    meta = p / "metadata.yaml"
+    if meta.is_file():
+        try:
+            from .yamlio import load_yaml
+            info = load_yaml(meta.read_text())["rosbag2_bagfile_information"]
+            if info.get("storage_identifier", "mcap") != "mcap":
+                raise BagError(f"{p}: storage {info.get('storage_identifier')!r}, only mcap is read")
+            files = [p / f for f in info.get("relative_file_paths", [])]
+        except (KeyError, TypeError, AttributeError):
+            files = []
+    if not files:
+        files = sorted(p.glob("*.mcap"))
+    files = [f for f in files if f.is_file()]
+    if not files:
+        raise BagError(f"{p} is not a bag (no .mcap file)")
+    return files
+
+
+def iter_records(path: Path) -> Iterator:
+    from mcap.stream_reader import StreamReader
+    with open(path, "rb") as fh:
+        yield from StreamReader(fh, skip_magic=False, emit_chunks=False).records
+
+
+def read_bag(path: str | Path) -> BagContents:
+    """Every message of a bag, tolerating a truncated tail."""
+    from mcap.records import Channel, Message, Schema
+    out = BagContents(Path(path))
+    for f in mcap_files(path):
+        out.file_size += f.stat().st_size
+        schemas: dict[int, str] = {}
+        channels: dict[int, tuple[str, str]] = {}
+        try:
+            for rec in iter_records(f):
+                if isinstance(rec, Schema):
+                    schemas[rec.id] = rec.name
+                elif isinstance(rec, Channel):
+                    channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ""))
+                    out.topics[rec.topic] = schemas.get(rec.schema_id, "")
+                elif isinstance(rec, Message):
+                    topic, msgtype = channels[rec.channel_id]
+                    out.messages.append(RawMessage(topic, msgtype, rec.log_time, rec.data))
+        except Exception as exc:  # noqa: BLE001 - a cut or corrupt tail: keep what was read
+            if isinstance(exc, OSError):
+                raise BagError(f"{f}: {exc}") from exc
+            if not out.messages and not channels:
+                raise BagError(f"{f} is not an MCAP file ({type(exc).__name__}: {exc})") from exc
+            out.truncated = True
+            out.truncation_reason = f"{type(exc).__name__}: {exc}"
+    return out

@@ -1,0 +1,218 @@
+"""numpy ⇄ ROS 2 messages (CDR bytes), the layouts of interfaces.md.
+
+One codec for bags and topics: messages are built and read with the
+``rosbags`` type store (ROS 2 Jazzy definitions) and exchanged as CDR bytes,
+which rclpy publishes and takes as serialized messages, so the nodes and the
+bag tools share this file and nothing here imports rclpy. Stamps are integer
+nanoseconds; every array is SI (s, m, m/s², m/s).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any, Sequence
+
+import numpy as np
+
+CHANNELS = ("w1_left", "w1_right", "w2_left", "w2_right", "w3_left", "w3_right", "w4_left", "w4_right")
+ACCEL_TOPIC = "axle_box/accel"
+ODOM_TOPIC = "odom"
+PROFILE_TOPIC = "roughness/profile"
+DEFECTS_TOPIC = "roughness/defects"
+DIAGNOSTICS_TOPIC = "/diagnostics"
+TRUTH_PROFILE_TOPIC = "ground_truth/profile"
+TRUTH_DEFECTS_TOPIC = "ground_truth/defects"
+DEFECT_STATUS_NAME = "train_track_monitor/defect"
+
+POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
+IMU = "sensor_msgs/msg/Imu"
+ODOMETRY = "nav_msgs/msg/Odometry"
+DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
+FLOAT64 = 8
+LEVEL = {"OK": 0, "WARN": 1, "ERROR": 2, "STALE": 3}
+
+
+class MessageError(ValueError):
+    """A message that does not follow interfaces.md (missing field, wrong type, …)."""
+
+
+def imu_topic(channel: str) -> str:
+    """``axle_box/w{N}_{side}/imu`` for a channel name ``w{N}_{side}``."""
+    return f"axle_box/{channel}/imu"
+
+
+def imu_frame(channel: str) -> str:
+    """``axle_box_{N}_{side}`` for a channel name ``w{N}_{side}``."""
+    return "axle_box_" + channel[1:]
+
+
+@lru_cache(maxsize=1)
+def typestore():
+    from rosbags.typesys import Stores, get_typestore
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def T(name: str):
+    """The rosbags class of a message type, e.g. ``T('std_msgs/msg/Header')``."""
+    return typestore().types[name]
+
+
+def serialize(msg: Any) -> bytes:
+    return bytes(typestore().serialize_cdr(msg, msg.__msgtype__))
+
+
+def deserialize(data: bytes | memoryview, msgtype: str) -> Any:
+    return typestore().deserialize_cdr(bytes(data), msgtype)
+
+
+def header(stamp_ns: int, frame_id: str):
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    return T("std_msgs/msg/Header")(stamp=T("builtin_interfaces/msg/Time")(sec=sec, nanosec=nsec),
+                                    frame_id=frame_id)
+
+
+def stamp_ns(hdr: Any) -> int:
+    return int(hdr.stamp.sec) * 1_000_000_000 + int(hdr.stamp.nanosec)
+
+
+# ------------------------------------------------------------ PointCloud2
+def encode_cloud(stamp: int, frame_id: str, columns: dict[str, np.ndarray]) -> bytes:
+    """A PointCloud2 (height 1, little endian, dense) of float64 fields, in order."""
+    names = list(columns)
+    arr = np.column_stack([np.asarray(columns[n], dtype="<f8") for n in names])
+    pf = T("sensor_msgs/msg/PointField")
+    fields = [pf(name=n, offset=8 * i, datatype=FLOAT64, count=1) for i, n in enumerate(names)]
+    msg = T(POINTCLOUD2)(header=header(stamp, frame_id), height=1, width=arr.shape[0], fields=fields,
+                         is_bigendian=False, point_step=8 * len(names), row_step=8 * len(names) * arr.shape[0],
+                         data=np.frombuffer(arr.tobytes(), dtype=np.uint8), is_dense=True)
+    return serialize(msg)
+
+
+def decode_cloud(msg: Any, required: Sequence[str]) -> dict[str, np.ndarray]:
+    """Columns of a float64 PointCloud2 by field name (one ``numpy.frombuffer``).
+
+    Raises MessageError for a missing field, a field that is not float64, a
+    big-endian cloud, or a data length that does not match.
+    """
+    if msg.is_bigendian:
+        raise MessageError("big-endian PointCloud2 is not supported")
+    by_name = {f.name: f for f in msg.fields}
+    for name in required:
+        if name not in by_name:
+            raise MessageError(f"PointCloud2 lacks field '{name}'")
+        f = by_name[name]
+        if f.datatype != FLOAT64 or f.count != 1:
+            raise MessageError(f"PointCloud2 field '{name}' is datatype {f.datatype} x{f.count}, expected float64")
+    n = int(msg.width) * int(msg.height)
+    step = int(msg.point_step)
+    # rosbags gives an ndarray, rclpy an array.array, mcap-ros2 bytes: all buffers
+    data = np.frombuffer(msg.data, dtype=np.uint8)
+    if data.size != n * step or any(by_name[k].offset + 8 > step for k in required):
+        raise MessageError(f"PointCloud2 data has {data.size} bytes for {n} points of {step} bytes")
+    dtype = np.dtype({"names": list(required), "formats": ["<f8"] * len(required),
+                      "offsets": [by_name[k].offset for k in required], "itemsize": step})
+    rec = np.frombuffer(data, dtype=dtype, count=n)
+    return {k: rec[k].copy() for k in required}
+
+
+def encode_accel_block(stamp: int, t_rel_s: np.ndarray, accel: np.ndarray,
+                       channels: Sequence[str] = CHANNELS) -> bytes:
+    """``axle_box/accel``: fields t (s from the stamp), then one per channel (m/s²)."""
+    cols = {"t": t_rel_s}
+    cols.update({c: accel[:, i] for i, c in enumerate(channels)})
+    return encode_cloud(stamp, "base_link", cols)
+
+
+@dataclass
+class AccelBlock:
+    stamp_ns: int
+    frame_id: str
+    t_s: np.ndarray          # sample times relative to the stamp
+    accel: np.ndarray        # (L, n_channels), m/s²
+
+
+def decode_accel_block(msg: Any, channels: Sequence[str] = CHANNELS) -> AccelBlock:
+    cols = decode_cloud(msg, ["t", *channels])
+    return AccelBlock(stamp_ns(msg.header), msg.header.frame_id, cols["t"],
+                      np.column_stack([cols[c] for c in channels]))
+
+
+def encode_profile(stamp: int, x_m: np.ndarray, y_m: np.ndarray, z_m: np.ndarray, sigma_m: np.ndarray) -> bytes:
+    """``roughness/profile`` and ``ground_truth/profile``: x, y (±half gauge), z, sigma."""
+    return encode_cloud(stamp, "track", {"x": x_m, "y": y_m, "z": z_m, "sigma": sigma_m})
+
+
+def decode_profile(msg: Any) -> dict[str, np.ndarray]:
+    return decode_cloud(msg, ["x", "y", "z", "sigma"])
+
+
+# ------------------------------------------------------------------ Imu
+def encode_imu(stamp: int, channel: str, accel_z: float, variance: float = 0.0) -> bytes:
+    v3, quat = T("geometry_msgs/msg/Vector3"), T("geometry_msgs/msg/Quaternion")
+    not_given = np.zeros(9)
+    not_given[0] = -1.0  # REP 145: not provided
+    msg = T(IMU)(header=header(stamp, imu_frame(channel)), orientation=quat(x=0.0, y=0.0, z=0.0, w=1.0),
+                 orientation_covariance=not_given, angular_velocity=v3(x=0.0, y=0.0, z=0.0),
+                 angular_velocity_covariance=not_given.copy(),
+                 linear_acceleration=v3(x=0.0, y=0.0, z=float(accel_z)),
+                 linear_acceleration_covariance=np.diag([variance] * 3).ravel())
+    return serialize(msg)
+
+
+# ------------------------------------------------------------- Odometry
+def encode_odometry(stamp: int, chainage_m: float, speed_mps: float) -> bytes:
+    g = "geometry_msgs/msg/"
+    cov = np.zeros(36)
+    pose = T(g + "PoseWithCovariance")(
+        pose=T(g + "Pose")(position=T(g + "Point")(x=float(chainage_m), y=0.0, z=0.0),
+                           orientation=T(g + "Quaternion")(x=0.0, y=0.0, z=0.0, w=1.0)), covariance=cov)
+    zero = T(g + "Vector3")(x=0.0, y=0.0, z=0.0)
+    twist = T(g + "TwistWithCovariance")(
+        twist=T(g + "Twist")(linear=T(g + "Vector3")(x=float(speed_mps), y=0.0, z=0.0), angular=zero),
+        covariance=cov.copy())
+    msg = T(ODOMETRY)(header=header(stamp, "track"), child_frame_id="base_link", pose=pose, twist=twist)
+    return serialize(msg)
+
+
+def decode_odometry(msg: Any) -> tuple[int, float, float]:
+    """(stamp ns, chainage of the leading wheelset m, speed m/s)."""
+    return stamp_ns(msg.header), float(msg.pose.pose.position.x), float(msg.twist.twist.linear.x)
+
+
+# ---------------------------------------------------------- Diagnostics
+def status(level: str, name: str, message: str, hardware_id: str, values: dict[str, Any]):
+    kv = T("diagnostic_msgs/msg/KeyValue")
+    return T("diagnostic_msgs/msg/DiagnosticStatus")(
+        level=LEVEL[level], name=name, message=message, hardware_id=hardware_id,
+        values=[kv(key=str(k), value=_fmt(v)) for k, v in values.items()])
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    return str(v)
+
+
+def encode_diagnostics(stamp: int, statuses: list) -> bytes:
+    return serialize(T(DIAGNOSTIC_ARRAY)(header=header(stamp, ""), status=statuses))
+
+
+def defect_status(defect: dict, level: str) -> Any:
+    """One DiagnosticStatus for a defect record (interfaces.md keys)."""
+    msg = (f"{defect['kind']} on the {defect['rail']} rail at {defect['chainage_m']:.2f} m: "
+           f"{defect['amplitude_mm']:.2f} mm over {defect['length_m']:.2f} m")
+    values = {k: defect[k] for k in ("chainage_m", "rail", "kind", "amplitude_mm", "length_m")}
+    values["score"] = defect.get("score", 0.0)
+    return status(level, DEFECT_STATUS_NAME, msg, defect["rail"], values)
+
+
+def decode_defects(msg: Any) -> list[dict]:
+    out = []
+    for st in msg.status:
+        if st.name != DEFECT_STATUS_NAME:
+            continue
+        v = {kv.key: kv.value for kv in st.values}
+        out.append({"chainage_m": float(v["chainage_m"]), "rail": v["rail"], "kind": v["kind"],
+                    "amplitude_mm": float(v["amplitude_mm"]), "length_m": float(v["length_m"]),
+                    "score": float(v.get("score", 0.0)), "level": int(st.level)})
+    return out

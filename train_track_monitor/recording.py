@@ -1,0 +1,205 @@
+"""Runs ⇄ bags: a simulated run written with the topics of interfaces.md, and
+any bag read back into numpy arrays (stamps, 8 channels, chainage, speed, truth).
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import messages as m
+from .bags import BagContents, BagError, BagWriter, qos, read_bag
+from .simulation import SimResult
+
+DEFAULT_START_NS = 1_700_000_000 * 1_000_000_000   # fixed epoch: the same run gives the same bag
+TRUTH_DX_M = 0.02
+TRUTH_BLOCK_POINTS = 1000
+ODOM_RATE_HZ = 100.0
+
+
+def truth_grid(result: SimResult, dx_m: float = TRUTH_DX_M) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(x, left, right) ground truth on a uniform chainage grid covering the run."""
+    lo, hi = result.truth_range_m()
+    x = np.arange(np.floor(lo / dx_m) * dx_m, hi + dx_m, dx_m)
+    return x, result.track("left", x), result.track("right", x)
+
+
+def write_run_bag(result: SimResult, path: str | Path, input_form: str = "block", block_len: int = 50,
+                  start_ns: int = DEFAULT_START_NS, overwrite: bool = False, half_gauge_m: float = 0.75,
+                  progress=None) -> Path:
+    """Write a simulated run as a rosbag2 MCAP bag with ground truth."""
+    if input_form not in ("block", "imu"):
+        raise ValueError(f"input form must be block or imu, got {input_form!r}")
+    stamps = start_ns + np.round(result.t_s * 1e9).astype(np.int64)
+    with BagWriter(path, overwrite=overwrite) as bag:
+        if input_form == "block":
+            bag.add_topic(m.ACCEL_TOPIC, m.POINTCLOUD2, qos(depth=100))
+        else:
+            for c in m.CHANNELS:
+                bag.add_topic(m.imu_topic(c), m.IMU, qos(depth=1000))
+        bag.add_topic(m.ODOM_TOPIC, m.ODOMETRY, qos(depth=100))
+        bag.add_topic(m.TRUTH_PROFILE_TOPIC, m.POINTCLOUD2, qos(depth=100))
+        bag.add_topic(m.TRUTH_DEFECTS_TOPIC, m.DIAGNOSTIC_ARRAY, qos(depth=1, transient_local=True))
+        bag.set_custom_data("train_track_monitor/simulation", json.dumps(result.config, sort_keys=True))
+        bag.set_custom_data("train_track_monitor/input", input_form)
+        # ground-truth defects first (latched)
+        statuses = [m.defect_status({**d.record(), "score": 1.0}, "OK") for d in result.track.defects]
+        bag.write(m.TRUTH_DEFECTS_TOPIC, start_ns, m.encode_diagnostics(start_ns, statuses))
+        # the truth profile in chainage blocks, each written when the leading
+        # wheelset reaches its start (so a cut bag keeps truth and data alike)
+        x, left, right = truth_grid(result)
+        truth_blocks = []
+        for i in range(0, x.size, TRUTH_BLOCK_POINTS):
+            sl = slice(i, i + TRUTH_BLOCK_POINTS)
+            k = int(np.searchsorted(result.chainage_m, x[sl][0]))
+            truth_blocks.append((int(stamps[min(k, stamps.size - 1)]), sl))
+        n = stamps.size
+        odom_every = max(1, int(round(result.fs_Hz / ODOM_RATE_HZ)))
+        for b0 in range(0, n, block_len):
+            b1 = min(n, b0 + block_len)
+            while truth_blocks and truth_blocks[0][0] <= stamps[b1 - 1]:
+                st, sl = truth_blocks.pop(0)
+                npt = x[sl].size
+                bag.write(m.TRUTH_PROFILE_TOPIC, st, m.encode_profile(
+                    st, np.concatenate([x[sl], x[sl]]),
+                    np.r_[np.full(npt, half_gauge_m), np.full(npt, -half_gauge_m)],
+                    np.concatenate([left[sl], right[sl]]), np.zeros(2 * npt)))
+            for k in range(b0, b1):
+                if k % odom_every == 0:
+                    bag.write(m.ODOM_TOPIC, int(stamps[k]),
+                              m.encode_odometry(int(stamps[k]), result.chainage_m[k], result.speed_mps[k]))
+            if input_form == "block":
+                st = int(stamps[b0])
+                bag.write(m.ACCEL_TOPIC, st, m.encode_accel_block(
+                    st, (stamps[b0:b1] - st) * 1e-9, result.accel[b0:b1]))
+            else:
+                var = result.noise_sigma ** 2
+                for k in range(b0, b1):
+                    for j, c in enumerate(m.CHANNELS):
+                        bag.write(m.imu_topic(c), int(stamps[k]),
+                                  m.encode_imu(int(stamps[k]), c, result.accel[k, j], float(var[j])))
+            if progress is not None:
+                progress(b1, n)
+    return Path(path)
+
+
+@dataclass
+class Recording:
+    """A bag as numpy arrays. Stamps are int64 ns; sample i of channel j is accel[i, j]."""
+
+    path: Path
+    input_form: str
+    stamps_ns: np.ndarray
+    accel: np.ndarray
+    odom_stamps_ns: np.ndarray
+    odom_chainage_m: np.ndarray
+    odom_speed_mps: np.ndarray
+    truth_x_m: np.ndarray | None = None
+    truth_left_m: np.ndarray | None = None
+    truth_right_m: np.ndarray | None = None
+    truth_defects: list[dict] = field(default_factory=list)
+    truncated: bool = False
+    notes: list[str] = field(default_factory=list)
+    messages: BagContents | None = None
+
+    @property
+    def fs_Hz(self) -> float:
+        return float(1e9 / np.median(np.diff(self.stamps_ns)))
+
+    @property
+    def duration_s(self) -> float:
+        return float((self.stamps_ns[-1] - self.stamps_ns[0]) * 1e-9 + 1 / self.fs_Hz)
+
+    @property
+    def has_truth(self) -> bool:
+        return self.truth_x_m is not None
+
+
+def _decode_truth(msgs) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    if not msgs:
+        return None
+    cols = [m.decode_profile(m.deserialize(r.data, m.POINTCLOUD2)) for r in msgs]
+    x = np.concatenate([c["x"] for c in cols])
+    y = np.concatenate([c["y"] for c in cols])
+    z = np.concatenate([c["z"] for c in cols])
+    out = []
+    for side in (y > 0, y < 0):
+        xs, zs = x[side], z[side]
+        o = np.argsort(xs, kind="stable")
+        out.append((xs[o], zs[o]))
+    (xl, zl), (xr, zr) = out
+    return xl, zl, np.interp(xl, xr, zr)
+
+
+def load_recording(path: str | Path) -> Recording:
+    """Read a bag of either input form; raises BagError with a one-line reason."""
+    raw = read_bag(path)
+    notes: list[str] = []
+    if raw.truncated:
+        notes.append(f"bag is truncated ({raw.truncation_reason}); read what was complete")
+    if m.ACCEL_TOPIC in raw.topics:
+        form = "block"
+        stamps, accel = _block_samples(raw)
+    elif any(m.imu_topic(c) in raw.topics for c in m.CHANNELS):
+        form = "imu"
+        stamps, accel = _imu_samples(raw, notes)
+    else:
+        raise BagError(f"{path}: no axle-box topics ({m.ACCEL_TOPIC} or axle_box/w*/imu); "
+                       f"topics: {', '.join(sorted(raw.topics)) or 'none'}")
+    if stamps.size < 2:
+        raise BagError(f"{path}: fewer than 2 axle-box samples")
+    if np.any(np.diff(stamps) <= 0):
+        bad = int(np.sum(np.diff(stamps) <= 0))
+        raise BagError(f"{path}: axle-box stamps are not increasing ({bad} steps back or repeated)")
+    bad = ~np.isfinite(accel)
+    if bad.any():
+        notes.append(f"{int(bad.sum())} NaN/Inf samples: their filter updates are skipped")
+    odom = [m.decode_odometry(m.deserialize(r.data, m.ODOMETRY)) for r in raw.of(m.ODOM_TOPIC)]
+    if not odom:
+        raise BagError(f"{path}: no odometry ({m.ODOM_TOPIC}): chainage and speed are unknown")
+    od = np.array(odom, dtype=object)
+    rec = Recording(Path(path), form, stamps, accel, od[:, 0].astype(np.int64), od[:, 1].astype(float),
+                    od[:, 2].astype(float), truncated=raw.truncated, notes=notes, messages=raw)
+    truth = _decode_truth(raw.of(m.TRUTH_PROFILE_TOPIC))
+    if truth is not None:
+        rec.truth_x_m, rec.truth_left_m, rec.truth_right_m = truth
+    for r in raw.of(m.TRUTH_DEFECTS_TOPIC):
+        rec.truth_defects.extend(m.decode_defects(m.deserialize(r.data, m.DIAGNOSTIC_ARRAY)))
+    return rec
+
+
+def _block_samples(raw: BagContents) -> tuple[np.ndarray, np.ndarray]:
+    st, acc = [], []
+    for r in raw.of(m.ACCEL_TOPIC):
+        try:
+            blk = m.decode_accel_block(m.deserialize(r.data, m.POINTCLOUD2))
+        except m.MessageError as exc:
+            raise BagError(f"{raw.path}: {m.ACCEL_TOPIC}: {exc} (8 channels {', '.join(m.CHANNELS)} needed)") from exc
+        st.append(blk.stamp_ns + np.round(blk.t_s * 1e9).astype(np.int64))
+        acc.append(blk.accel)
+    if not st:
+        return np.zeros(0, np.int64), np.zeros((0, 8))
+    return np.concatenate(st), np.vstack(acc)
+
+
+def _imu_samples(raw: BagContents, notes: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    """Align the eight Imu topics by stamp; a channel missing at a stamp is NaN."""
+    per = {}
+    missing = [c for c in m.CHANNELS if m.imu_topic(c) not in raw.topics]
+    if missing:
+        raise BagError(f"{raw.path}: Imu input lacks channels {', '.join(missing)} (8 needed)")
+    for c in m.CHANNELS:
+        msgs = [m.deserialize(r.data, m.IMU) for r in raw.of(m.imu_topic(c))]
+        per[c] = (np.array([m.stamp_ns(x.header) for x in msgs], dtype=np.int64),
+                  np.array([x.linear_acceleration.z for x in msgs], dtype=float))
+    stamps = np.unique(np.concatenate([s for s, _ in per.values()]))
+    accel = np.full((stamps.size, len(m.CHANNELS)), np.nan)
+    for j, c in enumerate(m.CHANNELS):
+        s, z = per[c]
+        accel[np.searchsorted(stamps, s), j] = z
+    holes = int(np.isnan(accel).any(axis=1).sum())
+    if holes:
+        notes.append(f"{holes} instants lack one or more Imu channels")
+    return stamps, accel

@@ -1,0 +1,108 @@
+"""How an estimate is scored (evaluation.md): one function for tests, bench, estimate, report.
+
+Profile accuracy per rail: truth interpolated onto the estimate's chainage
+grid, the first and last 50 m dropped, both band-passed with the same
+zero-phase 4th-order Butterworth in wavelength, then per band the Pearson
+correlation, the normalised RMS error and the PSD ratio (dB) in one-third
+octave wavelength bands (Welch, the same segments for both).
+Defects: a detection matches a true defect on the same rail within ±1.0 m;
+each truth matches at most one detection.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy import signal
+
+BANDS_M: dict[str, tuple[float, float]] = {"D1": (3.0, 25.0), "short": (1.0, 3.0), "D2": (25.0, 70.0)}
+EDGE_M = 50.0
+MATCH_TOL_M = 1.0
+
+
+def bandpass(z: np.ndarray, dx_m: float, band_m: tuple[float, float], order: int = 4) -> np.ndarray:
+    """Zero-phase Butterworth band-pass between two wavelengths (m) of a profile on a dx grid."""
+    nyq = 0.5 / dx_m                                       # cycles/m
+    lo, hi = 1.0 / band_m[1], 1.0 / band_m[0]
+    if hi >= nyq:
+        raise ValueError(f"band {band_m} m needs a grid finer than {dx_m} m")
+    sos = signal.butter(order, [lo / nyq, hi / nyq], btype="bandpass", output="sos")
+    return signal.sosfiltfilt(sos, z)
+
+
+def third_octave_psd(z: np.ndarray, dx_m: float, band_m: tuple[float, float], nperseg: int | None = None
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Welch PSD averaged in one-third-octave wavelength bands inside ``band_m``.
+
+    Returns (centre wavelengths m, PSD m²/(rad/m)). Bands are base-2 third
+    octaves centred at 2^(k/3) m.
+    """
+    if nperseg is None:
+        nperseg = min(z.size, int(2 ** np.ceil(np.log2(4 * band_m[1] / dx_m))))
+    f, p = signal.welch(z, fs=1.0 / dx_m, nperseg=min(nperseg, z.size))
+    omega, s_omega = 2 * np.pi * f, p / (2 * np.pi)
+    ks = np.arange(np.ceil(3 * np.log2(band_m[0])), np.floor(3 * np.log2(band_m[1])) + 1)
+    centres, vals = [], []
+    for k in ks:
+        lam_c = 2 ** (k / 3)
+        lo, hi = 2 * np.pi / (lam_c * 2 ** (1 / 6)), 2 * np.pi / (lam_c / 2 ** (1 / 6))
+        sel = (omega >= lo) & (omega < hi)
+        if sel.any():
+            centres.append(lam_c)
+            vals.append(s_omega[sel].mean())
+    return np.array(centres), np.array(vals)
+
+
+def score_profile(x_m: np.ndarray, est_m: np.ndarray, truth_x_m: np.ndarray, truth_m: np.ndarray,
+                  bands: dict[str, tuple[float, float]] = BANDS_M, edge_m: float = EDGE_M) -> dict:
+    """Scores of one rail's estimate (x on a uniform grid) against the truth."""
+    x_m = np.asarray(x_m, float)
+    est_m = np.asarray(est_m, float)
+    dx = float(np.median(np.diff(x_m)))
+    keep = (x_m >= x_m[0] + edge_m) & (x_m <= x_m[-1] - edge_m) & np.isfinite(est_m)
+    if keep.sum() < 64:
+        raise ValueError(f"too short to score: {keep.sum()} points after dropping {edge_m} m at each end")
+    x, e = x_m[keep], est_m[keep]
+    t = np.interp(x, truth_x_m, truth_m)
+    out: dict = {"length_m": float(x[-1] - x[0]), "dx_m": dx}
+    for name, band in bands.items():
+        eb, tb = bandpass(e - e.mean(), dx, band), bandpass(t - t.mean(), dx, band)
+        lam, pe = third_octave_psd(eb, dx, band)
+        _, pt = third_octave_psd(tb, dx, band)
+        out[name] = {
+            "corr": float(np.corrcoef(eb, tb)[0, 1]),
+            "nrmse": float(np.sqrt(np.mean((eb - tb) ** 2)) / np.sqrt(np.mean(tb ** 2))),
+            "rms_true_mm": float(1e3 * np.sqrt(np.mean(tb ** 2))),
+            "psd_ratio_db": {f"{lc:.3g}": float(10 * np.log10(a / b)) for lc, a, b in zip(lam, pe, pt)},
+        }
+    return out
+
+
+def match_defects(detected: list[dict], truth: list[dict], tol_m: float = MATCH_TOL_M,
+                  length_km: float | None = None) -> dict:
+    """Recall, precision, false alarms per km and location errors (evaluation.md)."""
+    used: set[int] = set()
+    errors: list[float] = []
+    matches: list[tuple[dict, dict]] = []
+    for t in sorted(truth, key=lambda d: d["chainage_m"]):
+        best, best_err = None, tol_m
+        for i, d in enumerate(detected):
+            if i in used or d["rail"] != t["rail"]:
+                continue
+            err = abs(d["chainage_m"] - t["chainage_m"])
+            if err <= best_err:
+                best, best_err = i, err
+        if best is not None:
+            used.add(best)
+            errors.append(best_err)
+            matches.append((t, detected[best]))
+    n_fa = len(detected) - len(used)
+    out = {"n_true": len(truth), "n_detected": len(detected), "n_matched": len(used),
+           "recall": len(used) / len(truth) if truth else None,
+           "precision": len(used) / len(detected) if detected else None,
+           "false_alarms": n_fa,
+           "mean_location_error_m": float(np.mean(errors)) if errors else None,
+           "max_location_error_m": float(np.max(errors)) if errors else None,
+           "amplitude_rel_errors": [abs(d["amplitude_mm"] - t["amplitude_mm"]) / abs(t["amplitude_mm"])
+                                    for t, d in matches if t["amplitude_mm"]]}
+    if length_km:
+        out["false_alarms_per_km"] = n_fa / length_km
+    return out
