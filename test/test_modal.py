@@ -27,20 +27,28 @@ def _as_ss(modal):
     return StateSpace(modal.A, modal.B, modal.C, modal.D)
 
 
-def test_selection_is_vertical_and_by_participation(reduced):
+def test_selection_by_participation(reduced):
     red, modal, keep = reduced
     assert len(keep) == 16
-    assert all(g.is_vertical for g in keep)
     worst_kept = min(g.participation for g in keep)
-    dropped_vertical = [g for g in modal.groups if g.is_vertical and g not in keep]
-    assert all(g.participation <= worst_kept for g in dropped_vertical)
+    assert all(g.participation <= worst_kept for g in modal.groups if g not in keep)
     motions = {(g.dominant_body[:2], g.dominant_motion) for g in keep}
     assert ("ws", "bounce") in motions and ("ws", "roll") in motions
+    # the wheelset lateral modes that roll couples into the vertical channels
+    assert sum(1 for g in keep if g.dominant_body.startswith("ws") and g.dominant_motion == "lateral") == 4
     assert red.n_states == sum(g.cols.stop - g.cols.start for g in keep)
     with pytest.raises(ValueError):
         select_modes(modal, 0)
-    with pytest.raises(ValueError, match="vertical/roll modes"):
+    with pytest.raises(ValueError, match="modes"):
         select_modes(modal, 40)
+
+
+def test_vertical_energy_rule_misses_the_22Hz_lateral_modes(full_ss, reduced):
+    _, modal, _ = reduced
+    keep = select_modes(modal, 16, rule="vertical_energy")
+    assert all(g.is_vertical for g in keep)
+    fid = fidelity(full_ss, reduce(modal, keep))
+    assert fid["max_rel_error"] > 0.3 and 22.0 < fid["f_at_max_Hz"] < 22.5
 
 
 def test_dc_gain_kept_by_static_correction(full_ss, reduced):
@@ -60,14 +68,11 @@ def test_dc_gain_kept_by_static_correction(full_ss, reduced):
 def test_frequency_response_within_reported_fidelity(full_ss, reduced):
     red, _, _ = reduced
     fid = fidelity(full_ss, red)
-    assert fid["rms_rel_error"] < 0.05
-    # away from the undamped wheelset lateral resonances (22.2-22.3 Hz), which a
-    # vertical/roll model leaves out by design, the error is small everywhere
-    f = np.concatenate([np.geomspace(0.3, 20, 60), np.geomspace(25, 50, 20)])
+    assert fid["max_rel_error"] < 0.05 and fid["rms_rel_error"] < 0.02
+    f = np.geomspace(0.3, 50, 97)  # another grid: still within the reported maximum (+ grid slack)
     Hf, Hr = freqresp(full_ss, f), freqresp(red, f)
     e = np.linalg.norm(Hr - Hf, axis=(1, 2)) / np.linalg.norm(Hf, axis=(1, 2))
-    assert e.max() <= fid["max_rel_error"]
-    assert e.max() < 0.05
+    assert e.max() <= 1.05 * fid["max_rel_error"]
 
 
 def test_model_command_prints_table_and_fidelity(capsys, full_ss, reduced):

@@ -115,11 +115,48 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
+def _add_estimate(sub) -> None:
+    p = sub.add_parser("estimate", help="the estimator over a bag: profile.csv, defects.csv, summary.json, a bag")
+    p.add_argument("bag", help="input bag folder (block or Imu axle-box topics, odom)")
+    p.add_argument("--out", required=True, help="output folder")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--modes", type=_positive(int), default=16, help="reduced model with N modes (default 16)")
+    g.add_argument("--full", action="store_true", help="the full 35-DOF model instead")
+    p.add_argument("--vehicle", help="vehicle YAML (default: the reference ICE3-type car)")
+    p.add_argument("--params", help="estimator parameters YAML (Qv, Qw, Qr, dx_m, ...; e.g. from tune)")
+    p.add_argument("--overwrite", action="store_true", help="write into a non-empty output folder")
+    p.set_defaults(func=_cmd_estimate)
+
+
+def _cmd_estimate(args: argparse.Namespace) -> int:
+    from .bags import BagError
+    from .estimate_command import run_estimate
+    from .progress import Progress
+    try:
+        summary = run_estimate(args.bag, args.out, None if args.full else args.modes, args.vehicle,
+                               args.params, args.overwrite, progress=Progress("estimating"))
+    except (ValueError, BagError) as exc:
+        raise UsageError(str(exc)) from exc
+    t = summary["timing"]
+    print(f"estimated {summary['duration_s']:.1f} s ({summary['input']} input, {summary['estimator']['model']}) "
+          f"in {t['estimate_s']:.2f} s: {1 / max(t['real_time_factor'], 1e-9):.0f}x faster than real time; "
+          f"{summary['profile_points']} profile points -> {args.out}")
+    for note in summary["notes"]:
+        print(f"note: {note}")
+    if summary.get("seconds_lost") is not None:
+        print(f"note: {summary['seconds_lost']:.2f} s of the recording were lost to truncation")
+    for rail, sc in (summary.get("scores") or {}).items():
+        if isinstance(sc, dict) and "D1" in sc:
+            print(f"{rail:>5} rail: " + ", ".join(f"{b} corr {sc[b]['corr']:.4f} nrmse {sc[b]['nrmse']:.3f}"
+                                                for b in ("D1", "short", "D2")))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="train-track-monitor", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    for add in (_add_model, _add_simulate):
+    for add in (_add_model, _add_simulate, _add_estimate):
         add(sub)
     return parser
 

@@ -8,13 +8,23 @@ counts once, a real eigenvalue once), so the reference vehicle has 39.
 
 Selection of the kept modes (documented rule, no hand-picked indices):
 
-1. *Vertical and roll modes*: those whose kinetic energy, Σ M_ii |λψ_i|²,
-   lies at least half in the vertical DOFs (z, roll phi, pitch theta).
-2. Ranked by *modal participation* in the input–output map p → y: the
-   mean squared Frobenius norm, over a log-spaced grid of the fidelity band
-   (default 0.3–50 Hz), of the group's own contribution
+1. Every mode is ranked by its *modal participation* in the input–output
+   map p → y (vertical contact forces to vertical axle-box accelerations):
+   the mean squared Frobenius norm, over a log-spaced grid of the fidelity
+   band (default 0.3–50 Hz), of the group's own contribution
    C_i (jωI − A_i)⁻¹ B_i to the 8×8 frequency response.
-3. The ``n_modes`` largest are kept (default 16).
+2. The ``n_modes`` largest are kept (default 16).
+
+These are the vertical and roll modes *as the axle boxes see them*. For the
+reference car they are the wheelset bounce and roll modes on the contact
+springs (159–169 Hz), the bogie roll and yaw modes (11–13 Hz) and the
+undamped wheelset lateral modes at 22.2–22.3 Hz, which the axle-box
+channels see through roll (the lateral contact spring acts at rail level,
+R0 below the axle). A kinetic-energy rule (``rule='vertical_energy'``:
+keep only modes with ≥ 50 % of their kinetic energy in z, roll and pitch)
+drops those lateral modes and leaves a 64 % error at 22.3 Hz — a 1.9 m
+wavelength at 150 km/h — which costs the short band (1–3 m) ~0.01 of
+correlation; it is kept as an option for comparison.
 
 The dropped modes' static contribution is added to the feedthrough
 (residual static correction, D_r = D_c − Σ_dropped C_d A_d⁻¹ B_d), so the
@@ -130,13 +140,17 @@ def real_modal_form(ss: StateSpace, vehicle: Vehicle, band_Hz: tuple[float, floa
     return model
 
 
-def select_modes(model: ModalModel, n_modes: int = DEFAULT_MODES) -> list[ModeGroup]:
-    """The kept modes: vertical/roll groups with the largest participation."""
+def select_modes(model: ModalModel, n_modes: int = DEFAULT_MODES, rule: str = "participation") -> list[ModeGroup]:
+    """The kept modes: the largest participation (among vertical ones for
+    ``rule='vertical_energy'``), in modal order."""
     if n_modes < 1:
         raise ValueError(f"the number of modes must be at least 1, got {n_modes}")
-    candidates = [g for g in model.groups if g.is_vertical]
+    if rule not in ("participation", "vertical_energy"):
+        raise ValueError(f"unknown selection rule {rule!r}")
+    candidates = [g for g in model.groups if rule == "participation" or g.is_vertical]
     if n_modes > len(candidates):
-        raise ValueError(f"{n_modes} modes asked for, the vehicle has {len(candidates)} vertical/roll modes")
+        raise ValueError(f"{n_modes} modes asked for, the vehicle has {len(candidates)} modes"
+                         f"{' with vertical energy' if rule != 'participation' else ''}")
     ranked = sorted(candidates, key=lambda g: g.participation, reverse=True)[:n_modes]
     return sorted(ranked, key=lambda g: g.index)
 
@@ -172,8 +186,9 @@ def fidelity(full: StateSpace, reduced: StateSpace, band_Hz: tuple[float, float]
 
 
 def reduced_model(vehicle: Vehicle, full: StateSpace, n_modes: int = DEFAULT_MODES,
-                  static_correction: bool = True) -> tuple[StateSpace, ModalModel, list[ModeGroup]]:
+                  static_correction: bool = True, rule: str = "participation"
+                  ) -> tuple[StateSpace, ModalModel, list[ModeGroup]]:
     """Convenience: modal form, selection and reduction in one call."""
     model = real_modal_form(full, vehicle)
-    keep = select_modes(model, n_modes)
+    keep = select_modes(model, n_modes, rule)
     return reduce(model, keep, static_correction), model, keep

@@ -29,7 +29,7 @@ def model_report(vehicle_path: str | None = None, n_modes: int = 16) -> str:
                      f"{g.participation:10.2e} {'yes' if g.index in kept else ''}")
     lines += [
         "",
-        f"reduced model: {n_modes} vertical/roll modes by participation, {red.n_states} states, "
+        f"reduced model: {n_modes} modes by participation in p -> y, {red.n_states} states, "
         "residual static correction",
         f"fidelity p -> y over {DEFAULT_BAND_HZ[0]}-{DEFAULT_BAND_HZ[1]} Hz: "
         f"RMS relative error {fid['rms_rel_error']:.4f}, max {fid['max_rel_error']:.4f} "

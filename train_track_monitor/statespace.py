@@ -161,9 +161,9 @@ def simulate_discrete(Phi: np.ndarray, Gamma: np.ndarray, C: np.ndarray, D: np.n
     x = np.zeros(n) if x0 is None else np.asarray(x0, dtype=float).copy()
     y = np.empty((N, p))
     L = block
-    O, T, PhiL, R = lifted if lifted is not None else lifted_matrices(Phi, Gamma, C, D, L)
     n_full = N // L
     if n_full:
+        O, T, PhiL, R = lifted if lifted is not None else lifted_matrices(Phi, Gamma, C, D, L)
         U = u[:n_full * L].reshape(n_full, L * m)
         RU = U @ R.T                      # each block's input effect on its end state
         X0 = np.empty((n_full, n))        # state at the start of each block: a short

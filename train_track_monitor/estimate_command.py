@@ -1,0 +1,133 @@
+"""``train-track-monitor estimate``: the streaming estimator over a bag, faster than real time.
+
+Writes profile.csv, defects.csv, summary.json and an output bag of the
+estimator's topics into DIR; scores the estimate when the bag holds truth.
+"""
+from __future__ import annotations
+
+import json
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from . import messages as m
+from .bags import BagWriter, qos
+from .estimation.setup import build_estimator, load_params
+from .estimation.streaming import ProfileBlock, StreamingEstimator
+from .recording import Recording, load_recording
+from .scoring import score_profile
+
+
+def feed_recording(rec: Recording, est: StreamingEstimator, block: int = 50, progress=None) -> list[ProfileBlock]:
+    """Drive the streaming estimator with a recording: odometry and sample
+    blocks in stamp order, as the node receives them."""
+    out: list[ProfileBlock] = []
+    oi = 0
+    n = rec.stamps_ns.size
+    for b0 in range(0, n, block):
+        b1 = min(n, b0 + block)
+        while oi < rec.odom_stamps_ns.size and rec.odom_stamps_ns[oi] <= rec.stamps_ns[b1 - 1]:
+            out += est.add_odometry(int(rec.odom_stamps_ns[oi]), rec.odom_chainage_m[oi], rec.odom_speed_mps[oi])
+            oi += 1
+        out += est.add_samples(rec.stamps_ns[b0:b1], rec.accel[b0:b1])
+        if progress is not None:
+            progress(b1, n)
+    for k in range(oi, rec.odom_stamps_ns.size):
+        out += est.add_odometry(int(rec.odom_stamps_ns[k]), rec.odom_chainage_m[k], rec.odom_speed_mps[k])
+    out += est.finish()
+    return [b for b in out if b.x_m.size]
+
+
+def write_profile_csv(path: Path, prof: ProfileBlock) -> None:
+    arr = np.column_stack([prof.x_m, prof.left_m, prof.right_m, prof.left_sigma_m, prof.right_sigma_m])
+    np.savetxt(path, arr, delimiter=",", fmt="%.6f,%.9e,%.9e,%.3e,%.3e",
+               header="chainage_m,left_m,right_m,left_sigma_m,right_sigma_m", comments="")
+
+
+def write_defects_csv(path: Path, defects: list[dict]) -> None:
+    lines = ["chainage_m,rail,kind,amplitude_mm,length_m,score"]
+    lines += [f"{d['chainage_m']:.3f},{d['rail']},{d['kind']},{d['amplitude_mm']:.4f},{d['length_m']:.3f},"
+              f"{d['score']:.3f}" for d in defects]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def score_recording(rec: Recording, prof: ProfileBlock) -> dict:
+    return {rail: score_profile(prof.x_m, getattr(prof, f"{rail}_m"), rec.truth_x_m,
+                                getattr(rec, f"truth_{rail}_m")) for rail in ("left", "right")}
+
+
+def run_estimate(bag: str, out: str, modes: int | None = 16, vehicle: str | None = None,
+                 params: str | None = None, overwrite: bool = False, progress=None) -> dict:
+    """The whole command; returns the summary (also written to summary.json)."""
+    out_dir = Path(out)
+    if out_dir.exists() and any(out_dir.iterdir()) and not overwrite:
+        raise ValueError(f"{out_dir} exists and is not empty (use --overwrite)")
+    rec = load_recording(bag)
+    cfg = load_params(params)
+    t0 = time.perf_counter()
+    veh, est, info = build_estimator(vehicle, modes, rec.fs_Hz, cfg)
+    if len(veh.sensor_names) != rec.accel.shape[1] or veh.sensor_names != list(m.CHANNELS):
+        raise ValueError(f"vehicle {veh.source} has channels {veh.sensor_names}, the bag {list(m.CHANNELS)}")
+    t_build = time.perf_counter() - t0
+    blocks = feed_recording(rec, est, progress=progress)
+    t_run = time.perf_counter() - t0 - t_build
+    prof = ProfileBlock.concat(blocks)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_profile_csv(out_dir / "profile.csv", prof)
+    defects: list[dict] = []
+    write_defects_csv(out_dir / "defects.csv", defects)
+    half = veh.half_gauge_m
+    with BagWriter(out_dir / "estimate_bag", overwrite=True) as bw:
+        bw.add_topic(m.PROFILE_TOPIC, m.POINTCLOUD2, qos(depth=100))
+        for b in blocks:
+            st = int(b.final_stamp_ns.max())
+            n = b.x_m.size
+            bw.write(m.PROFILE_TOPIC, st, m.encode_profile(
+                st, np.r_[b.x_m, b.x_m], np.r_[np.full(n, half), np.full(n, -half)],
+                np.r_[b.left_m, b.right_m], np.r_[b.left_sigma_m, b.right_sigma_m]))
+    lost_s = None
+    if rec.truncated:
+        meta_s = _metadata_duration_s(Path(bag))
+        lost_s = None if meta_s is None else max(0.0, meta_s - rec.duration_s)
+    summary = {
+        "train_track_monitor": __version__, "python": platform.python_version(), "numpy": np.__version__,
+        "bag": str(bag), "input": rec.input_form, "duration_s": rec.duration_s, "fs_Hz": rec.fs_Hz,
+        "samples": int(rec.stamps_ns.size), "samples_skipped": est.samples_skipped,
+        "estimator": info, "params_file": params, "notes": rec.notes,
+        "truncated": rec.truncated, "seconds_lost": lost_s,
+        "profile_points": int(prof.x_m.size),
+        "chainage_m": [float(prof.x_m[0]), float(prof.x_m[-1])] if prof.x_m.size else None,
+        "timing": {"build_s": t_build, "estimate_s": t_run, "cores": _cores(),
+                   "real_time_factor": t_run / rec.duration_s},
+        "defects": defects,
+    }
+    if rec.has_truth and prof.x_m.size > 100:
+        try:
+            summary["scores"] = score_recording(rec, prof)
+        except ValueError as exc:
+            summary["scores"] = {"error": str(exc)}
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True, default=_json))
+    return summary
+
+
+def _json(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    raise TypeError(type(o).__name__)
+
+
+def _cores() -> int:
+    import os
+    return os.cpu_count() or 1
+
+
+def _metadata_duration_s(path: Path) -> float | None:
+    try:
+        from .yamlio import load_yaml
+        info = load_yaml((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        return info["duration"]["nanoseconds"] * 1e-9
+    except Exception:  # noqa: BLE001 - no metadata: the loss is unknown
+        return None

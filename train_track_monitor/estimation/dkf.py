@@ -1,0 +1,229 @@
+"""Dual Kalman filter for joint input and state estimation.
+
+Eftekhar Azam, Chatzi & Papadimitriou (2015), "A dual Kalman filter approach
+for state estimation via output-only acceleration measurements", MSSP 60–61.
+Model (discrete, FOH: ξ the shifted state of Eq. 11.16):
+
+    ξ_{k+1} = Φ ξ_k + Γ p_k + w_k,       w ~ N(0, Q^w)
+    y_k     = C ξ_k + D p_k + ε_k,       ε ~ N(0, Q^r)
+    p_{k+1} = p_k + v_k,                 v ~ N(0, Q^v)   (random-walk input)
+
+Steps at sample k (``variant='consistent'``, the default):
+
+ 1. input prediction   p⁻ = p_{k−1},            P^p⁻ = P^p_{k−1} + Q^v
+ 2. state prediction   ξ⁻ = Φ ξ_{k−1} + Γ p_{k−1}, P^ξ⁻ = Φ P^ξ Φᵀ + Q^w
+ 3. input update       G^p = P^p⁻ Dᵀ (D P^p⁻ Dᵀ + Q^r)⁻¹
+                       p_k = p⁻ + G^p (y_k − C ξ⁻ − D p⁻),  P^p = (I − G^p D) P^p⁻ (…)ᵀ + G^p Q^r G^pᵀ
+ 4. state update       G^ξ = P^ξ⁻ Cᵀ (C P^ξ⁻ Cᵀ + Q^r)⁻¹
+                       ξ_k = ξ⁻ + G^ξ (y_k − C ξ⁻ − D p_k), P^ξ Joseph form likewise
+
+The paper orders the same four steps input-first, with the input innovation
+taken against the previous state estimate, y_k − G x_{k−1} − J p⁻, and the
+state predicted with the updated input p_k (``variant='paper'``). Here the
+state prediction of step 2 uses p_{k−1}, which is the input that drives the
+FOH model from k−1 to k, and the input innovation uses that prediction; at
+1 kHz the wheelset modes (≈ 160 Hz) move noticeably within a step, and the
+paper's order then biases p by D⁻¹C(ξ_k − ξ_{k−1}). Both are offered; the
+benchmark compares them.
+
+The covariance recursions of the input and of the state do not depend on
+the data, so the gains converge; ``steady_state_gains`` solves the two
+discrete algebraic Riccati equations (scipy ``solve_discrete_are``), and the
+steady filter is then a linear time-invariant map y → (ξ, p), run by block
+recursion (``statespace.simulate_discrete``). Samples with NaN/Inf skip
+their updates (prediction only).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import linalg
+
+from ..statespace import DiscreteModel, lifted_matrices, simulate_discrete
+
+
+@dataclass
+class DKFParams:
+    """Noise covariances (scalars × I): Q^w (state, model units²), Q^v (input
+    increment per step, N²), Q^r (measurement, (m/s²)²)."""
+
+    Qw: float = 1e-10
+    Qv: float = 1e10
+    Qr: float = 1e-2
+    variant: str = "consistent"
+    P0_state: float = 1e-8
+    P0_input_N: float = 1e6
+
+
+def _joseph(P: np.ndarray, G: np.ndarray, H: np.ndarray, R: np.ndarray) -> np.ndarray:
+    IKH = np.eye(P.shape[0]) - G @ H
+    out = IKH @ P @ IKH.T + G @ R @ G.T
+    return 0.5 * (out + out.T)
+
+
+def _gain(P: np.ndarray, H: np.ndarray, R: np.ndarray) -> np.ndarray:
+    S = H @ P @ H.T + R
+    return linalg.solve(S, H @ P, assume_a="pos").T
+
+
+class DualKalmanFilter:
+    """Time-varying DKF: the reference (``step`` one sample at a time)."""
+
+    def __init__(self, model: DiscreteModel, params: DKFParams):
+        if params.variant not in ("consistent", "paper"):
+            raise ValueError(f"unknown DKF variant {params.variant!r}")
+        self.m = model
+        self.p = params
+        n, nu = model.Gamma.shape
+        ny = model.C.shape[0]
+        self.Qw = params.Qw * np.eye(n)
+        self.Qv = params.Qv * np.eye(nu)
+        self.Qr = params.Qr * np.eye(ny)
+        self.x = np.zeros(n)
+        self.u = np.zeros(nu)
+        self.Px = params.P0_state * np.eye(n)
+        self.Pu = params.P0_input_N ** 2 * np.eye(nu)
+
+    def step(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One sample; returns (p_k (N), σ_p (N)). NaN in y: prediction only."""
+        m = self.m
+        Pu_pred = self.Pu + self.Qv
+        ok = bool(np.all(np.isfinite(y)))
+        if self.p.variant == "consistent":
+            x_pred = m.Phi @ self.x + m.Gamma @ self.u
+            Px_pred = m.Phi @ self.Px @ m.Phi.T + self.Qw
+            if ok:
+                Gu = _gain(Pu_pred, m.D, self.Qr)
+                self.u = self.u + Gu @ (y - m.C @ x_pred - m.D @ self.u)
+                self.Pu = _joseph(Pu_pred, Gu, m.D, self.Qr)
+                Gx = _gain(Px_pred, m.C, self.Qr)
+                self.x = x_pred + Gx @ (y - m.C @ x_pred - m.D @ self.u)
+                self.Px = _joseph(Px_pred, Gx, m.C, self.Qr)
+            else:
+                self.x, self.Px, self.Pu = x_pred, Px_pred, Pu_pred
+        else:
+            if ok:
+                Gu = _gain(Pu_pred, m.D, self.Qr)
+                self.u = self.u + Gu @ (y - m.C @ self.x - m.D @ self.u)
+                self.Pu = _joseph(Pu_pred, Gu, m.D, self.Qr)
+            else:
+                self.Pu = Pu_pred
+            x_pred = m.Phi @ self.x + m.Gamma @ self.u
+            Px_pred = m.Phi @ self.Px @ m.Phi.T + self.Qw
+            if ok:
+                Gx = _gain(Px_pred, m.C, self.Qr)
+                self.x = x_pred + Gx @ (y - m.C @ x_pred - m.D @ self.u)
+                self.Px = _joseph(Px_pred, Gx, m.C, self.Qr)
+            else:
+                self.x, self.Px = x_pred, Px_pred
+        return self.u.copy(), np.sqrt(np.diag(self.Pu))
+
+    def run(self, Y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        out = [self.step(y) for y in Y]
+        return np.array([o[0] for o in out]), np.array([o[1] for o in out])
+
+
+def steady_state_gains(model: DiscreteModel, params: DKFParams) -> dict[str, np.ndarray]:
+    """Converged gains and covariances of both recursions (two DAREs)."""
+    n, nu = model.Gamma.shape
+    ny = model.C.shape[0]
+    Qr = params.Qr * np.eye(ny)
+    # input: random walk p observed through D (A = I): prior P^p⁻
+    Pu_prior = linalg.solve_discrete_are(np.eye(nu), model.D.T, params.Qv * np.eye(nu), Qr)
+    Gu = _gain(Pu_prior, model.D, Qr)
+    Pu_post = _joseph(Pu_prior, Gu, model.D, Qr)
+    Px_prior = linalg.solve_discrete_are(model.Phi.T, model.C.T, params.Qw * np.eye(n), Qr)
+    Gx = _gain(Px_prior, model.C, Qr)
+    return {"Gu": Gu, "Gx": Gx, "Pu": Pu_post, "Px_prior": Px_prior, "sigma_p": np.sqrt(np.diag(Pu_post))}
+
+
+class SteadyStateDKF:
+    """The DKF with converged gains: an LTI map z_k = F z_{k−1} + G y_k, z = [ξ; p].
+
+    ``run`` processes a block of samples (N×8) and keeps its state between
+    calls, so it streams. Rows with NaN/Inf take the prediction-only map.
+    """
+
+    def __init__(self, model: DiscreteModel, params: DKFParams, block: int = 50):
+        self.m = model
+        self.params = params
+        g = steady_state_gains(model, params)
+        self.sigma_p = g["sigma_p"]
+        Phi, Gam, C, D = model.Phi, model.Gamma, model.C, model.D
+        Gu, Gx = g["Gu"], g["Gx"]
+        n, nu = Gam.shape
+        ny = C.shape[0]
+        In, Iu = np.eye(n), np.eye(nu)
+        # express each step as linear maps of (ξ_{k-1}, p_{k-1}, y_k)
+        if params.variant == "consistent":
+            Xp = np.hstack([Phi, Gam, np.zeros((n, ny))])                  # ξ⁻
+            U = np.hstack([np.zeros((nu, n)), Iu, np.zeros((nu, ny))]) + \
+                Gu @ (np.hstack([np.zeros((ny, n + nu)), np.eye(ny)]) - C @ Xp -
+                      D @ np.hstack([np.zeros((nu, n)), Iu, np.zeros((nu, ny))]))
+        else:
+            U = np.hstack([np.zeros((nu, n)), Iu, np.zeros((nu, ny))]) + \
+                Gu @ np.hstack([-C, -D, np.eye(ny)])
+            Xp = np.hstack([Phi, np.zeros((n, nu)), np.zeros((n, ny))]) + Gam @ U
+        Xn = Xp + Gx @ (np.hstack([np.zeros((ny, n + nu)), np.eye(ny)]) - C @ Xp - D @ U)
+        M = np.vstack([Xn, U])
+        self.F = M[:, :n + nu]
+        self.G = M[:, n + nu:]
+        self.F0 = np.block([[Phi, Gam], [np.zeros((nu, n)), Iu]])   # prediction only
+        self.n, self.nu = n, nu
+        self.z = np.zeros(n + nu)
+        self._pending = np.zeros((0, C.shape[0]))
+        self.block = block
+        out_rows = np.arange(n, n + nu)
+        self._C, self._D = self.F[out_rows], self.G[out_rows]
+        self._lifted = lifted_matrices(self.F, self.G, self._C, self._D, block)
+
+    def reset(self) -> None:
+        self.z = np.zeros(self.n + self.nu)
+        self._pending = np.zeros((0, self.G.shape[1]))
+
+    def run(self, Y: np.ndarray) -> np.ndarray:
+        """Inputs p_k (N×nu, N) for all of Y (N×ny) at once (push + flush)."""
+        return np.vstack([self.push(Y), self.flush()])
+
+    def push(self, Y: np.ndarray) -> np.ndarray:
+        """Stream: add samples, return p for those processed so far (in order).
+
+        Samples are processed in blocks of exactly ``block`` at boundaries
+        fixed by the data (not by how the caller splits it), so any chunking
+        of the same stream gives bit-identical results; up to block−1
+        samples wait for the next call (or ``flush``).
+        """
+        buf = np.vstack([self._pending, np.asarray(Y, dtype=float)])
+        bad = ~np.all(np.isfinite(buf), axis=1)
+        outs = []
+        start = 0
+        while start < buf.shape[0]:
+            nxt = np.flatnonzero(bad[start:])
+            end = start + (int(nxt[0]) if nxt.size else buf.shape[0] - start)
+            n_full = (end - start) // self.block * self.block
+            if n_full:
+                outs.append(self._segment(buf[start:start + n_full]))
+                start += n_full
+            if nxt.size:                       # a bad row ends the segment: flush what is before it
+                if end > start:
+                    outs.append(self._segment(buf[start:end]))
+                self.z = self.F0 @ self.z      # prediction only
+                outs.append(self.z[self.n:][None, :].copy())
+                start = end + 1
+            else:
+                break
+        self._pending = buf[start:]
+        return np.vstack(outs) if outs else np.zeros((0, self.nu))
+
+    def flush(self) -> np.ndarray:
+        """Process the samples still waiting (end of data)."""
+        out = self._segment(self._pending) if self._pending.shape[0] else np.zeros((0, self.nu))
+        self._pending = np.zeros((0, self.G.shape[1]))
+        return out
+
+    def _segment(self, seg: np.ndarray) -> np.ndarray:
+        lifted = self._lifted if seg.shape[0] >= self.block else None
+        out, self.z = simulate_discrete(self.F, self.G, self._C, self._D, seg, self.z,
+                                        block=self.block, lifted=lifted)
+        return out

@@ -1,0 +1,60 @@
+"""Build the estimator from files: vehicle YAML, model choice, parameter YAML."""
+from __future__ import annotations
+
+from dataclasses import asdict
+from pathlib import Path
+
+from ..modal import reduced_model
+from ..statespace import continuous_model, discretise
+from ..vehicle import Vehicle, load_vehicle
+from ..yamlio import load_yaml
+from .dkf import DKFParams
+from .streaming import EstimatorConfig, StreamingEstimator
+
+PARAM_KEYS = {"Qw": float, "Qv": float, "Qr": float, "variant": str, "dx_m": float,
+              "highpass_wavelength_m": float}
+
+
+def load_params(path: str | Path | None) -> EstimatorConfig:
+    """Estimator parameters from a YAML file (keys of PARAM_KEYS; all optional)."""
+    cfg = EstimatorConfig()
+    if path is None:
+        return cfg
+    p = Path(path)
+    try:
+        data = load_yaml(p.read_text()) or {}
+    except OSError as exc:
+        raise ValueError(f"{p}: cannot read parameters ({exc.strerror})") from exc
+    except Exception as exc:  # noqa: BLE001 - YAML syntax
+        raise ValueError(f"{p}: not valid YAML ({str(exc).splitlines()[0]})") from exc
+    if not isinstance(data, dict):
+        raise ValueError(f"{p}: expected a mapping of parameters")
+    data = data.get("estimator", data)
+    for k, v in data.items():
+        if k not in PARAM_KEYS:
+            raise ValueError(f"{p}: unknown parameter '{k}' (known: {', '.join(PARAM_KEYS)})")
+        if PARAM_KEYS[k] is float and (isinstance(v, bool) or not isinstance(v, (int, float))):
+            raise ValueError(f"{p}: {k}: not a number: {v!r}")
+        if PARAM_KEYS[k] is float and v < 0:
+            raise ValueError(f"{p}: {k}: must not be negative, got {v}")
+    for k in ("Qw", "Qv", "Qr", "variant"):
+        if k in data:
+            setattr(cfg.dkf, k, PARAM_KEYS[k](data[k]))
+    for k in ("dx_m", "highpass_wavelength_m"):
+        if k in data:
+            setattr(cfg, k, float(data[k]))
+    return cfg
+
+
+def build_estimator(vehicle: Vehicle | str | Path | None = None, modes: int | None = 16, fs_Hz: float = 1000.0,
+                    config: EstimatorConfig | None = None) -> tuple[Vehicle, StreamingEstimator, dict]:
+    """The streaming estimator on the reduced (``modes``) or full (``modes=None``) FOH model."""
+    veh = vehicle if isinstance(vehicle, Vehicle) else load_vehicle(vehicle)
+    full = continuous_model(veh)
+    ss = full if modes is None else reduced_model(veh, full, modes)[0]
+    model = discretise(ss, 1.0 / fs_Hz, "foh")
+    cfg = config or EstimatorConfig()
+    info = {"model": "full" if modes is None else f"reduced, {modes} modes", "states": ss.n_states,
+            "fs_Hz": fs_Hz, "dkf": asdict(cfg.dkf), "dx_m": cfg.dx_m,
+            "highpass_wavelength_m": cfg.highpass_wavelength_m, "vehicle": veh.name}
+    return veh, StreamingEstimator(veh, model, cfg), info

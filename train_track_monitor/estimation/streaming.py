@@ -1,0 +1,190 @@
+"""The streaming estimator: blocks of samples and odometry in, final profile points out.
+
+One object, two drivers: the ROS node feeds it from topics, ``estimate``
+from a bag; for the same data their outputs are identical. It runs the
+steady-state DKF on every block as it arrives (the filter needs no
+chainage), maps each wheel's estimate r_j = p_j / kH to chainage
+s(t) − d_j once odometry covers its stamp, and fuses the four wheels of each
+rail with inverse-variance weights on a fixed chainage grid x_i = i·dx. A
+grid point is final, and emitted, once every wheel (the last wheelset
+included) has passed it.
+
+Acceleration-only estimates drift at long wavelengths (the sensitivity falls
+with ω²); the fused profile is passed through a causal 2nd-order Butterworth
+high-pass in chainage (default cut-off wavelength 1000 m, outside every
+scored band) so that the published profile stays near zero mean.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import signal
+
+from .dkf import DKFParams, SteadyStateDKF
+from ..statespace import DiscreteModel
+from ..vehicle import Vehicle
+
+
+@dataclass
+class ProfileBlock:
+    """Final fused profile points (m) on the grid, both rails."""
+
+    x_m: np.ndarray
+    left_m: np.ndarray
+    right_m: np.ndarray
+    left_sigma_m: np.ndarray
+    right_sigma_m: np.ndarray
+    final_stamp_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+
+    @staticmethod
+    def concat(blocks: list["ProfileBlock"]) -> "ProfileBlock":
+        if not blocks:
+            z = np.zeros(0)
+            return ProfileBlock(z, z, z, z, z, np.zeros(0, np.int64))
+        return ProfileBlock(*(np.concatenate([getattr(b, f) for b in blocks]) for f in
+                              ("x_m", "left_m", "right_m", "left_sigma_m", "right_sigma_m", "final_stamp_ns")))
+
+
+def hermite_chainage(t_ns: np.ndarray, odom_t_ns: np.ndarray, odom_s_m: np.ndarray,
+                     odom_v_mps: np.ndarray) -> np.ndarray:
+    """Chainage at stamps t from odometry (s, v) by cubic Hermite interpolation
+    (exact for a constant acceleration); beyond the last message, s + v Δt."""
+    to = (odom_t_ns - odom_t_ns[0]) * 1e-9
+    t = (np.asarray(t_ns) - odom_t_ns[0]) * 1e-9
+    if to.size == 1:
+        return odom_s_m[0] + odom_v_mps[0] * t
+    i = np.clip(np.searchsorted(to, t, side="right") - 1, 0, to.size - 2)
+    h = to[i + 1] - to[i]
+    u = (t - to[i]) / h
+    h00, h10, h01, h11 = 2 * u**3 - 3 * u**2 + 1, u**3 - 2 * u**2 + u, -2 * u**3 + 3 * u**2, u**3 - u**2
+    s = h00 * odom_s_m[i] + h10 * h * odom_v_mps[i] + h01 * odom_s_m[i + 1] + h11 * h * odom_v_mps[i + 1]
+    s = np.where(t > to[-1], odom_s_m[-1] + odom_v_mps[-1] * (t - to[-1]), s)
+    return np.where(t < 0, odom_s_m[0] + odom_v_mps[0] * t, s)
+
+
+@dataclass
+class EstimatorConfig:
+    dx_m: float = 0.04                 # profile grid step
+    highpass_wavelength_m: float = 1000.0  # 0 disables the drift high-pass
+    dkf: DKFParams = field(default_factory=DKFParams)
+    block: int = 50
+
+
+class StreamingEstimator:
+    """Feed ``add_odometry`` and ``add_samples`` in any interleaving; read ``ProfileBlock``s."""
+
+    def __init__(self, vehicle: Vehicle, model: DiscreteModel, config: EstimatorConfig | None = None):
+        self.cfg = config or EstimatorConfig()
+        if not self.cfg.dx_m > 0:
+            raise ValueError(f"grid step must be positive, got {self.cfg.dx_m}")
+        self.kH = vehicle.kH_N_per_m
+        self.delay = vehicle.wheel_delay_m.copy()
+        rails = vehicle.rail_of_wheel()
+        self.left = [j for j, r in enumerate(rails) if r == "left"]
+        self.right = [j for j, r in enumerate(rails) if r == "right"]
+        self.dkf = SteadyStateDKF(model, self.cfg.dkf, block=self.cfg.block)
+        self.sigma_r = self.dkf.sigma_p / self.kH
+        self._odom: list[tuple[int, float, float]] = []
+        self._dkf_t = np.zeros(0, np.int64)          # stamps of samples inside the DKF's block buffer
+        self._pending_t: list[np.ndarray] = []      # estimates waiting for odometry
+        self._pending_r: list[np.ndarray] = []
+        self._wt = np.zeros(0, np.int64)             # mapped samples: stamps
+        self._wc = np.zeros((0, len(rails)))         # chainage per wheel
+        self._wr = np.zeros((0, len(rails)))         # roughness per wheel
+        self._next_i: int | None = None              # next grid index to emit
+        self._hp = None
+        if self.cfg.highpass_wavelength_m > 0:
+            fc = 1.0 / self.cfg.highpass_wavelength_m
+            self._hp = signal.butter(2, fc, btype="highpass", fs=1.0 / self.cfg.dx_m, output="sos")
+        self._zi = None
+        self.samples_in = 0
+        self.samples_skipped = 0
+
+    # ------------------------------------------------------------ inputs
+    def add_odometry(self, stamp_ns: int, chainage_m: float, speed_mps: float) -> list[ProfileBlock]:
+        if self._odom and stamp_ns <= self._odom[-1][0]:
+            return []  # stale or repeated odometry: ignored (the node counts it)
+        self._odom.append((int(stamp_ns), float(chainage_m), float(speed_mps)))
+        return self._map_pending(final=False)
+
+    def add_samples(self, stamps_ns: np.ndarray, accel: np.ndarray) -> list[ProfileBlock]:
+        """A block of samples (L stamps, L×8 m/s²); NaN rows skip their updates."""
+        accel = np.asarray(accel, dtype=float)
+        self.samples_in += accel.shape[0]
+        self.samples_skipped += int((~np.all(np.isfinite(accel), axis=1)).sum())
+        self._dkf_t = np.concatenate([self._dkf_t, np.asarray(stamps_ns, dtype=np.int64)])
+        self._take(self.dkf.push(accel))
+        return self._map_pending(final=False)
+
+    def finish(self) -> list[ProfileBlock]:
+        """End of data: map what waits (extrapolating odometry) and emit the rest."""
+        self._take(self.dkf.flush())
+        return self._map_pending(final=True)
+
+    def _take(self, p: np.ndarray) -> None:
+        """Estimates out of the DKF, in sample order, join the odometry queue."""
+        k = p.shape[0]
+        if k:
+            self._pending_t.append(self._dkf_t[:k])
+            self._pending_r.append(p / self.kH)
+            self._dkf_t = self._dkf_t[k:]
+
+    # ---------------------------------------------------------- internals
+    def _map_pending(self, final: bool) -> list[ProfileBlock]:
+        if not self._pending_t or not self._odom:
+            return []
+        t = np.concatenate(self._pending_t)
+        r = np.vstack(self._pending_r)
+        od = np.array(self._odom, dtype=object)
+        ot, os_, ov = od[:, 0].astype(np.int64), od[:, 1].astype(float), od[:, 2].astype(float)
+        ready = np.ones(t.size, bool) if final else t <= ot[-1]
+        if not ready.any():
+            return []
+        s = hermite_chainage(t[ready], ot, os_, ov)
+        self._wt = np.concatenate([self._wt, t[ready]])
+        self._wc = np.vstack([self._wc, s[:, None] - self.delay[None, :]])
+        self._wr = np.vstack([self._wr, r[ready]])
+        self._pending_t = [t[~ready]] if (~ready).any() else []
+        self._pending_r = [r[~ready]] if (~ready).any() else []
+        if len(self._odom) > 4:
+            self._odom = self._odom[-4:]
+        return self._emit(final)
+
+    def _emit(self, final: bool) -> list[ProfileBlock]:
+        dx = self.cfg.dx_m
+        c = self._wc
+        if c.shape[0] < 2:
+            return []
+        if self._next_i is None:
+            self._next_i = int(np.ceil(c[0].max() / dx))    # first point every wheel has seen
+        # final where every wheel has passed it (the last sample is ahead of it)
+        last_i = int(np.floor(c[-1].min() / dx)) - (0 if final else 1)
+        if last_i < self._next_i:
+            return []
+        x = np.arange(self._next_i, last_i + 1) * dx
+        r = np.column_stack([np.interp(x, c[:, j], self._wr[:, j]) for j in range(c.shape[1])])
+        # stamp at which each point became final: when the last wheel passed it
+        jl = int(np.argmax(self.delay))
+        final_t = np.interp(x, c[:, jl], self._wt.astype(float)).astype(np.int64)
+        w = 1.0 / self.sigma_r ** 2
+        out = []
+        fused = {}
+        for name, cols in (("left", self.left), ("right", self.right)):
+            fused[name] = (r[:, cols] * w[cols]).sum(axis=1) / w[cols].sum()
+            fused[name + "_sigma"] = np.full(x.size, 1.0 / np.sqrt(w[cols].sum()))
+        if self._hp is not None:
+            z = np.column_stack([fused["left"], fused["right"]])
+            if self._zi is None:
+                zi1 = signal.sosfilt_zi(self._hp)
+                self._zi = zi1[:, :, None] * z[0][None, None, :]
+            z, self._zi = signal.sosfilt(self._hp, z, axis=0, zi=self._zi)
+            fused["left"], fused["right"] = z[:, 0], z[:, 1]
+        out.append(ProfileBlock(x, fused["left"], fused["right"], fused["left_sigma"], fused["right_sigma"],
+                                final_t))
+        self._next_i = last_i + 1
+        # keep only what later grid points still need
+        keep_from = max(0, int(np.searchsorted(c[:, 0], x[-1] - 1.0)) - 2)
+        keep_from = min(keep_from, max(0, c.shape[0] - 2))
+        self._wt, self._wc, self._wr = self._wt[keep_from:], c[keep_from:], self._wr[keep_from:]
+        return out
