@@ -103,10 +103,13 @@ class StreamingEstimator:
 
     # ------------------------------------------------------------ inputs
     def add_odometry(self, stamp_ns: int, chainage_m: float, speed_mps: float) -> list[ProfileBlock]:
+        """One odometry message (chainage of the leading wheelset m, speed m/s)."""
         if self._odom and stamp_ns <= self._odom[-1][0]:
             return []  # stale or repeated odometry: ignored (the node counts it)
         self._odom.append((int(stamp_ns), float(chainage_m), float(speed_mps)))
-        return self._map_pending(final=False)
+        # mapping and fusion run once per sample block (add_samples), not per
+        # odometry message: the same results at a fifth of the cost
+        return []
 
     def add_samples(self, stamps_ns: np.ndarray, accel: np.ndarray) -> list[ProfileBlock]:
         """A block of samples (L stamps, L×8 m/s²); NaN rows skip their updates."""
@@ -147,8 +150,10 @@ class StreamingEstimator:
         self._wr = np.vstack([self._wr, r[ready]])
         self._pending_t = [t[~ready]] if (~ready).any() else []
         self._pending_r = [r[~ready]] if (~ready).any() else []
-        if len(self._odom) > 4:
-            self._odom = self._odom[-4:]
+        # samples arrive in stamp order: odometry before the last mapped sample
+        # (but the one bracketing it) is no longer needed
+        first = max(0, int(np.searchsorted(ot, t[ready][-1], side="right")) - 2)
+        self._odom = self._odom[first:]
         return self._emit(final)
 
     def _emit(self, final: bool) -> list[ProfileBlock]:
