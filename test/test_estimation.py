@@ -13,7 +13,7 @@ from train_track_monitor.estimate_command import feed_recording
 from train_track_monitor.estimation.dkf import DKFParams, DualKalmanFilter, SteadyStateDKF
 from train_track_monitor.estimation.setup import build_estimator
 from train_track_monitor.estimation.streaming import ProfileBlock
-from train_track_monitor.recording import load_recording, write_run_bag
+from train_track_monitor.recording import write_run_bag
 from train_track_monitor.scenarios import SCENARIOS
 from train_track_monitor.scoring import score_profile
 from train_track_monitor.sim_command import simulate_scenario

@@ -233,12 +233,12 @@ def point_row(body_index: int, n_bodies: int, offset_m: np.ndarray, d: np.ndarra
     return g
 
 
-def _mirrored(item: Mapping, where: str) -> list[tuple[str, np.ndarray, str]]:
-    """(suffix, point, where) for an item and, with mirror_y, its -y image."""
+def _mirrored(item: Mapping) -> list[tuple[str, np.ndarray]]:
+    """(suffix, point) for an item and, with mirror_y, its -y image."""
     at = np.asarray(item["at_m"], dtype=float)
     if not item.get("mirror_y", False):
-        return [("", at, where)]
-    return [("_left", at, where), ("_right", at * np.array([1.0, -1.0, 1.0]), where)]
+        return [("", at)]
+    return [("_left", at), ("_right", at * np.array([1.0, -1.0, 1.0]))]
 
 
 def build_vehicle(data: Any, source: str = "<vehicle>") -> Vehicle:
@@ -283,7 +283,7 @@ def build_vehicle(data: Any, source: str = "<vehicle>") -> Vehicle:
         k = ck.number(conn, "k_N_per_m", where, non_negative=True)
         c = ck.number(conn, "c_Ns_per_m", where, non_negative=True) if "c_Ns_per_m" in conn else 0.0
         ck.vector(conn, "at_m", where)
-        for suffix, at, _ in _mirrored(conn, where):
+        for suffix, at in _mirrored(conn):
             g = point_row(a, nb, at - cg[a], d) - point_row(b, nb, at - cg[b], d)
             add(Element(conn["group"] + suffix, conn["group"], k, c, g))
 
@@ -301,7 +301,7 @@ def build_vehicle(data: Any, source: str = "<vehicle>") -> Vehicle:
         ck.keys(w, "wheel", where)
         ws = names.index(ck.name(w, "wheelset", where, names))
         ck.vector(w, "at_m", where)
-        for suffix, at, _ in _mirrored(w, where):
+        for suffix, at in _mirrored(w):
             nm = w["name"] + suffix
             r = at - cg[ws]
             g_z = point_row(ws, nb, r, np.array(_DIRECTIONS["z"]))
@@ -323,7 +323,7 @@ def build_vehicle(data: Any, source: str = "<vehicle>") -> Vehicle:
         body = names.index(ck.name(s, "body", where, names))
         d = ck.direction(s, where)
         ck.vector(s, "at_m", where)
-        for suffix, at, _ in _mirrored(s, where):
+        for suffix, at in _mirrored(s):
             sensor_names.append(s["name"] + suffix)
             wa_rows.append(point_row(body, nb, at - cg[body], d))
     if sensor_names != wheel_names:

@@ -154,7 +154,7 @@ class SteadyStateDKF:
         Gu, Gx = g["Gu"], g["Gx"]
         n, nu = Gam.shape
         ny = C.shape[0]
-        In, Iu = np.eye(n), np.eye(nu)
+        Iu = np.eye(nu)
         # express each step as linear maps of (ξ_{k-1}, p_{k-1}, y_k)
         if params.variant == "consistent":
             Xp = np.hstack([Phi, Gam, np.zeros((n, ny))])                  # ξ⁻

@@ -8,7 +8,6 @@ from ..modal import reduced_model
 from ..statespace import continuous_model, discretise
 from ..vehicle import Vehicle, load_vehicle
 from ..yamlio import load_yaml
-from .dkf import DKFParams
 from .streaming import EstimatorConfig, StreamingEstimator
 
 PARAM_KEYS = {"Qw": float, "Qv": float, "Qr": float, "variant": str, "dx_m": float,
