@@ -157,3 +157,13 @@ def test_truncated_bag_reads_what_is_complete(tmp_path):
     reached = np.interp(rec.stamps_ns[-1], rec.odom_stamps_ns, rec.odom_chainage_m)
     assert rec.has_truth and reached - 20.0 <= rec.truth_x_m[-1] <= reached + 2 * 20.0  # blocks of 20 m
     np.testing.assert_array_equal(rec.accel, full.accel[: rec.stamps_ns.size])
+
+
+def test_imu_batch_decoding_equals_the_deserialiser():
+    datas = [m.encode_imu(1_700_000_000_123_456_789 + k * 1_000_000, c, 0.1 * k + j + 0.5, 0.01)
+             for k in range(20) for j, c in enumerate(m.CHANNELS)]
+    datas.append(m.encode_imu(5, "w1_left", 1.25).replace(b"axle_box_1_left", b"axle_box_1_lefT"))
+    st, az, frames = m.decode_imu_batch(datas)
+    for d, s, a, f in zip(datas, st, az, frames):
+        ref = m.deserialize(d, m.IMU)
+        assert (s, a, f) == (m.stamp_ns(ref.header), ref.linear_acceleration.z, ref.header.frame_id)

@@ -121,9 +121,17 @@ class BagContents:
     truncated: bool = False
     truncation_reason: str = ""
     file_size: int = 0
+    _index: dict | None = field(default=None, repr=False, compare=False)
+    _indexed: int = field(default=0, repr=False, compare=False)
 
     def of(self, topic: str) -> list[RawMessage]:
-        return [m for m in self.messages if m.topic == topic]
+        """The messages of one topic, in file order (indexed on first use)."""
+        if self._index is None or self._indexed != len(self.messages):
+            self._index = {}
+            for msg in self.messages:
+                self._index.setdefault(msg.topic, []).append(msg)
+            self._indexed = len(self.messages)
+        return self._index.get(topic, [])
 
 
 def mcap_files(path: str | Path) -> list[Path]:
@@ -159,10 +167,36 @@ def iter_records(path: Path) -> Iterator:
 
 
 def read_bag(path: str | Path) -> BagContents:
-    """Every message of a bag, tolerating a truncated tail."""
+    """Every message of a bag, tolerating a truncated tail.
+
+    A complete bag is read through its index by ``rosbags`` (fast); where that
+    fails (a cut file has no summary) the files are streamed record by record
+    and whatever was complete is kept.
+    """
+    files = mcap_files(path)
+    if (Path(path) / "metadata.yaml").is_file():
+        try:
+            return _read_indexed(Path(path), files)
+        except Exception:  # noqa: BLE001 - truncated or odd: the streaming reader decides
+            pass
+    return _read_streamed(Path(path), files)
+
+
+def _read_indexed(path: Path, files: list[Path]) -> BagContents:
+    from rosbags.rosbag2 import Reader
+    out = BagContents(path)
+    out.file_size = sum(f.stat().st_size for f in files)
+    with Reader(path) as reader:
+        for c in reader.connections:
+            out.topics[c.topic] = c.msgtype
+        out.messages = [RawMessage(c.topic, c.msgtype, ts, data) for c, ts, data in reader.messages()]
+    return out
+
+
+def _read_streamed(path: Path, files: list[Path]) -> BagContents:
     from mcap.records import Channel, Message, Schema
-    out = BagContents(Path(path))
-    for f in mcap_files(path):
+    out = BagContents(path)
+    for f in files:
         out.file_size += f.stat().st_size
         schemas: dict[int, str] = {}
         channels: dict[int, tuple[str, str]] = {}

@@ -115,15 +115,22 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def _add_estimate(sub) -> None:
-    p = sub.add_parser("estimate", help="the estimator over a bag: profile.csv, defects.csv, summary.json, a bag")
+def _bag_and_model_args(p: argparse.ArgumentParser, out_help: str) -> None:
+    """BAG, --out, --modes | --full, --vehicle: shared by estimate and tune."""
     p.add_argument("bag", help="input bag folder (block or Imu axle-box topics, odom)")
-    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--out", required=True, help=out_help)
     g = p.add_mutually_exclusive_group()
     g.add_argument("--modes", type=_positive(int), default=16, help="reduced model with N modes (default 16)")
     g.add_argument("--full", action="store_true", help="the full 35-DOF model instead")
     p.add_argument("--vehicle", help="vehicle YAML (default: the reference ICE3-type car)")
+
+
+def _add_estimate(sub) -> None:
+    p = sub.add_parser("estimate", help="the estimator over a bag: profile.csv, defects.csv, summary.json, a bag")
+    _bag_and_model_args(p, "output folder")
     p.add_argument("--params", help="estimator parameters YAML (Qv, Qw, Qr, dx_m, ...; e.g. from tune)")
+    p.add_argument("--method", choices=("dkf", "akf", "dint"), default=None,
+                   help="dkf (default), or a rival: akf (augmented KF), dint (double integration, offline)")
     p.add_argument("--overwrite", action="store_true", help="write into a non-empty output folder")
     p.set_defaults(func=_cmd_estimate)
 
@@ -134,7 +141,7 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
     from .progress import Progress
     try:
         summary = run_estimate(args.bag, args.out, None if args.full else args.modes, args.vehicle,
-                               args.params, args.overwrite, progress=Progress("estimating"))
+                               args.params, args.overwrite, progress=Progress("estimating"), method=args.method)
     except (ValueError, BagError) as exc:
         raise UsageError(str(exc)) from exc
     t = summary["timing"]
@@ -152,11 +159,49 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _qv_range(text: str) -> tuple[float, float]:
+    try:
+        a, b = (float(x) for x in text.split(":"))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected MIN:MAX in N², got {text!r}") from exc
+    if not 0 < a < b:
+        raise argparse.ArgumentTypeError(f"need 0 < MIN < MAX, got {text}")
+    return a, b
+
+
+def _add_tune(sub) -> None:
+    p = sub.add_parser("tune", help="L-curve of the DKF input noise Q^v over a bag; writes params.yaml and a PNG")
+    _bag_and_model_args(p, "output folder (params.yaml, l_curve.png, l_curve.json)")
+    p.add_argument("--params", help="starting parameters YAML (Qw, Qr, ... kept; Qv is swept)")
+    p.add_argument("--seconds", type=_positive(), default=20.0, help="data used from the bag's start, s (default 20)")
+    p.add_argument("--rule", choices=("corner", "plateau"), default="corner",
+                   help="corner: maximum curvature (the chapter); plateau: smallest Q^v at full input norm")
+    p.add_argument("--qv-range", type=_qv_range, default=(1e4, 1e14), help="sweep MIN:MAX, N² (default 1e4:1e14)")
+    p.add_argument("--per-decade", type=_positive(int), default=3, help="sweep points per decade (default 3)")
+    p.add_argument("--overwrite", action="store_true", help="write into a non-empty output folder")
+    p.set_defaults(func=_cmd_tune)
+
+
+def _cmd_tune(args: argparse.Namespace) -> int:
+    from .bags import BagError
+    from .progress import Progress
+    from .tune_command import run_tune
+    try:
+        res = run_tune(args.bag, args.out, None if args.full else args.modes, args.vehicle, args.params,
+                       args.seconds, args.rule, args.qv_range, args.per_decade, args.overwrite,
+                       progress=Progress("L-curve"))
+    except (ValueError, BagError) as exc:
+        raise UsageError(str(exc)) from exc
+    print(f"L-curve over {res['seconds']:.1f} s, {len(res['Qv'])} values of Q^v: {res['rule']} at "
+          f"Q^v = {res['Qv_best']:.3g} N^2 -> {args.out}/params.yaml (use: estimate --params)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="train-track-monitor", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    for add in (_add_model, _add_simulate, _add_estimate):
+    for add in (_add_model, _add_simulate, _add_estimate, _add_tune):
         add(sub)
     return parser
 

@@ -21,7 +21,7 @@ from .recording import Recording, load_recording
 from .scoring import score_profile
 
 
-def feed_recording(rec: Recording, est: StreamingEstimator, block: int = 50, progress=None) -> list[ProfileBlock]:
+def feed_recording(rec: Recording, est: StreamingEstimator, block: int = 500, progress=None) -> list[ProfileBlock]:
     """Drive the streaming estimator with a recording: odometry and sample
     blocks in stamp order, as the node receives them."""
     out: list[ProfileBlock] = []
@@ -60,13 +60,16 @@ def score_recording(rec: Recording, prof: ProfileBlock) -> dict:
 
 
 def run_estimate(bag: str, out: str, modes: int | None = 16, vehicle: str | None = None,
-                 params: str | None = None, overwrite: bool = False, progress=None) -> dict:
+                 params: str | None = None, overwrite: bool = False, progress=None,
+                 method: str | None = None) -> dict:
     """The whole command; returns the summary (also written to summary.json)."""
     out_dir = Path(out)
     if out_dir.exists() and any(out_dir.iterdir()) and not overwrite:
         raise ValueError(f"{out_dir} exists and is not empty (use --overwrite)")
     rec = load_recording(bag)
     cfg = load_params(params)
+    if method is not None:
+        cfg.method = method
     t0 = time.perf_counter()
     veh, est, info = build_estimator(vehicle, modes, rec.fs_Hz, cfg)
     if len(veh.sensor_names) != rec.accel.shape[1] or veh.sensor_names != list(m.CHANNELS):

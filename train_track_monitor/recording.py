@@ -191,9 +191,8 @@ def _imu_samples(raw: BagContents, notes: list[str]) -> tuple[np.ndarray, np.nda
     if missing:
         raise BagError(f"{raw.path}: Imu input lacks channels {', '.join(missing)} (8 needed)")
     for c in m.CHANNELS:
-        msgs = [m.deserialize(r.data, m.IMU) for r in raw.of(m.imu_topic(c))]
-        per[c] = (np.array([m.stamp_ns(x.header) for x in msgs], dtype=np.int64),
-                  np.array([x.linear_acceleration.z for x in msgs], dtype=float))
+        st, az, _ = m.decode_imu_batch([r.data for r in raw.of(m.imu_topic(c))])
+        per[c] = (st, az)
     stamps = np.unique(np.concatenate([s for s, _ in per.values()]))
     accel = np.full((stamps.size, len(m.CHANNELS)), np.nan)
     for j, c in enumerate(m.CHANNELS):

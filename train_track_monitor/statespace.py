@@ -115,11 +115,10 @@ def freqresp(ss: StateSpace, f_Hz: np.ndarray) -> np.ndarray:
     """H(j2πf) = C_c (j2πf I − A_c)⁻¹ B_c + D_c for each frequency: (nf, ny, nu)."""
     f_Hz = np.atleast_1d(np.asarray(f_Hz, dtype=float))
     n = ss.n_states
-    out = np.empty((f_Hz.size, ss.C.shape[0], ss.B.shape[1]), dtype=complex)
-    eye = np.eye(n)
-    for i, f in enumerate(f_Hz):
-        out[i] = ss.C @ linalg.solve(2j * np.pi * f * eye - ss.A, ss.B) + ss.D
-    return out
+    # one batched LAPACK solve over all frequencies (numpy broadcasts the stack)
+    lhs = 2j * np.pi * f_Hz[:, None, None] * np.eye(n)[None] - ss.A[None]
+    X = np.linalg.solve(lhs, np.broadcast_to(ss.B.astype(complex), (f_Hz.size,) + ss.B.shape))
+    return ss.C[None] @ X + ss.D[None]
 
 
 def lifted_matrices(Phi: np.ndarray, Gamma: np.ndarray, C: np.ndarray, D: np.ndarray,

@@ -167,12 +167,14 @@ class SteadyStateDKF:
             Xp = np.hstack([Phi, np.zeros((n, nu)), np.zeros((n, ny))]) + Gam @ U
         Xn = Xp + Gx @ (np.hstack([np.zeros((ny, n + nu)), np.eye(ny)]) - C @ Xp - D @ U)
         M = np.vstack([Xn, U])
-        self.F = M[:, :n + nu]
-        self.G = M[:, n + nu:]
-        self.F0 = np.block([[Phi, Gam], [np.zeros((nu, n)), Iu]])   # prediction only
+        self._setup(M[:, :n + nu], M[:, n + nu:], np.block([[Phi, Gam], [np.zeros((nu, n)), Iu]]), n, nu, block)
+
+    def _setup(self, F: np.ndarray, G: np.ndarray, F0: np.ndarray, n: int, nu: int, block: int) -> None:
+        """The LTI map z_k = F z_{k−1} + G y_k (F0: prediction only), z = [ξ; p], p the last nu rows."""
+        self.F, self.G, self.F0 = F, G, F0
         self.n, self.nu = n, nu
         self.z = np.zeros(n + nu)
-        self._pending = np.zeros((0, C.shape[0]))
+        self._pending = np.zeros((0, G.shape[1]))
         self.block = block
         out_rows = np.arange(n, n + nu)
         self._C, self._D = self.F[out_rows], self.G[out_rows]

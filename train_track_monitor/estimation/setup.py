@@ -8,10 +8,10 @@ from ..modal import reduced_model
 from ..statespace import continuous_model, discretise
 from ..vehicle import Vehicle, load_vehicle
 from ..yamlio import load_yaml
-from .streaming import EstimatorConfig, StreamingEstimator
+from .streaming import METHODS, EstimatorConfig, StreamingEstimator
 
 PARAM_KEYS = {"Qw": float, "Qv": float, "Qr": float, "variant": str, "dx_m": float,
-              "highpass_wavelength_m": float}
+              "highpass_wavelength_m": float, "method": str, "dint_highpass_Hz": float}
 
 
 def load_params(path: str | Path | None) -> EstimatorConfig:
@@ -39,9 +39,15 @@ def load_params(path: str | Path | None) -> EstimatorConfig:
     for k in ("Qw", "Qv", "Qr", "variant"):
         if k in data:
             setattr(cfg.dkf, k, PARAM_KEYS[k](data[k]))
-    for k in ("dx_m", "highpass_wavelength_m"):
+    for k in ("dx_m", "highpass_wavelength_m", "dint_highpass_Hz"):
         if k in data:
             setattr(cfg, k, float(data[k]))
+    if "method" in data:
+        if data["method"] not in METHODS:
+            raise ValueError(f"{p}: method: {data['method']!r} is not one of {', '.join(METHODS)}")
+        cfg.method = data["method"]
+    if data.get("variant", "consistent") not in ("consistent", "paper"):
+        raise ValueError(f"{p}: variant: {data['variant']!r} is not 'consistent' or 'paper'")
     return cfg
 
 
@@ -54,6 +60,6 @@ def build_estimator(vehicle: Vehicle | str | Path | None = None, modes: int | No
     model = discretise(ss, 1.0 / fs_Hz, "foh")
     cfg = config or EstimatorConfig()
     info = {"model": "full" if modes is None else f"reduced, {modes} modes", "states": ss.n_states,
-            "fs_Hz": fs_Hz, "dkf": asdict(cfg.dkf), "dx_m": cfg.dx_m,
+            "fs_Hz": fs_Hz, "method": cfg.method, "dkf": asdict(cfg.dkf), "dx_m": cfg.dx_m,
             "highpass_wavelength_m": cfg.highpass_wavelength_m, "vehicle": veh.name}
     return veh, StreamingEstimator(veh, model, cfg), info

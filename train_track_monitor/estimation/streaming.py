@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import signal
 
+from .baselines import AugmentedKalmanFilter, DoubleIntegration
 from .dkf import DKFParams, SteadyStateDKF
 from ..statespace import DiscreteModel
 from ..vehicle import Vehicle
@@ -69,6 +70,10 @@ class EstimatorConfig:
     highpass_wavelength_m: float = 1000.0  # 0 disables the drift high-pass
     dkf: DKFParams = field(default_factory=DKFParams)
     block: int = 50
+    method: str = "dkf"                # "dkf", or the rivals "akf", "dint" (estimation/baselines.py)
+    dint_highpass_Hz: float = 0.5      # double integration only
+
+METHODS = ("dkf", "akf", "dint")
 
 
 class StreamingEstimator:
@@ -83,8 +88,17 @@ class StreamingEstimator:
         rails = vehicle.rail_of_wheel()
         self.left = [j for j, r in enumerate(rails) if r == "left"]
         self.right = [j for j, r in enumerate(rails) if r == "right"]
-        self.dkf = SteadyStateDKF(model, self.cfg.dkf, block=self.cfg.block)
+        if self.cfg.method == "dkf":
+            self.dkf = SteadyStateDKF(model, self.cfg.dkf, block=self.cfg.block)
+        elif self.cfg.method == "akf":
+            self.dkf = AugmentedKalmanFilter(model, self.cfg.dkf)
+        elif self.cfg.method == "dint":
+            self.dkf = DoubleIntegration(1.0 / model.dt, self.kH, len(rails), self.cfg.dint_highpass_Hz)
+        else:
+            raise ValueError(f"unknown method {self.cfg.method!r} (known: {', '.join(METHODS)})")
         self.sigma_r = self.dkf.sigma_p / self.kH
+        # fusion weights 1/σ²; a method without a posterior (dint) weighs the wheels equally
+        self._w = 1.0 / self.sigma_r ** 2 if np.all(np.isfinite(self.sigma_r)) else np.ones(len(rails))
         self._odom: list[tuple[int, float, float]] = []
         self._dkf_t = np.zeros(0, np.int64)          # stamps of samples inside the DKF's block buffer
         self._pending_t: list[np.ndarray] = []      # estimates waiting for odometry
@@ -172,12 +186,13 @@ class StreamingEstimator:
         # stamp at which each point became final: when the last wheel passed it
         jl = int(np.argmax(self.delay))
         final_t = np.interp(x, c[:, jl], self._wt.astype(float)).astype(np.int64)
-        w = 1.0 / self.sigma_r ** 2
+        w = self._w
         out = []
         fused = {}
         for name, cols in (("left", self.left), ("right", self.right)):
             fused[name] = (r[:, cols] * w[cols]).sum(axis=1) / w[cols].sum()
-            fused[name + "_sigma"] = np.full(x.size, 1.0 / np.sqrt(w[cols].sum()))
+            sig = 1.0 / np.sqrt((1.0 / self.sigma_r[cols] ** 2).sum())
+            fused[name + "_sigma"] = np.full(x.size, sig)
         if self._hp is not None:
             z = np.column_stack([fused["left"], fused["right"]])
             if self._zi is None:

@@ -1,0 +1,41 @@
+"""``train-track-monitor tune``: the L-curve of Q^v over a bag; writes params.yaml, l_curve.png, l_curve.json."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .estimation.setup import build_estimator, load_params
+from .estimation.tuning import l_curve, plot_l_curve
+from .recording import load_recording
+
+
+def run_tune(bag: str, out: str, modes: int | None = 16, vehicle: str | None = None, params: str | None = None,
+             seconds: float = 20.0, rule: str = "corner", qv_range: tuple[float, float] = (1e4, 1e14),
+             per_decade: int = 3, overwrite: bool = False, progress=None) -> dict:
+    """Sweep Q^v over the first ``seconds`` of the bag; the chosen value goes to OUT/params.yaml."""
+    out_dir = Path(out)
+    if out_dir.exists() and any(out_dir.iterdir()) and not overwrite:
+        raise ValueError(f"{out_dir} exists and is not empty (use --overwrite)")
+    if not (0 < qv_range[0] < qv_range[1]):
+        raise ValueError(f"the Q^v range must be 0 < min < max, got {qv_range[0]:g}:{qv_range[1]:g}")
+    rec = load_recording(bag)
+    cfg = load_params(params)
+    _, est, info = build_estimator(vehicle, modes, rec.fs_Hz, cfg)
+    n = min(rec.stamps_ns.size, int(round(seconds * rec.fs_Hz)))
+    if n < 2 * rec.fs_Hz:
+        raise ValueError(f"{bag}: {n / rec.fs_Hz:.2f} s of data; the L-curve needs at least 2 s")
+    decades = np.log10(qv_range[1] / qv_range[0])
+    sweep = np.logspace(np.log10(qv_range[0]), np.log10(qv_range[1]), int(round(decades * per_decade)) + 1)
+    lc = l_curve(est.dkf.m, rec.accel[:n], cfg.dkf, sweep, rule=rule, progress=progress)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    plot_l_curve(lc, out_dir / "l_curve.png")
+    d = cfg.dkf
+    (out_dir / "params.yaml").write_text(
+        f"# written by train-track-monitor tune ({rule} of the L-curve over {n / rec.fs_Hz:.1f} s of {bag})\n"
+        f"estimator:\n  Qv: {lc.Qv_best:.6g}\n  Qw: {d.Qw:.6g}\n  Qr: {d.Qr:.6g}\n  variant: {d.variant}\n"
+        f"  dx_m: {cfg.dx_m:.6g}\n  highpass_wavelength_m: {cfg.highpass_wavelength_m:.6g}\n")
+    result = {"bag": str(bag), "seconds": n / rec.fs_Hz, "estimator": info, **lc.as_dict()}
+    (out_dir / "l_curve.json").write_text(json.dumps(result, indent=2))
+    return result
