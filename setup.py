@@ -36,6 +36,9 @@ setup(
     entry_points={
         "console_scripts": [
             "train-track-monitor = train_track_monitor.cli:main",
+            "estimator_node = train_track_monitor.nodes.estimator:main",
+            "simulator_node = train_track_monitor.nodes.simulator:main",
+            "recorder_node = train_track_monitor.nodes.recorder:main",
         ],
     },
 )

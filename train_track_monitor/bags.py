@@ -75,6 +75,23 @@ class BagWriter:
         chunk = getattr(storage, "chunk", None)
         if chunk is not None and hasattr(storage, "close_chunk") and chunk.bio.tell() > CHUNK_BYTES:
             storage.close_chunk()
+            storage.bio.flush()
+
+    def flush(self) -> None:
+        """Close the open chunk (if it holds messages) and flush the file: after a
+        SIGKILL everything written before this call can be recovered (``recover_bag``)."""
+        storage = getattr(self._writer, "storage", None)
+        chunk = getattr(storage, "chunk", None)
+        if chunk is not None and hasattr(storage, "close_chunk") and chunk.bio.tell() > 0:
+            storage.close_chunk()
+        bio = getattr(storage, "bio", None)
+        if bio is not None:
+            bio.flush()
+
+    @property
+    def partial_path(self) -> Path:
+        """Where the bag grows until ``close`` renames it into place."""
+        return self._tmp / self.path.name
 
     def set_custom_data(self, key: str, value: str) -> None:
         self._writer.set_custom_data(key, value)
@@ -218,3 +235,34 @@ def _read_streamed(path: Path, files: list[Path]) -> BagContents:
             out.truncated = True
             out.truncation_reason = f"{type(exc).__name__}: {exc}"
     return out
+
+
+def partial_bags(path: str | Path) -> list[Path]:
+    """Unfinished recordings of ``path`` (left by a killed writer), newest first."""
+    p = Path(path)
+    found = [d / p.name for d in p.parent.glob(f".{p.name}.*.partial") if (d / p.name).is_dir()]
+    return sorted(found, key=lambda d: d.stat().st_mtime, reverse=True)
+
+
+def recover_bag(source: str | Path, out: str | Path, overwrite: bool = False) -> tuple[int, BagContents]:
+    """Rewrite what is readable of an unfinished or cut bag as a complete bag.
+
+    ``source`` is the bag path the writer was given (its hidden ``.partial``
+    folder is found), the partial folder itself, or a cut bag. Returns the
+    number of messages recovered and what the reading found.
+    """
+    src = Path(source)
+    if not src.exists() or (src.is_dir() and not list(src.glob("*.mcap"))):
+        cands = partial_bags(src)
+        if not cands:
+            raise BagError(f"{src}: no bag and no unfinished recording of it")
+        src = cands[0]
+    raw = _read_streamed(src, mcap_files(src))
+    if not raw.messages:
+        raise BagError(f"{src}: nothing readable to recover")
+    with BagWriter(out, overwrite=overwrite) as bw:
+        for topic, msgtype in raw.topics.items():
+            bw.add_topic(topic, msgtype, qos(transient_local=topic.endswith("ground_truth/defects")))
+        for msg in raw.messages:
+            bw.write(msg.topic, msg.log_time_ns, msg.data)
+    return len(raw.messages), raw

@@ -197,11 +197,31 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_recover(sub) -> None:
+    p = sub.add_parser("recover", help="rewrite an unfinished (killed) or cut recording as a complete bag")
+    p.add_argument("source", help="the bag path the recorder was given (its hidden .partial folder is found), "
+                                  "a partial folder, or a cut bag")
+    p.add_argument("--out", required=True, help="the complete bag to write")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing bag at --out")
+    p.set_defaults(func=_cmd_recover)
+
+
+def _cmd_recover(args: argparse.Namespace) -> int:
+    from .bags import BagError, recover_bag
+    try:
+        n, raw = recover_bag(args.source, args.out, args.overwrite)
+    except BagError as exc:
+        raise UsageError(str(exc)) from exc
+    note = f" (the tail was cut: {raw.truncation_reason})" if raw.truncated else ""
+    print(f"recovered {n} messages on {len(raw.topics)} topics from {raw.path} -> {args.out}{note}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="train-track-monitor", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    for add in (_add_model, _add_simulate, _add_estimate, _add_tune):
+    for add in (_add_model, _add_simulate, _add_estimate, _add_tune, _add_recover):
         add(sub)
     return parser
 

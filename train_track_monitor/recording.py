@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 
@@ -26,62 +27,86 @@ def truth_grid(result: SimResult, dx_m: float = TRUTH_DX_M) -> tuple[np.ndarray,
     return x, result.track("left", x), result.track("right", x)
 
 
+def run_topics(input_form: str) -> list[tuple[str, str, object]]:
+    """(topic, type, offered QoS) of a simulated run, in the order they are declared."""
+    if input_form not in ("block", "imu"):
+        raise ValueError(f"input form must be block or imu, got {input_form!r}")
+    out = [(m.ACCEL_TOPIC, m.POINTCLOUD2, qos(depth=100))] if input_form == "block" else \
+        [(m.imu_topic(c), m.IMU, qos(depth=1000)) for c in m.CHANNELS]
+    return out + [(m.ODOM_TOPIC, m.ODOMETRY, qos(depth=100)),
+                  (m.TRUTH_PROFILE_TOPIC, m.POINTCLOUD2, qos(depth=100)),
+                  (m.TRUTH_DEFECTS_TOPIC, m.DIAGNOSTIC_ARRAY, qos(depth=1, transient_local=True))]
+
+
+def run_messages(result: SimResult, input_form: str = "block", block_len: int = 50,
+                 start_ns: int = DEFAULT_START_NS, half_gauge_m: float = 0.75,
+                 first_sample: int = 0) -> Iterator[tuple[int, list[tuple[str, int, bytes]]]]:
+    """The messages of a simulated run, block by block, in stamp order.
+
+    Yields (index of the block's last sample + 1, [(topic, stamp ns, CDR bytes)]):
+    the latched ground-truth defects first, then per sample block the truth
+    profile blocks the leading wheelset has reached, odometry at 100 Hz and
+    the accelerations (one block message, or one Imu per sample and channel).
+    The bag writer and the simulator node both use it, so a bag and a live
+    run carry the same bytes. ``first_sample`` skips what was already sent.
+    """
+    run_topics(input_form)
+    stamps = start_ns + np.round(result.t_s * 1e9).astype(np.int64)
+    if first_sample == 0:
+        statuses = [m.defect_status({**d.record(), "score": 1.0}, "OK") for d in result.track.defects]
+        yield 0, [(m.TRUTH_DEFECTS_TOPIC, start_ns, m.encode_diagnostics(start_ns, statuses))]
+    # the truth profile in chainage blocks, each sent when the leading
+    # wheelset reaches its start (so a cut bag keeps truth and data alike)
+    x, left, right = truth_grid(result)
+    truth_blocks = []
+    for i in range(0, x.size, TRUTH_BLOCK_POINTS):
+        sl = slice(i, i + TRUTH_BLOCK_POINTS)
+        k = int(np.searchsorted(result.chainage_m, x[sl][0]))
+        truth_blocks.append((int(stamps[min(k, stamps.size - 1)]), sl))
+    truth_blocks = [tb for tb in truth_blocks if first_sample == 0 or tb[0] > stamps[first_sample - 1]]
+    n = stamps.size
+    odom_every = max(1, int(round(result.fs_Hz / ODOM_RATE_HZ)))
+    var = result.noise_sigma ** 2
+    for b0 in range(first_sample, n, block_len):
+        b1 = min(n, b0 + block_len)
+        out: list[tuple[str, int, bytes]] = []
+        while truth_blocks and truth_blocks[0][0] <= stamps[b1 - 1]:
+            st, sl = truth_blocks.pop(0)
+            npt = x[sl].size
+            out.append((m.TRUTH_PROFILE_TOPIC, st, m.encode_profile(
+                st, np.concatenate([x[sl], x[sl]]), np.r_[np.full(npt, half_gauge_m), np.full(npt, -half_gauge_m)],
+                np.concatenate([left[sl], right[sl]]), np.zeros(2 * npt))))
+        for k in range(b0, b1):
+            if k % odom_every == 0:
+                out.append((m.ODOM_TOPIC, int(stamps[k]),
+                            m.encode_odometry(int(stamps[k]), result.chainage_m[k], result.speed_mps[k])))
+        if input_form == "block":
+            st = int(stamps[b0])
+            out.append((m.ACCEL_TOPIC, st, m.encode_accel_block(st, (stamps[b0:b1] - st) * 1e-9, result.accel[b0:b1])))
+        else:
+            for k in range(b0, b1):
+                for j, c in enumerate(m.CHANNELS):
+                    out.append((m.imu_topic(c), int(stamps[k]),
+                                m.encode_imu(int(stamps[k]), c, result.accel[k, j], float(var[j]))))
+        yield b1, out
+
+
 def write_run_bag(result: SimResult, path: str | Path, input_form: str = "block", block_len: int = 50,
                   start_ns: int = DEFAULT_START_NS, overwrite: bool = False, half_gauge_m: float = 0.75,
                   progress=None) -> Path:
     """Write a simulated run as a rosbag2 MCAP bag with ground truth."""
-    if input_form not in ("block", "imu"):
-        raise ValueError(f"input form must be block or imu, got {input_form!r}")
-    stamps = start_ns + np.round(result.t_s * 1e9).astype(np.int64)
+    topics = run_topics(input_form)
     with BagWriter(path, overwrite=overwrite) as bag:
-        if input_form == "block":
-            bag.add_topic(m.ACCEL_TOPIC, m.POINTCLOUD2, qos(depth=100))
-        else:
-            for c in m.CHANNELS:
-                bag.add_topic(m.imu_topic(c), m.IMU, qos(depth=1000))
-        bag.add_topic(m.ODOM_TOPIC, m.ODOMETRY, qos(depth=100))
-        bag.add_topic(m.TRUTH_PROFILE_TOPIC, m.POINTCLOUD2, qos(depth=100))
-        bag.add_topic(m.TRUTH_DEFECTS_TOPIC, m.DIAGNOSTIC_ARRAY, qos(depth=1, transient_local=True))
+        for topic, msgtype, q in topics:
+            bag.add_topic(topic, msgtype, q)
         bag.set_custom_data("train_track_monitor/simulation", json.dumps(result.config, sort_keys=True))
         bag.set_custom_data("train_track_monitor/input", input_form)
-        # ground-truth defects first (latched)
-        statuses = [m.defect_status({**d.record(), "score": 1.0}, "OK") for d in result.track.defects]
-        bag.write(m.TRUTH_DEFECTS_TOPIC, start_ns, m.encode_diagnostics(start_ns, statuses))
-        # the truth profile in chainage blocks, each written when the leading
-        # wheelset reaches its start (so a cut bag keeps truth and data alike)
-        x, left, right = truth_grid(result)
-        truth_blocks = []
-        for i in range(0, x.size, TRUTH_BLOCK_POINTS):
-            sl = slice(i, i + TRUTH_BLOCK_POINTS)
-            k = int(np.searchsorted(result.chainage_m, x[sl][0]))
-            truth_blocks.append((int(stamps[min(k, stamps.size - 1)]), sl))
-        n = stamps.size
-        odom_every = max(1, int(round(result.fs_Hz / ODOM_RATE_HZ)))
-        for b0 in range(0, n, block_len):
-            b1 = min(n, b0 + block_len)
-            while truth_blocks and truth_blocks[0][0] <= stamps[b1 - 1]:
-                st, sl = truth_blocks.pop(0)
-                npt = x[sl].size
-                bag.write(m.TRUTH_PROFILE_TOPIC, st, m.encode_profile(
-                    st, np.concatenate([x[sl], x[sl]]),
-                    np.r_[np.full(npt, half_gauge_m), np.full(npt, -half_gauge_m)],
-                    np.concatenate([left[sl], right[sl]]), np.zeros(2 * npt)))
-            for k in range(b0, b1):
-                if k % odom_every == 0:
-                    bag.write(m.ODOM_TOPIC, int(stamps[k]),
-                              m.encode_odometry(int(stamps[k]), result.chainage_m[k], result.speed_mps[k]))
-            if input_form == "block":
-                st = int(stamps[b0])
-                bag.write(m.ACCEL_TOPIC, st, m.encode_accel_block(
-                    st, (stamps[b0:b1] - st) * 1e-9, result.accel[b0:b1]))
-            else:
-                var = result.noise_sigma ** 2
-                for k in range(b0, b1):
-                    for j, c in enumerate(m.CHANNELS):
-                        bag.write(m.imu_topic(c), int(stamps[k]),
-                                  m.encode_imu(int(stamps[k]), c, result.accel[k, j], float(var[j])))
-            if progress is not None:
-                progress(b1, n)
+        n = result.t_s.size
+        for done, msgs in run_messages(result, input_form, block_len, start_ns, half_gauge_m):
+            for topic, st, data in msgs:
+                bag.write(topic, st, data)
+            if progress is not None and done:
+                progress(done, n)
     return Path(path)
 
 
@@ -202,3 +227,20 @@ def _imu_samples(raw: BagContents, notes: list[str]) -> tuple[np.ndarray, np.nda
     if holes:
         notes.append(f"{holes} instants lack one or more Imu channels")
     return stamps, accel
+
+
+def read_profile_topic(raw: BagContents, topic: str = m.PROFILE_TOPIC) -> dict[str, np.ndarray]:
+    """A profile topic of a bag (the estimator's, or the truth) as x, left, right, left_sigma, right_sigma
+    on the left rail's chainage (sorted, duplicates dropped)."""
+    msgs = raw.of(topic)
+    if not msgs:
+        raise BagError(f"{raw.path}: no {topic} messages")
+    cols = [m.decode_profile(m.deserialize(r.data, m.POINTCLOUD2)) for r in msgs]
+    x, y, z, sg = (np.concatenate([c[k] for c in cols]) for k in ("x", "y", "z", "sigma"))
+    out = {}
+    for rail, side in (("left", y > 0), ("right", y < 0)):
+        xs, o = np.unique(x[side], return_index=True)
+        out[rail] = (xs, z[side][o], sg[side][o])
+    xl = out["left"][0]
+    return {"x": xl, "left": out["left"][1], "right": np.interp(xl, out["right"][0], out["right"][1]),
+            "left_sigma": out["left"][2], "right_sigma": np.interp(xl, out["right"][0], out["right"][2])}

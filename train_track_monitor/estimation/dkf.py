@@ -135,7 +135,8 @@ def steady_state_gains(model: DiscreteModel, params: DKFParams) -> dict[str, np.
     Pu_post = _joseph(Pu_prior, Gu, model.D, Qr)
     Px_prior = linalg.solve_discrete_are(model.Phi.T, model.C.T, params.Qw * np.eye(n), Qr)
     Gx = _gain(Px_prior, model.C, Qr)
-    return {"Gu": Gu, "Gx": Gx, "Pu": Pu_post, "Px_prior": Px_prior, "sigma_p": np.sqrt(np.diag(Pu_post))}
+    return {"Gu": Gu, "Gx": Gx, "Pu": Pu_post, "Pu_prior": Pu_prior, "Px_prior": Px_prior,
+            "sigma_p": np.sqrt(np.diag(Pu_post))}
 
 
 class SteadyStateDKF:
@@ -143,6 +144,12 @@ class SteadyStateDKF:
 
     ``run`` processes a block of samples (N×8) and keeps its state between
     calls, so it streams. Rows with NaN/Inf take the prediction-only map.
+
+    Filter consistency: the innovation ν_k = y_k − C ξ⁻_k − D p⁻_k is an extra
+    output of the same map, and ``nis`` is the running mean of the normalised
+    innovation squared ν_kᵀ S⁻¹ ν_k / n_y, S = C P^ξ⁻ Cᵀ + D P^p⁻ Dᵀ + Q^r
+    (the state–input cross-covariance, which the DKF does not carry, left
+    out); about 1 when the noise covariances fit the data.
     """
 
     def __init__(self, model: DiscreteModel, params: DKFParams, block: int = 50):
@@ -150,6 +157,11 @@ class SteadyStateDKF:
         self.params = params
         g = steady_state_gains(model, params)
         self.sigma_p = g["sigma_p"]
+        S = model.C @ g["Px_prior"] @ model.C.T + model.D @ g["Pu_prior"] @ model.D.T + \
+            params.Qr * np.eye(model.C.shape[0])
+        self._S_inv = linalg.inv(0.5 * (S + S.T))
+        self._H_pred = np.hstack([model.C @ model.Phi, model.C @ model.Gamma + model.D])
+        self.nis_sum, self.nis_count = 0.0, 0
         Phi, Gam, C, D = model.Phi, model.Gamma, model.C, model.D
         Gu, Gx = g["Gu"], g["Gx"]
         n, nu = Gam.shape
@@ -178,7 +190,16 @@ class SteadyStateDKF:
         self.block = block
         out_rows = np.arange(n, n + nu)
         self._C, self._D = self.F[out_rows], self.G[out_rows]
+        H_pred = getattr(self, "_H_pred", None)
+        if H_pred is not None:                      # the innovation as a second output
+            self._C = np.vstack([self._C, -H_pred])
+            self._D = np.vstack([self._D, np.eye(G.shape[1])])
         self._lifted = lifted_matrices(self.F, self.G, self._C, self._D, block)
+
+    @property
+    def nis(self) -> float:
+        """Mean normalised innovation squared per output so far (NaN before data)."""
+        return self.nis_sum / self.nis_count if self.nis_count else float("nan")
 
     def reset(self) -> None:
         self.z = np.zeros(self.n + self.nu)
@@ -228,4 +249,8 @@ class SteadyStateDKF:
         lifted = self._lifted if seg.shape[0] >= self.block else None
         out, self.z = simulate_discrete(self.F, self.G, self._C, self._D, seg, self.z,
                                         block=self.block, lifted=lifted)
-        return out
+        if out.shape[1] > self.nu:
+            nu_k = out[:, self.nu:]
+            self.nis_sum += float(np.einsum("ki,ij,kj->", nu_k, self._S_inv, nu_k)) / nu_k.shape[1]
+            self.nis_count += nu_k.shape[0]
+        return out[:, :self.nu]

@@ -69,7 +69,7 @@ class EstimatorConfig:
     dx_m: float = 0.04                 # profile grid step
     highpass_wavelength_m: float = 1000.0  # 0 disables the drift high-pass
     dkf: DKFParams = field(default_factory=DKFParams)
-    block: int = 50
+    block: int = 20                   # DKF lifted block (samples): node and offline must agree
     method: str = "dkf"                # "dkf", or the rivals "akf", "dint" (estimation/baselines.py)
     dint_highpass_Hz: float = 0.5      # double integration only
 

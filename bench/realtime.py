@@ -1,0 +1,97 @@
+"""Benchmark: simulator_node -> estimator_node across processes, in real time (issue 5).
+
+    python bench/realtime.py [--duration 60] [--input block|imu]
+
+Starts both executables (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, a domain
+of their own), lets the simulator publish S2 (150 km/h, 8 x 1 kHz) in real
+time, and listens to the estimator's /diagnostics. Prints: samples
+accepted / missing / rejected (no sample lost means accepted = 1000 x
+duration and missing = 0), the estimator's CPU (user + system time of its
+process over the run, % of one core, from /proc), and the profile latency
+(p50 / p95 / max over every published point, from the moment the point
+could be final, the stamp of the last wheelset's sample there, to its
+publication).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+
+
+def cpu_s(pid: int) -> float:
+    with open(f"/proc/{pid}/stat") as fh:
+        f = fh.read().rsplit(")", 1)[1].split()
+    return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def exe(name: str) -> list[str]:
+    found = shutil.which(name)
+    return [found] if found else [sys.executable, "-m", f"train_track_monitor.nodes.{name.split('_')[0]}"]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--input", choices=("block", "imu"), default="block")
+    ap.add_argument("--domain", type=int, default=77)
+    args = ap.parse_args()
+    logdir = tempfile.mkdtemp(prefix="ttm_rt_")
+    env = dict(os.environ, ROS_DOMAIN_ID=str(args.domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               ROS_LOG_DIR=logdir)
+    os.environ.update(env)
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    est = subprocess.Popen(exe("estimator_node") + ["--ros-args", "-p", f"input:={args.input}"], env=env,
+                           stdout=subprocess.DEVNULL, stderr=open(os.path.join(logdir, "est.log"), "w"))
+    sim = subprocess.Popen(exe("simulator_node") + ["--ros-args", "-p", "scenario:=S2", "-p",
+                                                     f"duration_s:={args.duration}", "-p", f"input:={args.input}",
+                                                     "-p", "wait_for_subscribers:=1", "-p", "start_delay_s:=1.0",
+                                                     "-p", "shutdown_when_done:=true"],
+                           env=env, stdout=subprocess.DEVNULL, stderr=open(os.path.join(logdir, "sim.log"), "w"))
+    rclpy.init()
+    node = rclpy.create_node("bench_realtime")
+    last = {}
+
+    def on_diag(msg):
+        for st in msg.status:
+            if st.name == "train_track_monitor/estimator":
+                last.update({kv.key: kv.value for kv in st.values})
+                last["_level"] = st.level
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
+    cpu0 = None
+    t0 = None
+    try:
+        while sim.poll() is None:
+            rclpy.spin_once(node, timeout_sec=0.1)
+            if cpu0 is None and int(last.get("samples_received", "0")) > 0:
+                cpu0, t0 = cpu_s(est.pid), time.monotonic()
+        end = time.monotonic() + 2.5
+        while time.monotonic() < end:
+            rclpy.spin_once(node, timeout_sec=0.1)
+        cpu = (cpu_s(est.pid) - cpu0) / (time.monotonic() - t0 - 2.5) if cpu0 is not None else float("nan")
+    finally:
+        est.send_signal(signal.SIGINT)
+        est.wait(10)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    n = int(args.duration * 1000)
+    acc, miss, rej = (int(last.get(k, "0")) for k in ("samples_accepted", "samples_missing", "samples_rejected"))
+    print(f"{args.input} input, {args.duration:.0f} s of 8 x 1 kHz, {os.cpu_count()} cores:")
+    print(f"  samples accepted {acc} of {n}, missing {miss}, rejected {rej}: "
+          f"{'no sample lost' if acc == n and miss == 0 else 'SAMPLES LOST'}")
+    print(f"  estimator CPU {100 * cpu:.1f} % of one core (user + system, /proc)")
+    lat = {k: float(last.get(f"latency_{k}_ms_all", "nan")) for k in ("p50", "p95", "max")}
+    print(f"  profile latency over the run: p50 {lat['p50']:.1f} ms, p95 {lat['p95']:.1f} ms, max {lat['max']:.1f} ms")
+    print(f"  estimator processing RTF {float(last.get('processing_rtf', 'nan')):.4f} (callbacks only), "
+          f"mean NIS {last.get('nis_mean')}, profile points {last.get('profile_points')}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,23 @@
+# Defaults of estimator_node (ros2 run train_track_monitor estimator_node --ros-args --params-file config/estimator.yaml).
+# Every parameter, its unit and range: nodes/params.py, or `ros2 param describe`. test_node_params checks
+# that this file and the declared defaults agree.
+estimator_node:
+  ros__parameters:
+    input: "block"                          # axle-box input form: axle_box/accel blocks or the eight Imu topics
+    vehicle: ""                             # vehicle YAML file; empty: the reference ICE3-type car
+    modes: 16                               # modes of the reduced model; 0: the full 35-DOF model
+    fs_Hz: 1000.0                           # sample rate of the axle-box accelerometers [Hz]
+    Qv: 1.0e+10                             # DKF random-walk input noise Q^v (L-curve: train-track-monitor tune) [N^2]
+    Qw: 1.0e-10                             # DKF state noise Q^w [model units^2]
+    Qr: 0.01                                # DKF measurement noise Q^r [(m/s^2)^2]
+    dx_m: 0.04                              # chainage step of the published profile [m]
+    highpass_wavelength_m: 1000.0           # cut-off wavelength of the drift high-pass; 0: off [m]
+    saturation_mps2: 490.0                  # samples at or beyond this magnitude are treated as missing [m/s^2]
+    max_fill_s: 2.0                         # holes up to this long are bridged by prediction [s]
+    silent_s: 0.2                           # a channel without a changing finite value this long is reported silent [s]
+    imu_timeout_s: 0.05                     # Imu form: an instant is released this long after newer stamps, complete or not [s]
+    odom_timeout_s: 0.5                     # odometry older than this (stream time) is absent: ERROR, no profile [s]
+    accel_qos_depth: 100                    # keep-last depth of the axle_box/accel subscription [messages]
+    imu_qos_depth: 1000                     # keep-last depth of each Imu subscription [messages]
+    imu_best_effort: false                  # Imu subscriptions best effort instead of reliable
+    diagnostics_period_s: 1.0               # period of /diagnostics [s]

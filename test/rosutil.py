@@ -1,0 +1,53 @@
+"""Launch-free ROS 2 test harness: nodes on their own rclpy Context and executor."""
+from __future__ import annotations
+
+import os
+import time
+from contextlib import contextmanager
+
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+
+_domain = [int(os.environ.get("ROS_DOMAIN_ID", "0"))]
+
+
+def next_domain() -> int:
+    """A domain per test, derived from the run's ROS_DOMAIN_ID (0-101)."""
+    _domain[0] = (_domain[0] % 101) + 1
+    return _domain[0]
+
+
+@contextmanager
+def ros_context():
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=next_domain())
+    ex = SingleThreadedExecutor(context=ctx)
+    nodes = []
+    try:
+        yield ctx, ex, nodes
+    finally:
+        for n in nodes:
+            close = getattr(n, "close", None)
+            if close is not None:
+                close()
+            ex.remove_node(n)
+            n.destroy_node()
+        ex.shutdown()
+        rclpy.try_shutdown(context=ctx)
+
+
+def params(**kw) -> list[Parameter]:
+    return [Parameter(k, value=v) for k, v in kw.items()]
+
+
+def spin_until(ex, cond, timeout_s: float) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        ex.spin_once(timeout_sec=0.01)
+        if cond():
+            return True
+    return cond()

@@ -1,0 +1,271 @@
+"""``estimator_node``: axle-box accelerations and odometry in, rail roughness profiles out, in real time.
+
+A thin shell around the same ``StreamingEstimator`` that ``estimate`` runs
+offline: messages arrive as serialized CDR (``raw=True``), are decoded with
+``messages.py``, cleaned by ``SampleIntake`` (order, holes, NaN, saturation,
+silent channels) and, in the Imu form, aligned by stamp with ``ImuAligner``.
+Profiles go out on ``roughness/profile`` as they become final; the state of
+the input and of the filter goes out on ``/diagnostics`` every second.
+"""
+from __future__ import annotations
+
+import time
+from collections import deque
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from sensor_msgs.msg import Imu, PointCloud2
+
+from .. import messages as m
+from ..estimation.dkf import DKFParams
+from ..estimation.intake import ImuAligner, SampleIntake
+from ..estimation.setup import build_estimator
+from ..estimation.streaming import EstimatorConfig, ProfileBlock
+from .common import declare, qos_profile, run
+from .params import ESTIMATOR
+
+STATUS_NAME = "train_track_monitor/estimator"
+
+
+class EstimatorNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("estimator_node", **kwargs)
+        self.p = declare(self, ESTIMATOR, self._on_change)
+        cfg = EstimatorConfig(dx_m=self.p["dx_m"], highpass_wavelength_m=self.p["highpass_wavelength_m"],
+                              dkf=DKFParams(Qw=self.p["Qw"], Qv=self.p["Qv"], Qr=self.p["Qr"]))
+        modes = None if self.p["modes"] == 0 else self.p["modes"]
+        self.vehicle, self.est, self.info = build_estimator(self.p["vehicle"] or None, modes, self.p["fs_Hz"], cfg)
+        if list(self.vehicle.sensor_names) != list(m.CHANNELS):
+            raise ValueError(f"vehicle sensors {self.vehicle.sensor_names} are not the channels {list(m.CHANNELS)}")
+        self.half_gauge = self.vehicle.half_gauge_m
+        self.intake = SampleIntake(self.p["fs_Hz"], len(m.CHANNELS), self.p["saturation_mps2"],
+                                   self.p["max_fill_s"], self.p["silent_s"])
+        self.aligner = ImuAligner(len(m.CHANNELS), self.p["imu_timeout_s"])
+        # counters beyond the intake's
+        self.rejected_messages = 0
+        self.reject_reasons: dict[str, int] = {}
+        self.last_reason = ""
+        self.odom_received = 0
+        self.odom_rejected = 0
+        self.last_odom_stamp: int | None = None
+        self.last_odom_wall = None
+        self.last_sample_wall = None
+        self._last_imu_wall = None
+        self.points_published = 0
+        self.blocks_published = 0
+        self.proc_s = 0.0                               # time spent in callbacks
+        self._latency_ms: deque = deque(maxlen=20000)   # profile points since the last report
+        self._latency_all: list[float] = []
+        self._period_start = time.monotonic()
+        self._period_samples = 0
+        self._last_counts = None
+        self._nis_prev = (0.0, 0)
+        # topics
+        self.pub_profile = self.create_publisher(PointCloud2, m.PROFILE_TOPIC, qos_profile(100))
+        self.pub_diag = self.create_publisher(DiagnosticArray, m.DIAGNOSTICS_TOPIC, qos_profile(10))
+        if self.p["input"] == "block":
+            self.create_subscription(PointCloud2, m.ACCEL_TOPIC, self._on_block,
+                                     qos_profile(self.p["accel_qos_depth"]), raw=True)
+        else:
+            q = qos_profile(self.p["imu_qos_depth"], reliable=not self.p["imu_best_effort"])
+            for j, c in enumerate(m.CHANNELS):
+                self.create_subscription(Imu, m.imu_topic(c), lambda d, j=j: self._on_imu(j, d), q, raw=True)
+            self.create_timer(0.02, self._drain_imu)
+        self.create_subscription(Odometry, m.ODOM_TOPIC, self._on_odom, qos_profile(100), raw=True)
+        self.create_timer(self.p["diagnostics_period_s"], self._publish_diagnostics)
+        self.get_logger().info(f"estimating from {self.p['input']} input at {self.p['fs_Hz']:g} Hz, "
+                               f"{self.info['model']} ({self.info['states']} states)")
+
+    # -------------------------------------------------------------- inputs
+    def _reject(self, reason: str) -> None:
+        self.rejected_messages += 1
+        key = reason.split(":")[0]
+        self.reject_reasons[key] = self.reject_reasons.get(key, 0) + 1
+        if reason != self.last_reason:
+            self.get_logger().warning(f"rejected: {reason}")
+        self.last_reason = reason
+
+    def _on_block(self, data: bytes) -> None:
+        t0 = time.perf_counter()
+        try:
+            blk = m.decode_accel_block(m.deserialize(data, m.POINTCLOUD2))
+            if blk.frame_id != "base_link":
+                raise m.MessageError(f"wrong frame: '{blk.frame_id}', expected 'base_link'")
+            if blk.t_s.size and (not np.all(np.isfinite(blk.t_s)) or np.any(np.diff(blk.t_s) <= 0)):
+                raise m.MessageError("bad sample times: field t must be finite and increasing")
+        except Exception as exc:  # noqa: BLE001 - any undecodable message: count it, keep running
+            self._reject(f"block: {exc}" if isinstance(exc, m.MessageError) else
+                         f"block: undecodable ({type(exc).__name__}: {exc})")
+            return
+        stamps = blk.stamp_ns + np.round(blk.t_s * 1e9).astype(np.int64)
+        self._feed(stamps, blk.accel)
+        self.proc_s += time.perf_counter() - t0
+
+    def _on_imu(self, j: int, data: bytes) -> None:
+        t0 = time.perf_counter()
+        try:
+            st, az, frames = m.decode_imu_batch([data])
+            if frames[0] != m.imu_frame(m.CHANNELS[j]):
+                raise m.MessageError(f"wrong frame: '{frames[0]}' on {m.imu_topic(m.CHANNELS[j])}, "
+                                     f"expected '{m.imu_frame(m.CHANNELS[j])}'")
+        except Exception as exc:  # noqa: BLE001
+            self._reject(f"imu: {exc}" if isinstance(exc, m.MessageError) else
+                         f"imu: undecodable ({type(exc).__name__}: {exc})")
+            return
+        self.aligner.add(j, int(st[0]), float(az[0]))
+        self._last_imu_wall = time.monotonic()
+        self.proc_s += time.perf_counter() - t0
+
+    def _drain_imu(self) -> None:
+        t0 = time.perf_counter()
+        # the newest instants wait for newer stamps; when none come (end of data,
+        # a stall) they are released after the same timeout in wall time
+        idle = self._last_imu_wall is not None and time.monotonic() - self._last_imu_wall > self.p["imu_timeout_s"]
+        st, rows = self.aligner.pop_ready(flush=idle)
+        self.intake.count.late = self.aligner.late
+        self.intake.count.incomplete = self.aligner.incomplete
+        if st.size:
+            self._feed(st, rows)
+        self.proc_s += time.perf_counter() - t0
+
+    def _on_odom(self, data: bytes) -> None:
+        t0 = time.perf_counter()
+        try:
+            msg = m.deserialize(data, m.ODOMETRY)
+            if msg.header.frame_id != "track":
+                raise m.MessageError(f"wrong frame: odom in '{msg.header.frame_id}', expected 'track'")
+            stamp, s, v = m.decode_odometry(msg)
+            if not (np.isfinite(s) and np.isfinite(v)):
+                raise m.MessageError("odom: chainage or speed not finite")
+        except Exception as exc:  # noqa: BLE001
+            self.odom_rejected += 1
+            self._reject(f"odom: {exc}")
+            return
+        if self.last_odom_stamp is not None and stamp <= self.last_odom_stamp:
+            self.odom_rejected += 1
+            self._reject("odom: stamp not after the last one")
+            return
+        self.odom_received += 1
+        self.last_odom_stamp = stamp
+        self.last_odom_wall = time.monotonic()
+        self._publish(self.est.add_odometry(stamp, s, v))
+        self.proc_s += time.perf_counter() - t0
+
+    def _feed(self, stamps: np.ndarray, accel: np.ndarray) -> None:
+        st, a = self.intake.add(stamps, accel)
+        self.last_sample_wall = time.monotonic()
+        if st.size:
+            self._period_samples += st.size
+            self._publish(self.est.add_samples(st, a))
+
+    # ------------------------------------------------------------- outputs
+    def _publish(self, blocks: list[ProfileBlock]) -> None:
+        for b in blocks:
+            n = b.x_m.size
+            if not n:
+                continue
+            stamp = int(b.final_stamp_ns.max())
+            data = m.encode_profile(stamp, np.r_[b.x_m, b.x_m],
+                                    np.r_[np.full(n, self.half_gauge), np.full(n, -self.half_gauge)],
+                                    np.r_[b.left_m, b.right_m], np.r_[b.left_sigma_m, b.right_sigma_m])
+            self.pub_profile.publish(data)
+            now_ns = time.time_ns()
+            lat = (now_ns - b.final_stamp_ns) * 1e-6
+            self._latency_ms.extend(lat.tolist())
+            self.points_published += n
+            self.blocks_published += 1
+
+    def odom_absent(self) -> bool:
+        """No odometry while samples come, or odometry more than odom_timeout_s behind them
+        (in stream time, or in wall time while samples keep arriving)."""
+        if self.intake.last_ns is None:
+            return self.last_odom_stamp is None
+        if self.last_odom_stamp is None:
+            return True
+        timeout = self.p["odom_timeout_s"]
+        if (self.intake.last_ns - self.last_odom_stamp) * 1e-9 > timeout:
+            return True
+        now = time.monotonic()
+        samples_flowing = now - self.last_sample_wall <= timeout
+        return samples_flowing and now - self.last_odom_wall > timeout
+
+    def _period_nis(self) -> float:
+        """Mean NIS per output over the samples since the last call (NaN if none)."""
+        f = self.est.dkf
+        if not hasattr(f, "nis_sum"):
+            return float("nan")
+        ds, dn = f.nis_sum - self._nis_prev[0], f.nis_count - self._nis_prev[1]
+        self._nis_prev = (f.nis_sum, f.nis_count)
+        return ds / dn if dn else float("nan")
+
+    def status_values(self) -> dict:
+        c = self.intake.count
+        period = max(time.monotonic() - self._period_start, 1e-6)
+        lat = np.array(self._latency_ms) if self._latency_ms else np.zeros(0)
+        self._latency_all.extend(lat.tolist())
+        data_s = c.accepted / self.p["fs_Hz"]
+        silent = [m.CHANNELS[j] for j in self.intake.silent_channels()]
+        return {
+            "input": self.p["input"], "input_rate_Hz": self._period_samples / period,
+            "samples_received": c.received, "samples_accepted": c.accepted, "samples_missing": c.missing,
+            "samples_rejected": c.rejected, "samples_nonfinite": c.nonfinite, "values_saturated": c.saturated,
+            "samples_duplicated": c.duplicated, "samples_out_of_order": c.out_of_order, "samples_late": c.late,
+            "instants_incomplete": c.incomplete, "gaps": c.gaps, "long_gaps": c.long_gaps,
+            "messages_rejected": self.rejected_messages, "last_reject_reason": self.last_reason,
+            "silent_channels": ",".join(silent), "odom_received": self.odom_received,
+            "odom_rejected": self.odom_rejected, "odom_absent": self.odom_absent(),
+            "nis": self._period_nis(), "nis_mean": getattr(self.est.dkf, "nis", float("nan")),
+            "processing_rtf": self.proc_s / data_s if data_s else float("nan"),
+            "latency_p50_ms": float(np.percentile(lat, 50)) if lat.size else float("nan"),
+            "latency_p95_ms": float(np.percentile(lat, 95)) if lat.size else float("nan"),
+            "latency_max_ms": float(lat.max()) if lat.size else float("nan"),
+            "profile_points": self.points_published, "profile_blocks": self.blocks_published,
+            "latency_p50_ms_all": float(np.percentile(self._latency_all, 50)) if self._latency_all else float("nan"),
+            "latency_p95_ms_all": float(np.percentile(self._latency_all, 95)) if self._latency_all else float("nan"),
+            "latency_max_ms_all": float(np.max(self._latency_all)) if self._latency_all else float("nan"),
+        }
+
+    def _publish_diagnostics(self) -> None:
+        v = self.status_values()
+        c = self.intake.count
+        counts = (c.rejected, c.missing, c.saturated, c.long_gaps, c.incomplete, self.rejected_messages)
+        new_faults = self._last_counts is not None and counts != self._last_counts
+        self._last_counts = counts
+        idle_s = time.monotonic() - self.last_sample_wall if self.last_sample_wall is not None else None
+        if c.received == 0:
+            level, msg = "WARN", "no axle-box input yet"
+        elif idle_s > max(1.0, self.p["odom_timeout_s"]):
+            level, msg = "WARN", f"no axle-box input for {idle_s:.1f} s"
+        elif v["odom_absent"]:
+            level, msg = "ERROR", "odometry absent: no profile published until it returns"
+        elif v["silent_channels"]:
+            level, msg = "WARN", f"silent channel(s): {v['silent_channels']}"
+        elif new_faults:
+            level, msg = "WARN", f"input faults in the last period ({self.last_reason or 'samples cleaned'})"
+        else:
+            level, msg = "OK", f"estimating, {v['input_rate_Hz']:.0f} samples/s"
+        st = m.status(level, STATUS_NAME, msg, "axle_box", v)
+        self.pub_diag.publish(m.encode_diagnostics(time.time_ns(), [st]))
+        self._latency_ms.clear()
+        self._period_start = time.monotonic()
+        self._period_samples = 0
+
+    def _on_change(self, name: str, value) -> None:
+        if name == "saturation_mps2":
+            self.intake.saturation = value
+        elif name == "max_fill_s":
+            self.intake.max_fill_ns = value * 1e9
+        elif name == "silent_s":
+            self.intake.silent_ns = value * 1e9
+        elif name == "imu_timeout_s":
+            self.aligner.timeout_s = value
+
+
+def main(args: list[str] | None = None) -> int:
+    return run(EstimatorNode, args)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

@@ -1,0 +1,78 @@
+"""``recorder_node``: chosen topics to a rosbag2 MCAP bag, raw CDR (no deserialisation), through rosbags.
+
+Types are found on the graph (as ``ros2 bag record`` does): every
+``discovery_period_s`` the node looks for the listed topics and subscribes
+to each once its type is known, transient local where every publisher
+offers it (latched ground truth). Messages are written with their receive
+time as log time. The bag grows in a hidden ``.NAME.*.partial`` folder and
+is renamed into place on a clean shutdown (Ctrl-C, SIGTERM); the open chunk
+is closed every ``flush_period_s``, so after a SIGKILL everything up to the
+last flush can be recovered with ``train-track-monitor recover NAME``.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy
+
+from ..bags import BagWriter, qos
+from .common import declare, qos_profile, run
+from .params import RECORDER
+from .simulator import msg_class
+
+
+class RecorderNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("recorder_node", **kwargs)
+        self.p = declare(self, RECORDER)
+        path = Path(self.p["bag"] or time.strftime("ttm_%Y%m%d-%H%M%S"))
+        self.bag = BagWriter(path)                       # BagError (a ValueError) if it exists
+        self.path = path
+        self.count: dict[str, int] = {}
+        self._subs = {}
+        self._wanted = {self.resolve_topic_name(t): t for t in self.p["topics"]}
+        self._closed = False
+        self.create_timer(self.p["discovery_period_s"], self._discover)
+        self.create_timer(self.p["flush_period_s"], self.bag.flush)
+        self.get_logger().info(f"recording {len(self._wanted)} topics to {path} "
+                               f"(growing in {self.bag.partial_path.parent})")
+        self._discover()
+
+    def _discover(self) -> None:
+        for full, types in self.get_topic_names_and_types():
+            name = self._wanted.get(full)
+            if name is None or name in self._subs or not types:
+                continue
+            msgtype = types[0]
+            pubs = self.get_publishers_info_by_topic(full)
+            latched = bool(pubs) and all(p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in pubs)
+            self.bag.add_topic(name, msgtype, qos(depth=self.p["qos_depth"], transient_local=latched))
+            self.count[name] = 0
+            self._subs[name] = self.create_subscription(
+                msg_class(msgtype), name, lambda data, n=name: self._write(n, data),
+                qos_profile(1 if latched else self.p["qos_depth"], transient_local=latched), raw=True)
+            self.get_logger().info(f"recording {name} ({msgtype}{', latched' if latched else ''})")
+
+    def _write(self, topic: str, data: bytes) -> None:
+        if self._closed:
+            return
+        self.bag.write(topic, time.time_ns(), data)
+        self.count[topic] += 1
+
+    def close(self) -> None:
+        """Finish the bag (metadata, summary) and move it into place."""
+        if self._closed:
+            return
+        self._closed = True
+        self.bag.close()
+        self.get_logger().info(f"wrote {self.path}: " + ", ".join(f"{t} {n}" for t, n in self.count.items()))
+
+
+def main(args: list[str] | None = None) -> int:
+    return run(RecorderNode, args)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

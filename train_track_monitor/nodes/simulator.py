@@ -1,0 +1,147 @@
+"""``simulator_node``: a synthetic 150 km/h run (full model) or a bag, published with its timing.
+
+``mode: synthesise`` simulates the scenario once at start-up (60 s take
+about 0.2 s), then sends its messages block by block as their time comes:
+the bytes are those of ``simulate``'s bags (``recording.run_messages``), and
+the stamps start at the node's clock, so latency can be measured.
+``mode: replay`` sends a bag's messages at their recorded log-time spacing,
+with their recorded stamps (as ``ros2 bag play`` does). ``rate`` scales the
+pace in both. ``ground_truth/defects`` is transient local (latched).
+"""
+from __future__ import annotations
+
+import importlib
+import time
+from pathlib import Path
+
+from rclpy.node import Node
+
+from .. import messages as m
+from ..bags import read_bag
+from ..recording import run_messages, run_topics
+from ..scenarios import SCENARIOS
+from ..simulation import KMH
+from .common import declare, qos_profile, run
+from .params import SIMULATOR
+
+
+def msg_class(msgtype: str):
+    """The rclpy message class of 'pkg/msg/Name'."""
+    pkg, _, name = msgtype.split("/")
+    return getattr(importlib.import_module(f"{pkg}.msg"), name)
+
+
+class SimulatorNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("simulator_node", **kwargs)
+        self.p = declare(self, SIMULATOR)
+        self.done = False               # the executable exits when True
+        self.finished = False           # every message sent
+        self.sent = 0
+        self._pubs = {}
+        if self.p["mode"] == "synthesise":
+            self._setup_synthesise()
+        else:
+            self._setup_replay()
+        self._t_start = None            # monotonic time of stream time 0
+        self._created = time.monotonic()
+        self.create_timer(0.005, self._tick)
+
+    # ------------------------------------------------------------ set-up
+    def _publisher(self, topic: str, msgtype: str, depth: int = 1000):
+        latched = topic.endswith(m.TRUTH_DEFECTS_TOPIC)
+        self._pubs[topic] = self.create_publisher(msg_class(msgtype), topic,
+                                                  qos_profile(1 if latched else depth, transient_local=latched))
+
+    def _setup_synthesise(self) -> None:
+        from ..sim_command import simulate_scenario
+        scn = SCENARIOS[self.p["scenario"]]
+        speed = (self.p["speed_kmh"],) * 2 if self.p["speed_kmh"] > 0 else None
+        res = simulate_scenario(scn, seed=self.p["seed"], duration_s=self.p["duration_s"],
+                                vehicle_path=self.p["vehicle"] or None, speed_kmh=speed)
+        self.result = res
+        for topic, msgtype, _ in run_topics(self.p["input"]):
+            self._publisher(topic, msgtype)
+        self._input_topics = [t for t, _, _ in run_topics(self.p["input"])
+                              if t == m.ACCEL_TOPIC or t.endswith("/imu")]
+        self._source = None             # made at the start: stamps begin at the node's clock then
+        self._pending = None
+        self.get_logger().info(f"synthesised {self.p['scenario']}: {res.duration_s:.0f} s at "
+                               f"{res.speed_mps[0] / KMH:.0f} km/h, {self.p['input']} input; publishing from "
+                               f"{self.p['start_delay_s']:.1f} s")
+
+    def _setup_replay(self) -> None:
+        if not self.p["bag"]:
+            raise ValueError("mode replay needs the parameter bag")
+        raw = read_bag(Path(self.p["bag"]))       # BagError (a ValueError) on a bad bag
+        if not raw.messages:
+            raise ValueError(f"{self.p['bag']}: no messages")
+        for topic, msgtype in raw.topics.items():
+            self._publisher(topic, msgtype)
+        self._input_topics = [t for t in raw.topics if t == m.ACCEL_TOPIC or t.endswith("/imu")]
+        msgs = sorted(raw.messages, key=lambda r: r.log_time_ns)
+        t0 = msgs[0].log_time_ns
+        self._replay = [((r.log_time_ns - t0) * 1e-9, r.topic, r.data) for r in msgs]
+        self._ri = 0
+        self.get_logger().info(f"replaying {self.p['bag']}: {len(msgs)} messages, "
+                               f"{self._replay[-1][0]:.1f} s, x{self.p['rate']:g}")
+
+    # ------------------------------------------------------------- timing
+    def _ready_to_start(self) -> bool:
+        if time.monotonic() - self._created < self.p["start_delay_s"]:
+            return False
+        need = self.p["wait_for_subscribers"]
+        return all(self._pubs[t].get_subscription_count() >= need for t in self._input_topics) if need else True
+
+    def _tick(self) -> None:
+        if self.finished:
+            return
+        if self._t_start is None:
+            if not self._ready_to_start():
+                return
+            self._t_start = time.monotonic()
+            if self.p["mode"] == "synthesise":
+                self._source = run_messages(self.result, self.p["input"], self.p["block_len"], time.time_ns())
+        now_s = (time.monotonic() - self._t_start) * self.p["rate"]    # stream time reached
+        if self.p["mode"] == "synthesise":
+            self._tick_synthesise(now_s)
+        else:
+            self._tick_replay(now_s)
+        if self.finished:
+            self.get_logger().info(f"run complete: {self.sent} messages")
+            self.done = self.p["shutdown_when_done"]
+
+    def _tick_synthesise(self, now_s: float) -> None:
+        while True:
+            if self._pending is None:
+                try:
+                    self._pending = next(self._source)
+                except StopIteration:
+                    self.finished = True
+                    return
+            done, msgs = self._pending
+            # a block goes out once its last sample's time has come
+            t_last = self.result.t_s[done - 1] if done else 0.0
+            if t_last > now_s:
+                return
+            for topic, _, data in msgs:
+                self._pubs[topic].publish(data)
+                self.sent += 1
+            self._pending = None
+
+    def _tick_replay(self, now_s: float) -> None:
+        while self._ri < len(self._replay) and self._replay[self._ri][0] <= now_s:
+            _, topic, data = self._replay[self._ri]
+            self._pubs[topic].publish(data)
+            self.sent += 1
+            self._ri += 1
+        if self._ri >= len(self._replay):
+            self.finished = True
+
+
+def main(args: list[str] | None = None) -> int:
+    return run(SimulatorNode, args)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
