@@ -106,7 +106,7 @@ def test_replay_of_the_sample_bag_equals_estimate(tmp_path):
     bag = Path(__file__).resolve().parent.parent / "bags" / "sample_150kmh"
     with ros_context() as (ctx, ex, nodes):
         est = EstimatorNode(context=ctx)
-        probe = Probe(ctx, {m.PROFILE_TOPIC: m.POINTCLOUD2})
+        probe = Probe(ctx, {m.PROFILE_TOPIC: m.POINTCLOUD2, m.DEFECTS_TOPIC: m.DIAGNOSTIC_ARRAY})
         sim = SimulatorNode(context=ctx, parameter_overrides=params(
             mode="replay", bag=str(bag), rate=6.0, start_delay_s=0.0, wait_for_subscribers=1))
         nodes += [est, sim, probe.node]
@@ -115,9 +115,20 @@ def test_replay_of_the_sample_bag_equals_estimate(tmp_path):
         assert spin_until(ex, lambda: sim.finished, 30.0)
         spin_until(ex, lambda: False, 0.5)
         node_prof = profile_of(probe.got[m.PROFILE_TOPIC])
+        live_defects = [d for data in probe.got[m.DEFECTS_TOPIC]
+                        for d in m.decode_defects(deserialize_message(data, DiagnosticArray))]
     run_estimate(str(bag), str(tmp_path / "offline"))
     offline = np.loadtxt(tmp_path / "offline" / "profile.csv", delimiter=",", skiprows=1)
     assert_same_profile(node_prof, offline, min_points=5000)
+    # the same defects, as soon as final (the run's last window is judged only by estimate's finish)
+    off = np.genfromtxt(tmp_path / "offline" / "defects.csv", delimiter=",", names=True, dtype=None,
+                        encoding="utf-8")
+    horizon = node_prof["x"].max() - 20.0
+    expect = sorted((round(float(d["chainage_m"]), 3), str(d["rail"])) for d in np.atleast_1d(off)
+                    if d["chainage_m"] < horizon)
+    got = sorted((round(d["chainage_m"], 3), d["rail"]) for d in live_defects if d["chainage_m"] < horizon)
+    assert len(expect) >= 8 and got == expect
+    assert all(d["level"] in (1, 2) for d in live_defects)
 
 
 # ------------------------------------------------------------------ bad input

@@ -18,7 +18,8 @@ from .bags import BagWriter, qos
 from .estimation.setup import build_estimator, load_params
 from .estimation.streaming import ProfileBlock, StreamingEstimator
 from .recording import Recording, load_recording
-from .scoring import score_profile
+from .quality import quality_of
+from .scoring import match_defects, score_profile
 
 
 def feed_recording(rec: Recording, est: StreamingEstimator, block: int = 500, progress=None) -> list[ProfileBlock]:
@@ -38,7 +39,7 @@ def feed_recording(rec: Recording, est: StreamingEstimator, block: int = 500, pr
     for k in range(oi, rec.odom_stamps_ns.size):
         out += est.add_odometry(int(rec.odom_stamps_ns[k]), rec.odom_chainage_m[k], rec.odom_speed_mps[k])
     out += est.finish()
-    return [b for b in out if b.x_m.size]
+    return [b for b in out if b.x_m.size or b.defects or b.quality]
 
 
 def write_profile_csv(path: Path, prof: ProfileBlock) -> None:
@@ -52,6 +53,46 @@ def write_defects_csv(path: Path, defects: list[dict]) -> None:
     lines += [f"{d['chainage_m']:.3f},{d['rail']},{d['kind']},{d['amplitude_mm']:.4f},{d['length_m']:.3f},"
               f"{d['score']:.3f}" for d in defects]
     path.write_text("\n".join(lines) + "\n")
+
+
+def write_quality_csv(path: Path, segments: list[dict]) -> None:
+    lines = ["start_m,end_m,left_sd_mm,right_sd_mm,coverage,complete"]
+    lines += [f"{q['start_m']:.1f},{q['end_m']:.1f},{q['left_sd_mm']:.4f},{q['right_sd_mm']:.4f},"
+              f"{q['coverage']:.3f},{int(q['complete'])}" for q in segments]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def write_truth_csv(path: Path, x_m: np.ndarray, rec: Recording) -> None:
+    """Ground truth on the estimate's grid (for the report); the true defects follow in truth_defects.csv."""
+    arr = np.column_stack([x_m, rec.truth_at("left", x_m), rec.truth_at("right", x_m)])
+    np.savetxt(path, arr, delimiter=",", fmt="%.6f,%.9e,%.9e", header="chainage_m,left_m,right_m", comments="")
+    write_defects_csv(path.with_name("truth_defects.csv"), [{**d, "score": 1.0} for d in rec.truth_defects])
+
+
+def write_estimate_bag(path: Path, blocks: list[ProfileBlock], half_gauge_m: float) -> None:
+    """The estimator's topics: roughness/profile blocks and roughness/defects as they became final."""
+    with BagWriter(path, overwrite=True) as bw:
+        bw.add_topic(m.PROFILE_TOPIC, m.POINTCLOUD2, qos(depth=100))
+        bw.add_topic(m.DEFECTS_TOPIC, m.DIAGNOSTIC_ARRAY, qos(depth=100))
+        last = 0
+        for b in blocks:
+            n = b.x_m.size
+            if n:
+                last = st = int(b.final_stamp_ns.max())
+                bw.write(m.PROFILE_TOPIC, st, m.encode_profile(
+                    st, np.r_[b.x_m, b.x_m], np.r_[np.full(n, half_gauge_m), np.full(n, -half_gauge_m)],
+                    np.r_[b.left_m, b.right_m], np.r_[b.left_sigma_m, b.right_sigma_m]))
+            if b.defects:
+                bw.write(m.DEFECTS_TOPIC, last, m.encode_defects(last, b.defects))
+
+
+def score_defects(rec: Recording, prof: ProfileBlock, margin_m: float) -> dict:
+    """Defect matching (evaluation.md) over the judged chainage (the detector skips the ends)."""
+    lo, hi = prof.x_m[0] + margin_m, prof.x_m[-1] - margin_m
+    truth = [d for d in rec.truth_defects if lo <= d["chainage_m"] <= hi]
+    res = match_defects(prof.defects, truth, length_km=(hi - lo) / 1000)
+    res.pop("pairs")
+    return res
 
 
 def score_recording(rec: Recording, prof: ProfileBlock) -> dict:
@@ -80,17 +121,12 @@ def run_estimate(bag: str, out: str, modes: int | None = 16, vehicle: str | None
     prof = ProfileBlock.concat(blocks)
     out_dir.mkdir(parents=True, exist_ok=True)
     write_profile_csv(out_dir / "profile.csv", prof)
-    defects: list[dict] = []
+    defects = prof.defects
     write_defects_csv(out_dir / "defects.csv", defects)
-    half = veh.half_gauge_m
-    with BagWriter(out_dir / "estimate_bag", overwrite=True) as bw:
-        bw.add_topic(m.PROFILE_TOPIC, m.POINTCLOUD2, qos(depth=100))
-        for b in blocks:
-            st = int(b.final_stamp_ns.max())
-            n = b.x_m.size
-            bw.write(m.PROFILE_TOPIC, st, m.encode_profile(
-                st, np.r_[b.x_m, b.x_m], np.r_[np.full(n, half), np.full(n, -half)],
-                np.r_[b.left_m, b.right_m], np.r_[b.left_sigma_m, b.right_sigma_m]))
+    write_quality_csv(out_dir / "quality.csv", prof.quality)
+    if rec.has_truth and prof.x_m.size:
+        write_truth_csv(out_dir / "truth.csv", prof.x_m, rec)
+    write_estimate_bag(out_dir / "estimate_bag", blocks, veh.half_gauge_m)
     lost_s = None
     if rec.truncated:
         meta_s = _metadata_duration_s(Path(bag))
@@ -106,12 +142,17 @@ def run_estimate(bag: str, out: str, modes: int | None = 16, vehicle: str | None
         "timing": {"build_s": t_build, "estimate_s": t_run, "cores": _cores(),
                    "real_time_factor": t_run / rec.duration_s},
         "defects": defects,
+        "track_quality": prof.quality,
     }
     if rec.has_truth and prof.x_m.size > 100:
         try:
             summary["scores"] = score_recording(rec, prof)
         except ValueError as exc:
             summary["scores"] = {"error": str(exc)}
+        summary["defect_scores"] = score_defects(rec, prof, cfg.detector.margin_m)
+        summary["track_quality_truth"] = quality_of(prof.x_m, rec.truth_at("left", prof.x_m),
+                                                    rec.truth_at("right", prof.x_m), cfg.dx_m,
+                                                    cfg.quality_segment_m or 200.0)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True, default=_json))
     return summary
 

@@ -247,6 +247,17 @@ def defect_status(defect: dict, level: str) -> Any:
     return status(level, DEFECT_STATUS_NAME, msg, defect["rail"], values)
 
 
+def encode_defects(stamp: int, defects: list[dict]) -> bytes:
+    """``roughness/defects``: one status per defect, level from the record (WARN or ERROR)."""
+    return encode_diagnostics(stamp, [defect_status(d, d.get("level", "WARN")) for d in defects])
+
+
+def level_of(status: Any) -> int:
+    """A DiagnosticStatus level as an int: rosbags gives an int, rclpy a one-byte ``bytes``."""
+    lvl = status.level
+    return lvl[0] if isinstance(lvl, (bytes, bytearray)) else int(lvl)
+
+
 def decode_defects(msg: Any) -> list[dict]:
     out = []
     for st in msg.status:
@@ -255,5 +266,5 @@ def decode_defects(msg: Any) -> list[dict]:
         v = {kv.key: kv.value for kv in st.values}
         out.append({"chainage_m": float(v["chainage_m"]), "rail": v["rail"], "kind": v["kind"],
                     "amplitude_mm": float(v["amplitude_mm"]), "length_m": float(v["length_m"]),
-                    "score": float(v.get("score", 0.0)), "level": int(st.level)})
+                    "score": float(v.get("score", 0.0)), "level": level_of(st)})
     return out

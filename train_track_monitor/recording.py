@@ -141,6 +141,10 @@ class Recording:
     def has_truth(self) -> bool:
         return self.truth_x_m is not None
 
+    def truth_at(self, rail: str, x_m: np.ndarray) -> np.ndarray:
+        """Ground truth of a rail (m) at chainages x, linearly interpolated (evaluation.md)."""
+        return np.interp(x_m, self.truth_x_m, getattr(self, f"truth_{rail}_m"))
+
 
 def _decode_truth(msgs) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     if not msgs:

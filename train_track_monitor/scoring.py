@@ -102,7 +102,8 @@ def match_defects(detected: list[dict], truth: list[dict], tol_m: float = MATCH_
            "mean_location_error_m": float(np.mean(errors)) if errors else None,
            "max_location_error_m": float(np.max(errors)) if errors else None,
            "amplitude_rel_errors": [abs(d["amplitude_mm"] - t["amplitude_mm"]) / abs(t["amplitude_mm"])
-                                    for t, d in matches if t["amplitude_mm"]]}
+                                    for t, d in matches if t["amplitude_mm"]],
+           "pairs": matches}
     if length_km:
         out["false_alarms_per_km"] = n_fa / length_km
     return out

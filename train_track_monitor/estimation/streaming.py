@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import signal
 
+from ..detection import DefectDetector, DetectorConfig
+from ..quality import QualityIndex
 from .baselines import AugmentedKalmanFilter, DoubleIntegration
 from .dkf import DKFParams, SteadyStateDKF
 from ..statespace import DiscreteModel
@@ -37,14 +39,19 @@ class ProfileBlock:
     left_sigma_m: np.ndarray
     right_sigma_m: np.ndarray
     final_stamp_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    defects: list[dict] = field(default_factory=list)      # defects that became final with this block
+    quality: list[dict] = field(default_factory=list)      # track-quality segments completed
 
     @staticmethod
     def concat(blocks: list["ProfileBlock"]) -> "ProfileBlock":
         if not blocks:
             z = np.zeros(0)
             return ProfileBlock(z, z, z, z, z, np.zeros(0, np.int64))
-        return ProfileBlock(*(np.concatenate([getattr(b, f) for b in blocks]) for f in
-                              ("x_m", "left_m", "right_m", "left_sigma_m", "right_sigma_m", "final_stamp_ns")))
+        out = ProfileBlock(*(np.concatenate([getattr(b, f) for b in blocks]) for f in
+                             ("x_m", "left_m", "right_m", "left_sigma_m", "right_sigma_m", "final_stamp_ns")))
+        out.defects = [d for b in blocks for d in b.defects]
+        out.quality = [q for b in blocks for q in b.quality]
+        return out
 
 
 def hermite_chainage(t_ns: np.ndarray, odom_t_ns: np.ndarray, odom_s_m: np.ndarray,
@@ -71,6 +78,9 @@ class EstimatorConfig:
     dkf: DKFParams = field(default_factory=DKFParams)
     block: int = 20                   # DKF lifted block (samples): node and offline must agree
     method: str = "dkf"                # "dkf", or the rivals "akf", "dint" (estimation/baselines.py)
+    detect: bool = True                # defect detection on the fused profile (detection.py)
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+    quality_segment_m: float = 200.0   # track-quality index segments (quality.py); 0: off
     dint_highpass_Hz: float = 0.5      # double integration only
 
 METHODS = ("dkf", "akf", "dint")
@@ -112,6 +122,8 @@ class StreamingEstimator:
             fc = 1.0 / self.cfg.highpass_wavelength_m
             self._hp = signal.butter(2, fc, btype="highpass", fs=1.0 / self.cfg.dx_m, output="sos")
         self._zi = None
+        self.detector = DefectDetector(self.cfg.dx_m, self.cfg.detector) if self.cfg.detect else None
+        self.quality = QualityIndex(self.cfg.dx_m, self.cfg.quality_segment_m) if self.cfg.quality_segment_m else None
         self.samples_in = 0
         self.samples_skipped = 0
 
@@ -135,9 +147,19 @@ class StreamingEstimator:
         return self._map_pending(final=False)
 
     def finish(self) -> list[ProfileBlock]:
-        """End of data: map what waits (extrapolating odometry) and emit the rest."""
+        """End of data: map what waits (extrapolating odometry), emit the rest, and
+        judge the last defects and quality segments."""
         self._take(self.dkf.flush())
-        return self._map_pending(final=True)
+        out = self._map_pending(final=True)
+        tail_d = self.detector.finish() if self.detector is not None else []
+        tail_q = self.quality.finish() if self.quality is not None else []
+        if tail_d or tail_q:
+            if not out:
+                z = np.zeros(0)
+                out = [ProfileBlock(z, z, z, z, z, np.zeros(0, np.int64))]
+            out[-1].defects += tail_d
+            out[-1].quality += tail_q
+        return out
 
     def _take(self, p: np.ndarray) -> None:
         """Estimates out of the DKF, in sample order, join the odometry queue."""
@@ -200,8 +222,12 @@ class StreamingEstimator:
                 self._zi = zi1[:, :, None] * z[0][None, None, :]
             z, self._zi = signal.sosfilt(self._hp, z, axis=0, zi=self._zi)
             fused["left"], fused["right"] = z[:, 0], z[:, 1]
-        out.append(ProfileBlock(x, fused["left"], fused["right"], fused["left_sigma"], fused["right_sigma"],
-                                final_t))
+        blk = ProfileBlock(x, fused["left"], fused["right"], fused["left_sigma"], fused["right_sigma"], final_t)
+        if self.detector is not None:
+            blk.defects = self.detector.add(x, blk.left_m, blk.right_m)
+        if self.quality is not None:
+            blk.quality = self.quality.add(x, blk.left_m, blk.right_m)
+        out.append(blk)
         self._next_i = last_i + 1
         # keep only what later grid points still need
         keep_from = max(0, int(np.searchsorted(c[:, 0], x[-1] - 1.0)) - 2)

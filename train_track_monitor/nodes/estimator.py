@@ -27,6 +27,7 @@ from .common import declare, qos_profile, run
 from .params import ESTIMATOR
 
 STATUS_NAME = "train_track_monitor/estimator"
+QUALITY_NAME = "train_track_monitor/track_quality"   # the latest 200 m segment (quality.py)
 
 
 class EstimatorNode(Node):
@@ -65,6 +66,9 @@ class EstimatorNode(Node):
         # topics
         self.pub_profile = self.create_publisher(PointCloud2, m.PROFILE_TOPIC, qos_profile(100))
         self.pub_diag = self.create_publisher(DiagnosticArray, m.DIAGNOSTICS_TOPIC, qos_profile(10))
+        self.pub_defects = self.create_publisher(DiagnosticArray, m.DEFECTS_TOPIC, qos_profile(100))
+        self.defects_published = 0
+        self.quality_segments: list[dict] = []
         if self.p["input"] == "block":
             self.create_subscription(PointCloud2, m.ACCEL_TOPIC, self._on_block,
                                      qos_profile(self.p["accel_qos_depth"]), raw=True)
@@ -163,6 +167,14 @@ class EstimatorNode(Node):
     # ------------------------------------------------------------- outputs
     def _publish(self, blocks: list[ProfileBlock]) -> None:
         for b in blocks:
+            if b.defects:
+                stamp = int(b.final_stamp_ns.max()) if b.final_stamp_ns.size else time.time_ns()
+                self.pub_defects.publish(m.encode_defects(stamp, b.defects))
+                self.defects_published += len(b.defects)
+                for d in b.defects:
+                    self.get_logger().warning(f"defect: {d['kind']} on the {d['rail']} rail at "
+                                              f"{d['chainage_m']:.2f} m, {d['amplitude_mm']:.2f} mm")
+            self.quality_segments += b.quality
             n = b.x_m.size
             if not n:
                 continue
@@ -222,6 +234,7 @@ class EstimatorNode(Node):
             "latency_p95_ms": float(np.percentile(lat, 95)) if lat.size else float("nan"),
             "latency_max_ms": float(lat.max()) if lat.size else float("nan"),
             "profile_points": self.points_published, "profile_blocks": self.blocks_published,
+            "defects_published": self.defects_published,
             "latency_p50_ms_all": float(np.percentile(self._latency_all, 50)) if self._latency_all else float("nan"),
             "latency_p95_ms_all": float(np.percentile(self._latency_all, 95)) if self._latency_all else float("nan"),
             "latency_max_ms_all": float(np.max(self._latency_all)) if self._latency_all else float("nan"),
@@ -246,8 +259,14 @@ class EstimatorNode(Node):
             level, msg = "WARN", f"input faults in the last period ({self.last_reason or 'samples cleaned'})"
         else:
             level, msg = "OK", f"estimating, {v['input_rate_Hz']:.0f} samples/s"
-        st = m.status(level, STATUS_NAME, msg, "axle_box", v)
-        self.pub_diag.publish(m.encode_diagnostics(time.time_ns(), [st]))
+        statuses = [m.status(level, STATUS_NAME, msg, "axle_box", v)]
+        if self.quality_segments:
+            q = self.quality_segments[-1]
+            statuses.append(m.status("OK", QUALITY_NAME,
+                                     f"{q['start_m']:.0f}-{q['end_m']:.0f} m: D1 standard deviation left "
+                                     f"{q['left_sd_mm']:.2f} mm, right {q['right_sd_mm']:.2f} mm", "track",
+                                     {**q, "segments": len(self.quality_segments)}))
+        self.pub_diag.publish(m.encode_diagnostics(time.time_ns(), statuses))
         self._latency_ms.clear()
         self._period_start = time.monotonic()
         self._period_samples = 0

@@ -1,0 +1,109 @@
+"""Defect detection and the track quality index (issue 6), on short runs through the streaming estimator."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from train_track_monitor.cli import main
+from train_track_monitor.detection import DefectDetector
+from train_track_monitor.estimate_command import feed_recording
+from train_track_monitor.estimation.setup import build_estimator
+from train_track_monitor.estimation.streaming import ProfileBlock
+from train_track_monitor.quality import QualityIndex, quality_of
+from train_track_monitor.recording import Recording, write_run_bag
+from train_track_monitor.roughness import Defect
+from train_track_monitor.scenarios import SCENARIOS
+from train_track_monitor.scoring import match_defects
+from train_track_monitor.sim_command import simulate_scenario
+
+
+def _estimate(run):
+    st = np.round(run.t_s * 1e9).astype(np.int64)
+    rec = Recording(None, "block", st, run.accel, st[::10], run.chainage_m[::10], run.speed_mps[::10])
+    _, est, _ = build_estimator(None, 16, run.fs_Hz)
+    return ProfileBlock.concat(feed_recording(rec, est))
+
+
+@pytest.fixture(scope="module")
+def s5():
+    run = simulate_scenario(SCENARIOS["S5"], seed=3, duration_s=15.0)
+    return run, _estimate(run)
+
+
+def test_welds_found_where_they_are(s5):
+    run, prof = s5
+    lo, hi = prof.x_m[0] + 8.0, prof.x_m[-1] - 8.0
+    truth = [d.record() for d in run.track.defects if lo <= d.chainage_m <= hi]
+    assert len(truth) >= 8
+    m = match_defects(prof.defects, truth)
+    assert m["recall"] == 1.0 and m["precision"] == 1.0
+    assert m["max_location_error_m"] <= 0.25
+    assert max(m["amplitude_rel_errors"]) <= 0.3
+    assert all(d["kind"] == "weld" and d["level"] in ("WARN", "ERROR") for d in prof.defects)
+    assert all((d["level"] == "ERROR") == (d["amplitude_mm"] >= 0.5) for d in prof.defects)
+
+
+def test_no_false_alarms_on_plain_track():
+    run = simulate_scenario(SCENARIOS["S2"], seed=8, duration_s=15.0)
+    assert _estimate(run).defects == []
+
+
+def test_detection_ignores_chunking_and_knows_the_shapes():
+    """The same profile fed in any chunks gives the same defects; a V reads as a dipped joint."""
+    dx = 0.04
+    x = np.arange(0, 300, dx)
+    rng = np.random.default_rng(1)
+    z = np.convolve(rng.normal(0, 2e-5, x.size), np.ones(25) / 25, mode="same")      # mild background
+    z += Defect("weld", "left", 100.0, 0.5, 0.8)(x) + Defect("dipped_joint", "left", 200.0, 0.6, 1.2)(x)
+    outs = []
+    for chunk in (37, 500, 4096):
+        det = DefectDetector(dx)
+        for i in range(0, x.size, chunk):
+            det.add(x[i:i + chunk], z[i:i + chunk], np.zeros(x[i:i + chunk].size))
+        det.finish()
+        outs.append(det.defects)
+    assert outs[0] == outs[1] == outs[2]
+    kinds = {round(d["chainage_m"]): d["kind"] for d in outs[0]}
+    assert kinds == {100: "weld", 200: "dipped_joint"}, outs[0]
+
+
+def test_quality_index_matches_truth_and_streams(s5):
+    run = simulate_scenario(SCENARIOS["S2"], seed=2, duration_s=25.0)
+    prof = _estimate(run)
+    x = prof.x_m
+    truth = quality_of(x, run.track("left", x), run.track("right", x), 0.04)
+    complete = [(q, t) for q, t in zip(prof.quality, truth) if q["complete"]]
+    assert len(complete) >= 3
+    for q, t in complete:
+        assert q["start_m"] == t["start_m"] and q["end_m"] - q["start_m"] == 200.0
+        for rail in ("left", "right"):
+            assert abs(q[f"{rail}_sd_mm"] / t[f"{rail}_sd_mm"] - 1) <= 0.1
+    # chunking does not matter
+    qi = QualityIndex(0.04)
+    out = []
+    for i in range(0, x.size, 333):
+        out += qi.add(x[i:i + 333], prof.left_m[i:i + 333], prof.right_m[i:i + 333])
+    out += qi.finish()
+    assert [q["left_sd_mm"] for q in out] == pytest.approx([q["left_sd_mm"] for q in prof.quality], rel=1e-9)
+
+
+def test_estimate_writes_defects_quality_and_scores(s5, tmp_path, capsys):
+    run, _ = s5
+    bag = tmp_path / "s5"
+    write_run_bag(run, bag)
+    out = tmp_path / "out"
+    assert main(["estimate", str(bag), "--out", str(out)]) == 0
+    capsys.readouterr()
+    lines = (out / "defects.csv").read_text().splitlines()
+    assert lines[0] == "chainage_m,rail,kind,amplitude_mm,length_m,score" and len(lines) >= 9
+    s = json.loads((out / "summary.json").read_text())
+    assert s["defect_scores"]["recall"] == 1.0 and s["defect_scores"]["false_alarms"] == 0
+    assert s["track_quality"] and (out / "quality.csv").is_file()
+    assert (out / "truth.csv").is_file() and (out / "truth_defects.csv").is_file()
+    from train_track_monitor import messages as m
+    from train_track_monitor.bags import read_bag
+    flags = [d for r in read_bag(out / "estimate_bag").of(m.DEFECTS_TOPIC)
+             for d in m.decode_defects(m.deserialize(r.data, m.DIAGNOSTIC_ARRAY))]
+    assert len(flags) == len(lines) - 1
