@@ -217,11 +217,28 @@ def _cmd_recover(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_report(sub) -> None:
+    p = sub.add_parser("report", help="figures (PNG) and a defect list from an estimate output folder")
+    p.add_argument("dir", help="the estimate output folder")
+    p.add_argument("--tune", help="a tune output folder, for the L-curve (default: DIR/l_curve.json if present)")
+    p.set_defaults(func=_cmd_report)
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from .report import ReportError, write_report
+    try:
+        files = write_report(args.dir, args.tune)
+    except (ReportError, OSError) as exc:
+        raise UsageError(str(exc)) from exc
+    print(f"report: {len(files)} files in {files[0].parent} ({', '.join(f.name for f in files)})")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="train-track-monitor", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    for add in (_add_model, _add_simulate, _add_estimate, _add_tune, _add_recover):
+    for add in (_add_model, _add_simulate, _add_estimate, _add_tune, _add_recover, _add_report):
         add(sub)
     return parser
 

@@ -54,8 +54,8 @@ class DetectorConfig:
     min_fit: float = 0.5                              # fraction of local energy the template explains
     unknown_factor: float = 1.5                       # "unknown" shapes need this × threshold
     ar_order: int = 16                                # AR whitening of the depth estimate
-    window_m: float = 60.0
-    hop_m: float = 10.0
+    window_m: float = 50.0
+    hop_m: float = 20.0
     margin_m: float = 8.0
 
 
@@ -94,6 +94,7 @@ class DefectDetector:
             hi = max(hi, 1.0 / (0.5 * min(self.squat_lengths)))
         self.sos = signal.butter(4, [lo / nyq, min(hi, 0.9 * nyq) / nyq], btype="bandpass", output="sos")
         self.templates: list[_Template] = []
+        self._bank_spec: dict[int, np.ndarray] = {}
         for kind, lengths in (("weld", c.weld_lengths_m), ("dipped_joint", c.joint_lengths_m),
                               ("squat", self.squat_lengths)):
             for L in lengths:
@@ -106,25 +107,41 @@ class DefectDetector:
         self._judged_to: float | None = None          # chainage judged so far
         self.defects: list[dict] = []
 
-    def _bandpass(self, z: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
-        """Band-pass, then pre-whiten: by default by the second difference (curvature,
-        1/m) — the background roughness falls as Ω⁻⁴ (vehicle.md), so its curvature
-        is nearly white and the matched filter is close to the optimal detector —
-        or by the FIR ``w``."""
-        zb = signal.sosfiltfilt(self.sos, z)
+    def _bandpass(self, z: np.ndarray, w: np.ndarray | None = None, prefiltered: bool = False) -> np.ndarray:
+        """Band-pass (unless ``prefiltered``), then pre-whiten: by default by the second
+        difference (curvature, 1/m) — the background roughness falls as Ω⁻⁴
+        (vehicle.md), so its curvature is nearly white and the matched filter is
+        close to the optimal detector — or by the FIR ``w``."""
+        zb = z if prefiltered else signal.sosfiltfilt(self.sos, z)
         if w is None:
             return np.convolve(zb, [1.0, -2.0, 1.0], mode="same") / self.dx ** 2
         return np.convolve(zb, w, mode="same")
 
-    def _ar_whitener(self, z: np.ndarray) -> np.ndarray:
-        """Whitening FIR of this window's band-passed profile: AR(p) by Yule–Walker
+    def _ar_whitener(self, zb: np.ndarray) -> np.ndarray:
+        """Whitening FIR of this window's band-passed profile ``zb``: AR(p) by Yule–Walker
         (``scipy.linalg.solve_toeplitz``), for the depth estimate (see ``_refine``)."""
-        zb = signal.sosfiltfilt(self.sos, z)
         p = self.cfg.ar_order
         r = np.array([zb[: zb.size - k] @ zb[k:] for k in range(p + 1)]) / zb.size
         if not r[0] > 0:
             return np.array([1.0])
         return np.r_[1.0, -linalg.solve_toeplitz(r[:p], r[1:p + 1])]
+
+    def _correlate_bank(self, zb: np.ndarray) -> np.ndarray:
+        """Correlation of zb with every template (rows), 'same' alignment: one forward
+        FFT of zb, the templates' spectra cached per FFT length."""
+        glen = max(t.g.size for t in self.templates)
+        nfft = int(2 ** np.ceil(np.log2(zb.size + glen)))
+        spec = self._bank_spec.get(nfft)
+        if spec is None:
+            # correlation = convolution with the reversed template
+            spec = np.array([np.fft.rfft(t.g[::-1], nfft) for t in self.templates])
+            self._bank_spec[nfft] = spec
+        full = np.fft.irfft(np.fft.rfft(zb, nfft)[None, :] * spec, nfft, axis=1)
+        out = np.empty((len(self.templates), zb.size))
+        for k, t in enumerate(self.templates):
+            h = t.g.size // 2
+            out[k] = full[k, h:h + zb.size]
+        return out
 
     # ---------------------------------------------------------------- input
     def add(self, x_m: np.ndarray, left_m: np.ndarray, right_m: np.ndarray) -> list[dict]:
@@ -215,23 +232,21 @@ class DefectDetector:
 
     def _detect(self, rail: str, x: np.ndarray, z: np.ndarray, lo: float, hi: float) -> list[dict]:
         c = self.cfg
-        zb = self._bandpass(z)
-        w_ar = self._ar_whitener(z)
-        zw = self._bandpass(z, w_ar)
-        scores, amps, proj = [], [], []
-        for t in self.templates:
-            corr = signal.correlate(zb, t.g, mode="same", method="fft")
-            mad = np.median(np.abs(corr - np.median(corr)))
-            sigma = 1.4826 * mad if mad > 0 else np.inf
-            scores.append(np.abs(corr) / sigma)
-            amps.append(corr / t.energy)
-            proj.append(corr ** 2 / t.energy)      # energy the scaled template explains
-        S, P = np.array(scores), np.array(proj)
+        zb0 = signal.sosfiltfilt(self.sos, z)
+        zb = self._bandpass(zb0, prefiltered=True)
+        corr = self._correlate_bank(zb)
+        energy = np.array([t.energy for t in self.templates])[:, None]
+        mad = np.median(np.abs(corr - np.median(corr, axis=1, keepdims=True)), axis=1, keepdims=True)
+        S = np.abs(corr) / np.where(mad > 0, 1.4826 * mad, np.inf)
+        P = corr ** 2 / energy                     # energy the scaled template explains
         s = S.max(axis=0)
         sep = max(1, int(round(c.separation_m / self.dx)))
         local_max = s == _running_max(s, sep)
         cand = np.flatnonzero(local_max & (s >= c.threshold) & (x >= lo) & (x < hi))
         out = []
+        if cand.size:
+            w_ar = self._ar_whitener(zb0)
+            zw = self._bandpass(zb0, w_ar, prefiltered=True)
         for i0 in cand:
             # the shape: the template explaining most energy near the peak (GLRT for an
             # unknown depth), among those that detect it; its own peak gives the centre

@@ -1,0 +1,39 @@
+"""`report`: figures from an estimate folder (issue 6)."""
+from __future__ import annotations
+
+import struct
+
+from train_track_monitor.cli import main
+from train_track_monitor.recording import write_run_bag
+from train_track_monitor.scenarios import SCENARIOS
+from train_track_monitor.sim_command import simulate_scenario
+
+
+def png_size(path) -> tuple[int, int]:
+    head = path.read_bytes()[:24]
+    assert head[:8] == b"\x89PNG\r\n\x1a\n", path
+    return struct.unpack(">II", head[16:24])
+
+
+def test_report_renders_every_figure(tmp_path, capsys):
+    run = simulate_scenario(SCENARIOS["S5"], seed=6, duration_s=10.0)
+    write_run_bag(run, tmp_path / "bag")
+    est = tmp_path / "est"
+    assert main(["estimate", str(tmp_path / "bag"), "--out", str(est)]) == 0
+    assert main(["tune", str(tmp_path / "bag"), "--out", str(tmp_path / "tune"), "--seconds", "3",
+                 "--per-decade", "1"]) == 0
+    assert main(["report", str(est), "--tune", str(tmp_path / "tune")]) == 0
+    assert "report:" in capsys.readouterr().out
+    rep = est / "report"
+    for name in ("profile_left", "profile_right", "psd", "defects", "quality", "scores", "l_curve"):
+        f = rep / f"{name}.png"
+        w, h = png_size(f)
+        assert w >= 600 and h >= 250 and f.stat().st_size > 20_000, (name, w, h, f.stat().st_size)
+    md = (rep / "report.md").read_text()
+    assert "| chainage (m) | rail | kind |" in md and md.count("| weld |") >= 3
+
+
+def test_report_of_a_folder_that_is_not_an_estimate(tmp_path, capsys):
+    assert main(["report", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "not an estimate output folder" in err
