@@ -6,7 +6,9 @@ The DKF fused on S0-S4 and S6 (S5 is the defect scenario), and on S2 and S3
 also the single-wheel DKF (w1, mapped to chainage) and the rivals: the
 augmented Kalman filter (akf) and double integration (dint), fused the same
 way. Prints corr and nrmse per band (D1, short, D2) for each rail, and the
-speed (x faster than real time, single process).
+speed (x faster than real time, single process). dkf-cal (S2, S6): the
+wheelset mass first fitted to the lateral mode seen in the data
+(estimation/calibration.py, tune --calibrate).
 """
 from __future__ import annotations
 
@@ -16,12 +18,14 @@ import time
 import numpy as np
 
 from train_track_monitor.estimate_command import feed_recording
+from train_track_monitor.estimation.calibration import wheelset_mass_scale
 from train_track_monitor.estimation.setup import build_estimator
 from train_track_monitor.estimation.streaming import EstimatorConfig, ProfileBlock
 from train_track_monitor.recording import Recording
 from train_track_monitor.scenarios import SCENARIOS
 from train_track_monitor.scoring import score_profile
 from train_track_monitor.sim_command import simulate_scenario
+from train_track_monitor.vehicle import load_vehicle
 
 BANDS = ("D1", "short", "D2")
 
@@ -42,12 +46,17 @@ def main() -> None:
         scn = SCENARIOS[name]
         modes = None if scn.estimator_model == "full" else 16
         methods = ["dkf", "akf", "dint"] if name in ("S2", "S3") else ["dkf"]
+        methods += ["dkf-cal"] if name in ("S2", "S6") else []
         for seed in range(1, args.seeds + 1):
             run = simulate_scenario(scn, seed=seed, duration_s=args.duration)
             st = np.round(run.t_s * 1e9).astype(np.int64)
             rec = Recording(None, "block", st, run.accel, st[::10], run.chainage_m[::10], run.speed_mps[::10])
             for method in methods:
-                veh, est, _ = build_estimator(None, modes, run.fs_Hz, EstimatorConfig(method=method))
+                cfg = EstimatorConfig(method=method.split("-")[0])
+                if method == "dkf-cal":          # the wheelset mass fitted to the lateral mode in the data
+                    cfg.wheelset_mass_scale = wheelset_mass_scale(load_vehicle(), run.accel, run.fs_Hz)[
+                        "wheelset_mass_scale"]
+                veh, est, _ = build_estimator(None, modes, run.fs_Hz, cfg)
                 t0 = time.perf_counter()
                 prof = ProfileBlock.concat(feed_recording(rec, est))
                 speed = run.duration_s / (time.perf_counter() - t0)

@@ -136,3 +136,22 @@ def test_akf_is_exact_on_its_own_model_when_it_starts_right():
     akf.R = 1e-12 * np.eye(8)
     pa = akf.push(y)
     assert np.corrcoef(pa[300:, 0], p[300:, 0])[0, 1] > 0.9999
+
+
+def test_lateral_mode_calibration_finds_the_heavier_wheelsets(tmp_path):
+    from train_track_monitor.estimation.calibration import wheelset_mass_scale
+    from train_track_monitor.vehicle import load_vehicle
+    veh = load_vehicle()
+    s6 = simulate_scenario(SCENARIOS["S6"], seed=2, duration_s=20.0)     # truth: wheelsets x 1.10
+    cal = wheelset_mass_scale(veh, s6.accel, s6.fs_Hz)
+    assert abs(cal["wheelset_mass_scale"] - 1.10) < 0.006
+    nominal = simulate_scenario(SCENARIOS["S1"], seed=2, duration_s=20.0)
+    cal0 = wheelset_mass_scale(veh, nominal.accel, nominal.fs_Hz)
+    assert abs(cal0["fitted_scale"] - 1.0) < 0.005 and cal0["wheelset_mass_scale"] == 1.0   # inside the dead band
+    # the scale reaches the estimator's model through the params file
+    p = tmp_path / "p.yaml"
+    p.write_text(f"estimator:\n  wheelset_mass_scale: {cal['wheelset_mass_scale']}\n")
+    veh2, _, info = build_estimator(None, 16, 1000.0, load_params(p))
+    assert info["wheelset_mass_scale"] == pytest.approx(cal["wheelset_mass_scale"])
+    ws = veh.body_names.index("ws_1") * 5
+    assert veh2.M[ws, ws] == pytest.approx(veh.M[ws, ws] * cal["wheelset_mass_scale"])

@@ -178,6 +178,8 @@ def _add_tune(sub) -> None:
                    help="corner: maximum curvature (the chapter); plateau: smallest Q^v at full input norm")
     p.add_argument("--qv-range", type=_qv_range, default=(1e4, 1e14), help="sweep MIN:MAX, N² (default 1e4:1e14)")
     p.add_argument("--per-decade", type=_positive(int), default=3, help="sweep points per decade (default 3)")
+    p.add_argument("--calibrate", action="store_true",
+                   help="also fit the wheelset mass scale to the lateral mode seen in the data (>= 8 s)")
     p.add_argument("--overwrite", action="store_true", help="write into a non-empty output folder")
     p.set_defaults(func=_cmd_tune)
 
@@ -189,9 +191,14 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     try:
         res = run_tune(args.bag, args.out, None if args.full else args.modes, args.vehicle, args.params,
                        args.seconds, args.rule, args.qv_range, args.per_decade, args.overwrite,
-                       progress=Progress("L-curve"))
+                       progress=Progress("L-curve"), calibrate=args.calibrate)
     except (ValueError, BagError) as exc:
         raise UsageError(str(exc)) from exc
+    if res.get("calibration"):
+        c = res["calibration"]
+        print(f"calibration: wheelset lateral mode at {c['lateral_mode_measured_Hz']:.3f} Hz in the data, "
+              f"{c['lateral_mode_model_Hz']:.3f} Hz in the model: wheelset mass fits x {c['fitted_scale']:.4f}, "
+              f"applied x {c['wheelset_mass_scale']:.4f} (1 % dead band)")
     print(f"L-curve over {res['seconds']:.1f} s, {len(res['Qv'])} values of Q^v: {res['rule']} at "
           f"Q^v = {res['Qv_best']:.3g} N^2 -> {args.out}/params.yaml (use: estimate --params)")
     return 0

@@ -13,7 +13,7 @@ from .recording import load_recording
 
 def run_tune(bag: str, out: str, modes: int | None = 16, vehicle: str | None = None, params: str | None = None,
              seconds: float = 20.0, rule: str = "corner", qv_range: tuple[float, float] = (1e4, 1e14),
-             per_decade: int = 3, overwrite: bool = False, progress=None) -> dict:
+             per_decade: int = 3, overwrite: bool = False, progress=None, calibrate: bool = False) -> dict:
     """Sweep Q^v over the first ``seconds`` of the bag; the chosen value goes to OUT/params.yaml."""
     out_dir = Path(out)
     if out_dir.exists() and any(out_dir.iterdir()) and not overwrite:
@@ -22,6 +22,12 @@ def run_tune(bag: str, out: str, modes: int | None = 16, vehicle: str | None = N
         raise ValueError(f"the Q^v range must be 0 < min < max, got {qv_range[0]:g}:{qv_range[1]:g}")
     rec = load_recording(bag)
     cfg = load_params(params)
+    cal = None
+    if calibrate:
+        from .estimation.calibration import wheelset_mass_scale
+        from .vehicle import load_vehicle
+        cal = wheelset_mass_scale(load_vehicle(vehicle), rec.accel, rec.fs_Hz)
+        cfg.wheelset_mass_scale = cal["wheelset_mass_scale"]
     _, est, info = build_estimator(vehicle, modes, rec.fs_Hz, cfg)
     n = min(rec.stamps_ns.size, int(round(seconds * rec.fs_Hz)))
     if n < 2 * rec.fs_Hz:
@@ -35,7 +41,8 @@ def run_tune(bag: str, out: str, modes: int | None = 16, vehicle: str | None = N
     (out_dir / "params.yaml").write_text(
         f"# written by train-track-monitor tune ({rule} of the L-curve over {n / rec.fs_Hz:.1f} s of {bag})\n"
         f"estimator:\n  Qv: {lc.Qv_best:.6g}\n  Qw: {d.Qw:.6g}\n  Qr: {d.Qr:.6g}\n  variant: {d.variant}\n"
-        f"  dx_m: {cfg.dx_m:.6g}\n  highpass_wavelength_m: {cfg.highpass_wavelength_m:.6g}\n")
-    result = {"bag": str(bag), "seconds": n / rec.fs_Hz, "estimator": info, **lc.as_dict()}
+        f"  dx_m: {cfg.dx_m:.6g}\n  highpass_wavelength_m: {cfg.highpass_wavelength_m:.6g}\n"
+        f"  wheelset_mass_scale: {cfg.wheelset_mass_scale:.6g}\n")
+    result = {"bag": str(bag), "seconds": n / rec.fs_Hz, "estimator": info, **lc.as_dict(), "calibration": cal}
     (out_dir / "l_curve.json").write_text(json.dumps(result, indent=2))
     return result

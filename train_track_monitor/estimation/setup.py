@@ -6,12 +6,13 @@ from pathlib import Path
 
 from ..modal import reduced_model
 from ..statespace import continuous_model, discretise
-from ..vehicle import Vehicle, load_vehicle
+from ..vehicle import Vehicle, build_vehicle, load_vehicle, load_vehicle_data, perturbed
 from ..yamlio import load_yaml
 from .streaming import METHODS, EstimatorConfig, StreamingEstimator
 
 PARAM_KEYS = {"Qw": float, "Qv": float, "Qr": float, "variant": str, "dx_m": float,
-              "highpass_wavelength_m": float, "method": str, "dint_highpass_Hz": float}
+              "highpass_wavelength_m": float, "method": str, "dint_highpass_Hz": float,
+              "wheelset_mass_scale": float}
 
 
 def load_params(path: str | Path | None) -> EstimatorConfig:
@@ -39,7 +40,9 @@ def load_params(path: str | Path | None) -> EstimatorConfig:
     for k in ("Qw", "Qv", "Qr", "variant"):
         if k in data:
             setattr(cfg.dkf, k, PARAM_KEYS[k](data[k]))
-    for k in ("dx_m", "highpass_wavelength_m", "dint_highpass_Hz"):
+    if "wheelset_mass_scale" in data and not 0.5 <= data["wheelset_mass_scale"] <= 2.0:
+        raise ValueError(f"{p}: wheelset_mass_scale: {data['wheelset_mass_scale']} is outside [0.5, 2]")
+    for k in ("dx_m", "highpass_wavelength_m", "dint_highpass_Hz", "wheelset_mass_scale"):
         if k in data:
             setattr(cfg, k, float(data[k]))
     if "method" in data:
@@ -54,12 +57,21 @@ def load_params(path: str | Path | None) -> EstimatorConfig:
 def build_estimator(vehicle: Vehicle | str | Path | None = None, modes: int | None = 16, fs_Hz: float = 1000.0,
                     config: EstimatorConfig | None = None) -> tuple[Vehicle, StreamingEstimator, dict]:
     """The streaming estimator on the reduced (``modes``) or full (``modes=None``) FOH model."""
-    veh = vehicle if isinstance(vehicle, Vehicle) else load_vehicle(vehicle)
+    cfg = config or EstimatorConfig()
+    if isinstance(vehicle, Vehicle):
+        veh = vehicle
+        if cfg.wheelset_mass_scale != 1.0:
+            raise ValueError("a calibrated wheelset mass needs the vehicle file, not a built Vehicle")
+    elif cfg.wheelset_mass_scale != 1.0:
+        data, src = load_vehicle_data(vehicle)
+        veh = build_vehicle(perturbed(data, mass_scale={"ws": cfg.wheelset_mass_scale}), src)
+    else:
+        veh = load_vehicle(vehicle)
     full = continuous_model(veh)
     ss = full if modes is None else reduced_model(veh, full, modes)[0]
     model = discretise(ss, 1.0 / fs_Hz, "foh")
-    cfg = config or EstimatorConfig()
     info = {"model": "full" if modes is None else f"reduced, {modes} modes", "states": ss.n_states,
             "fs_Hz": fs_Hz, "method": cfg.method, "dkf": asdict(cfg.dkf), "dx_m": cfg.dx_m,
-            "highpass_wavelength_m": cfg.highpass_wavelength_m, "vehicle": veh.name}
+            "highpass_wavelength_m": cfg.highpass_wavelength_m, "vehicle": veh.name,
+            "wheelset_mass_scale": cfg.wheelset_mass_scale}
     return veh, StreamingEstimator(veh, model, cfg), info

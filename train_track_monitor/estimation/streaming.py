@@ -81,6 +81,7 @@ class EstimatorConfig:
     detect: bool = True                # defect detection on the fused profile (detection.py)
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     quality_segment_m: float = 200.0   # track-quality index segments (quality.py); 0: off
+    wheelset_mass_scale: float = 1.0   # model calibration (calibration.py, tune --calibrate)
     dint_highpass_Hz: float = 0.5      # double integration only
 
 METHODS = ("dkf", "akf", "dint")
