@@ -19,6 +19,7 @@ import numpy as np
 
 from train_track_monitor.estimate_command import feed_recording
 from train_track_monitor.estimation.calibration import wheelset_mass_scale
+from train_track_monitor.estimation.dkf import SteadyStateDKF
 from train_track_monitor.estimation.setup import build_estimator
 from train_track_monitor.estimation.streaming import EstimatorConfig, ProfileBlock
 from train_track_monitor.recording import Recording
@@ -65,7 +66,7 @@ def main() -> None:
                     _row(name, seed, method, rail, sc, speed)
                 if method == "dkf" and name in ("S2", "S3"):
                     # one wheel alone (w1 left, w1 right), no fusion
-                    r = est.dkf.__class__(est.dkf.m, est.cfg.dkf).run(run.accel) / veh.kH_N_per_m
+                    r = SteadyStateDKF(est.model, est.cfg.dkf).run(run.accel) / veh.kH_N_per_m
                     x1 = run.chainage_m - veh.wheel_delay_m[0]
                     for rail, j in (("left", 0), ("right", 1)):
                         sc = score_profile(prof.x_m, np.interp(prof.x_m, x1, r[:, j]), prof.x_m,

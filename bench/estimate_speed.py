@@ -44,7 +44,7 @@ def main() -> None:
                   f"filter + fusion alone {s['timing']['estimate_s']:.2f} s = "
                   f"{1 / s['timing']['real_time_factor']:.0f}x")
     _, est, _ = build_estimator(None, 16, run.fs_Hz)
-    model, n = est.dkf.m, 4000
+    model, n = est.model, 4000
     Y = run.accel[:n]
     t0 = time.perf_counter()
     p_tv, _ = DualKalmanFilter(model, DKFParams()).run(Y)

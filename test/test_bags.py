@@ -167,3 +167,15 @@ def test_imu_batch_decoding_equals_the_deserialiser():
     for d, s, a, f in zip(datas, st, az, frames):
         ref = m.deserialize(d, m.IMU)
         assert (s, a, f) == (m.stamp_ns(ref.header), ref.linear_acceleration.z, ref.header.frame_id)
+
+
+def test_odometry_batch_decoding_equals_the_deserialiser():
+    datas = [m.encode_odometry(1_700_000_000_123_456_789 + k * 10_000_000, 100.0 + 0.4 * k, 41.0 + 0.01 * k)
+             for k in range(30)]
+    other = m.deserialize(datas[0], m.ODOMETRY)
+    other.header.frame_id = "map"                       # other string lengths: the deserialiser path
+    other.child_frame_id = "base_footprint"
+    datas.append(m.serialize(other))
+    st, s, v = m.decode_odometry_batch(datas)
+    for d, a, b, c in zip(datas, st, s, v):
+        assert (a, b, c) == m.decode_odometry(m.deserialize(d, m.ODOMETRY))

@@ -107,3 +107,11 @@ def test_estimate_writes_defects_quality_and_scores(s5, tmp_path, capsys):
     flags = [d for r in read_bag(out / "estimate_bag").of(m.DEFECTS_TOPIC)
              for d in m.decode_defects(m.deserialize(r.data, m.DIAGNOSTIC_ARRAY))]
     assert len(flags) == len(lines) - 1
+
+
+def test_fast_filtfilt_is_scipys():
+    from scipy import signal
+    det = DefectDetector(0.04)
+    for n in (20, 1500):
+        z = np.random.default_rng(n).normal(size=n)
+        assert np.array_equal(det._filtfilt(z), signal.sosfiltfilt(det.sos, z, padlen=min(n - 1, det._filtfilt.padlen)))

@@ -128,7 +128,7 @@ def test_akf_is_exact_on_its_own_model_when_it_starts_right():
     from train_track_monitor.estimation.dkf import DKFParams
     from train_track_monitor.statespace import simulate_discrete
     _, est, _ = build_estimator(None, 16, 1000.0)
-    mdl = est.dkf.m
+    mdl = est.model
     rng = np.random.default_rng(0)
     p = np.cumsum(rng.normal(0, 1e3, (1500, 8)), axis=0)
     y, _ = simulate_discrete(mdl.Phi, mdl.Gamma, mdl.C, mdl.D, p, np.zeros(mdl.Phi.shape[0]))

@@ -40,6 +40,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import linalg, signal
 
+from .scoring import ZeroPhase
+
 
 @dataclass
 class DetectorConfig:
@@ -93,8 +95,10 @@ class DefectDetector:
         if self.squat_lengths:
             hi = max(hi, 1.0 / (0.5 * min(self.squat_lengths)))
         self.sos = signal.butter(4, [lo / nyq, min(hi, 0.9 * nyq) / nyq], btype="bandpass", output="sos")
+        self._filtfilt = ZeroPhase(self.sos)
         self.templates: list[_Template] = []
         self._bank_spec: dict[int, np.ndarray] = {}
+        self._cache: dict[tuple[str, float], _Template] = {}
         for kind, lengths in (("weld", c.weld_lengths_m), ("dipped_joint", c.joint_lengths_m),
                               ("squat", self.squat_lengths)):
             for L in lengths:
@@ -112,7 +116,7 @@ class DefectDetector:
         difference (curvature, 1/m) — the background roughness falls as Ω⁻⁴
         (vehicle.md), so its curvature is nearly white and the matched filter is
         close to the optimal detector — or by the FIR ``w``."""
-        zb = z if prefiltered else signal.sosfiltfilt(self.sos, z)
+        zb = z if prefiltered else self._filtfilt(z)
         if w is None:
             return np.convolve(zb, [1.0, -2.0, 1.0], mode="same") / self.dx ** 2
         return np.convolve(zb, w, mode="same")
@@ -195,6 +199,16 @@ class DefectDetector:
         return found
 
     def _template(self, kind: str, length_m: float, w: np.ndarray | None = None) -> _Template:
+        """The band-passed, whitened unit-depth template (curvature-whitened ones cached)."""
+        key = (kind, round(length_m, 6))
+        if w is None and key in self._cache:
+            return self._cache[key]
+        t = self._make_template(kind, length_m, w)
+        if w is None:
+            self._cache[key] = t
+        return t
+
+    def _make_template(self, kind: str, length_m: float, w: np.ndarray | None) -> _Template:
         c = self.cfg
         h = _shape(kind, length_m, self.dx)
         pad = int(4 * c.band_m[1] / self.dx)
@@ -232,7 +246,7 @@ class DefectDetector:
 
     def _detect(self, rail: str, x: np.ndarray, z: np.ndarray, lo: float, hi: float) -> list[dict]:
         c = self.cfg
-        zb0 = signal.sosfiltfilt(self.sos, z)
+        zb0 = self._filtfilt(z)
         zb = self._bandpass(zb0, prefiltered=True)
         corr = self._correlate_bank(zb)
         energy = np.array([t.energy for t in self.templates])[:, None]

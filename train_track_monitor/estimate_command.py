@@ -42,10 +42,15 @@ def feed_recording(rec: Recording, est: StreamingEstimator, block: int = 500, pr
     return [b for b in out if b.x_m.size or b.defects or b.quality]
 
 
+def write_csv(path: Path, header: str, row_fmt: str, arr: np.ndarray) -> None:
+    """A numeric CSV in one formatting pass (what np.savetxt does row by row)."""
+    body = ((row_fmt + "\n") * arr.shape[0]) % tuple(arr.ravel()) if arr.size else ""
+    path.write_text(header + "\n" + body)
+
+
 def write_profile_csv(path: Path, prof: ProfileBlock) -> None:
     arr = np.column_stack([prof.x_m, prof.left_m, prof.right_m, prof.left_sigma_m, prof.right_sigma_m])
-    np.savetxt(path, arr, delimiter=",", fmt="%.6f,%.9e,%.9e,%.3e,%.3e",
-               header="chainage_m,left_m,right_m,left_sigma_m,right_sigma_m", comments="")
+    write_csv(path, "chainage_m,left_m,right_m,left_sigma_m,right_sigma_m", "%.6f,%.9e,%.9e,%.3e,%.3e", arr)
 
 
 def write_defects_csv(path: Path, defects: list[dict]) -> None:
@@ -65,7 +70,7 @@ def write_quality_csv(path: Path, segments: list[dict]) -> None:
 def write_truth_csv(path: Path, x_m: np.ndarray, rec: Recording) -> None:
     """Ground truth on the estimate's grid (for the report); the true defects follow in truth_defects.csv."""
     arr = np.column_stack([x_m, rec.truth_at("left", x_m), rec.truth_at("right", x_m)])
-    np.savetxt(path, arr, delimiter=",", fmt="%.6f,%.9e,%.9e", header="chainage_m,left_m,right_m", comments="")
+    write_csv(path, "chainage_m,left_m,right_m", "%.6f,%.9e,%.9e", arr)
     write_defects_csv(path.with_name("truth_defects.csv"), [{**d, "score": 1.0} for d in rec.truth_defects])
 
 

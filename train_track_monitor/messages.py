@@ -215,6 +215,43 @@ def encode_odometry(stamp: int, chainage_m: float, speed_mps: float) -> bytes:
     return serialize(msg)
 
 
+def decode_odometry_batch(datas: list[bytes | memoryview]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Stamps (ns), chainage (m) and speed (m/s) of many Odometry messages at once.
+
+    As ``decode_imu_batch``: messages whose two frame ids have the lengths of
+    the first are decoded as one 2-D byte array (pose.position.x and
+    twist.linear.x at fixed offsets); any other goes through the deserialiser.
+    """
+    n = len(datas)
+    st, s, v = np.zeros(n, np.int64), np.zeros(n), np.zeros(n)
+    by_len: dict[int, list[int]] = {}
+    for i, d in enumerate(datas):
+        by_len.setdefault(len(d), []).append(i)
+    for length, idx in by_len.items():
+        raw = np.frombuffer(b"".join(bytes(datas[i]) for i in idx), np.uint8).reshape(len(idx), length)
+        ok = length > 40 and raw[0, 1] == 1
+        if ok:
+            f1 = int(raw[0, 12:16].view("<u4")[0])
+            c0 = 4 + ((12 + f1 + 3) // 4) * 4                 # child_frame_id length, 4-aligned
+            ok = c0 + 4 <= length
+        if ok:
+            f2 = int(raw[0, c0:c0 + 4].view("<u4")[0])
+            pos = 4 + ((c0 - 4 + 4 + f2 + 7) // 8) * 8          # pose.position.x, 8-aligned
+            twist = pos + 8 * (3 + 4 + 36)                    # after position, orientation, covariance
+            ok = (twist + 8 * (6 + 36) == length and np.all(raw[:, 12:16].view("<u4")[:, 0] == f1)
+                  and np.all(raw[:, c0:c0 + 4].copy().view("<u4")[:, 0] == f2))
+        if not ok:
+            for i in idx:
+                st[i], s[i], v[i] = decode_odometry(deserialize(datas[i], ODOMETRY))
+            continue
+        sel = np.asarray(idx)
+        st[sel] = (raw[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64) * 1_000_000_000
+                   + raw[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64))
+        s[sel] = raw[:, pos:pos + 8].copy().view("<f8")[:, 0]
+        v[sel] = raw[:, twist:twist + 8].copy().view("<f8")[:, 0]
+    return st, s, v
+
+
 def decode_odometry(msg: Any) -> tuple[int, float, float]:
     """(stamp ns, chainage of the leading wheelset m, speed m/s)."""
     return stamp_ns(msg.header), float(msg.pose.pose.position.x), float(msg.twist.twist.linear.x)

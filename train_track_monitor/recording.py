@@ -185,12 +185,12 @@ def load_recording(path: str | Path) -> Recording:
     bad = ~np.isfinite(accel)
     if bad.any():
         notes.append(f"{int(bad.sum())} NaN/Inf samples: their filter updates are skipped")
-    odom = [m.decode_odometry(m.deserialize(r.data, m.ODOMETRY)) for r in raw.of(m.ODOM_TOPIC)]
+    odom = raw.of(m.ODOM_TOPIC)
     if not odom:
         raise BagError(f"{path}: no odometry ({m.ODOM_TOPIC}): chainage and speed are unknown")
-    od = np.array(odom, dtype=object)
-    rec = Recording(Path(path), form, stamps, accel, od[:, 0].astype(np.int64), od[:, 1].astype(float),
-                    od[:, 2].astype(float), truncated=raw.truncated, notes=notes, messages=raw)
+    ost, os_, ov = m.decode_odometry_batch([r.data for r in odom])
+    rec = Recording(Path(path), form, stamps, accel, ost, os_, ov, truncated=raw.truncated, notes=notes,
+                    messages=raw)
     truth = _decode_truth(raw.of(m.TRUTH_PROFILE_TOPIC))
     if truth is not None:
         rec.truth_x_m, rec.truth_left_m, rec.truth_right_m = truth

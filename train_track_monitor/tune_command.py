@@ -34,7 +34,7 @@ def run_tune(bag: str, out: str, modes: int | None = 16, vehicle: str | None = N
         raise ValueError(f"{bag}: {n / rec.fs_Hz:.2f} s of data; the L-curve needs at least 2 s")
     decades = np.log10(qv_range[1] / qv_range[0])
     sweep = np.logspace(np.log10(qv_range[0]), np.log10(qv_range[1]), int(round(decades * per_decade)) + 1)
-    lc = l_curve(est.dkf.m, rec.accel[:n], cfg.dkf, sweep, rule=rule, progress=progress)
+    lc = l_curve(est.model, rec.accel[:n], cfg.dkf, sweep, rule=rule, progress=progress)
     out_dir.mkdir(parents=True, exist_ok=True)
     plot_l_curve(lc, out_dir / "l_curve.png")
     d = cfg.dkf

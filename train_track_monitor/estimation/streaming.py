@@ -84,6 +84,7 @@ class EstimatorConfig:
     wheelset_mass_scale: float = 1.0   # model calibration (calibration.py, tune --calibrate)
     dint_highpass_Hz: float = 0.5      # double integration only
 
+
 METHODS = ("dkf", "akf", "dint")
 
 
@@ -99,19 +100,21 @@ class StreamingEstimator:
         rails = vehicle.rail_of_wheel()
         self.left = [j for j, r in enumerate(rails) if r == "left"]
         self.right = [j for j, r in enumerate(rails) if r == "right"]
+        self.model = model
+        # the input estimator: p_k (N) per wheel from y_k, push/flush/sigma_p
         if self.cfg.method == "dkf":
-            self.dkf = SteadyStateDKF(model, self.cfg.dkf, block=self.cfg.block)
+            self.filter = SteadyStateDKF(model, self.cfg.dkf, block=self.cfg.block)
         elif self.cfg.method == "akf":
-            self.dkf = AugmentedKalmanFilter(model, self.cfg.dkf)
+            self.filter = AugmentedKalmanFilter(model, self.cfg.dkf)
         elif self.cfg.method == "dint":
-            self.dkf = DoubleIntegration(1.0 / model.dt, self.kH, len(rails), self.cfg.dint_highpass_Hz)
+            self.filter = DoubleIntegration(1.0 / model.dt, self.kH, len(rails), self.cfg.dint_highpass_Hz)
         else:
             raise ValueError(f"unknown method {self.cfg.method!r} (known: {', '.join(METHODS)})")
-        self.sigma_r = self.dkf.sigma_p / self.kH
+        self.sigma_r = self.filter.sigma_p / self.kH
         # fusion weights 1/σ²; a method without a posterior (dint) weighs the wheels equally
         self._w = 1.0 / self.sigma_r ** 2 if np.all(np.isfinite(self.sigma_r)) else np.ones(len(rails))
         self._odom: list[tuple[int, float, float]] = []
-        self._dkf_t = np.zeros(0, np.int64)          # stamps of samples inside the DKF's block buffer
+        self._dkf_t = np.zeros(0, np.int64)          # stamps of samples inside the filter's block buffer
         self._pending_t: list[np.ndarray] = []      # estimates waiting for odometry
         self._pending_r: list[np.ndarray] = []
         self._wt = np.zeros(0, np.int64)             # mapped samples: stamps
@@ -144,13 +147,13 @@ class StreamingEstimator:
         self.samples_in += accel.shape[0]
         self.samples_skipped += int((~np.all(np.isfinite(accel), axis=1)).sum())
         self._dkf_t = np.concatenate([self._dkf_t, np.asarray(stamps_ns, dtype=np.int64)])
-        self._take(self.dkf.push(accel))
+        self._take(self.filter.push(accel))
         return self._map_pending(final=False)
 
     def finish(self) -> list[ProfileBlock]:
         """End of data: map what waits (extrapolating odometry), emit the rest, and
         judge the last defects and quality segments."""
-        self._take(self.dkf.flush())
+        self._take(self.filter.flush())
         out = self._map_pending(final=True)
         tail_d = self.detector.finish() if self.detector is not None else []
         tail_q = self.quality.finish() if self.quality is not None else []

@@ -205,7 +205,7 @@ class EstimatorNode(Node):
 
     def _period_nis(self) -> float:
         """Mean NIS per output over the samples since the last call (NaN if none)."""
-        f = self.est.dkf
+        f = self.est.filter
         if not hasattr(f, "nis_sum"):
             return float("nan")
         ds, dn = f.nis_sum - self._nis_prev[0], f.nis_count - self._nis_prev[1]
@@ -228,7 +228,7 @@ class EstimatorNode(Node):
             "messages_rejected": self.rejected_messages, "last_reject_reason": self.last_reason,
             "silent_channels": ",".join(silent), "odom_received": self.odom_received,
             "odom_rejected": self.odom_rejected, "odom_absent": self.odom_absent(),
-            "nis": self._period_nis(), "nis_mean": getattr(self.est.dkf, "nis", float("nan")),
+            "nis": self._period_nis(), "nis_mean": getattr(self.est.filter, "nis", float("nan")),
             "processing_rtf": self.proc_s / data_s if data_s else float("nan"),
             "latency_p50_ms": float(np.percentile(lat, 50)) if lat.size else float("nan"),
             "latency_p95_ms": float(np.percentile(lat, 95)) if lat.size else float("nan"),
