@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from train_track_monitor import messages as m
+from train_track_monitor.bags import BagWriter, qos, read_bag
 from train_track_monitor.estimate_command import run_estimate
 from train_track_monitor.estimation.dkf import DKFParams, DualKalmanFilter, SteadyStateDKF
 from train_track_monitor.estimation.setup import build_estimator
@@ -41,8 +43,23 @@ def main() -> None:
             wall = time.perf_counter() - t0
             print(f"estimate, {form} bag, {args.duration:.0f} s of 8 x 1 kHz on {os.cpu_count()} cores: "
                   f"whole command {wall:.2f} s = {args.duration / wall:.0f}x faster than real time; "
-                  f"filter + fusion alone {s['timing']['estimate_s']:.2f} s = "
+                  f"filter, fusion, detection, quality alone {s['timing']['estimate_s']:.2f} s = "
                   f"{1 / s['timing']['real_time_factor']:.0f}x")
+            if form == "block":
+                # a field recording: no ground truth, so no scoring and no truth files
+                field = Path(tmp) / "field"
+                raw = read_bag(bag)
+                with BagWriter(field) as bw:
+                    for topic in (m.ACCEL_TOPIC, m.ODOM_TOPIC):
+                        bw.add_topic(topic, raw.topics[topic], qos())
+                    for r in raw.messages:
+                        if r.topic in (m.ACCEL_TOPIC, m.ODOM_TOPIC):
+                            bw.write(r.topic, r.log_time_ns, r.data)
+                t0 = time.perf_counter()
+                run_estimate(str(field), str(Path(tmp) / "out_field"))
+                wall = time.perf_counter() - t0
+                print(f"estimate, block bag without ground truth (a field recording): whole command {wall:.2f} s = "
+                      f"{args.duration / wall:.0f}x faster than real time")
     _, est, _ = build_estimator(None, 16, run.fs_Hz)
     model, n = est.model, 4000
     Y = run.accel[:n]

@@ -179,3 +179,16 @@ def test_odometry_batch_decoding_equals_the_deserialiser():
     st, s, v = m.decode_odometry_batch(datas)
     for d, a, b, c in zip(datas, st, s, v):
         assert (a, b, c) == m.decode_odometry(m.deserialize(d, m.ODOMETRY))
+
+
+def test_accel_block_batch_decoding_equals_the_deserialiser():
+    rng = np.random.default_rng(3)
+    datas = [m.encode_accel_block(1_700_000_000_000_000_000 + k * 50_000_000, np.arange(50) * 1e-3,
+                                  rng.normal(size=(50, 8))) for k in range(6)]
+    datas.append(m.encode_accel_block(5, np.arange(7) * 1e-3, rng.normal(size=(7, 8))))     # a short last block
+    cols = {"t": np.arange(50) * 1e-3, **{c: rng.normal(size=50) for c in reversed(m.CHANNELS)}}
+    datas.append(m.encode_cloud(9, "base_link", cols))                                         # fields reordered
+    for got, d in zip(m.decode_accel_blocks(datas), datas):
+        ref = m.decode_accel_block(m.deserialize(d, m.POINTCLOUD2))
+        assert got.stamp_ns == ref.stamp_ns and got.frame_id == ref.frame_id
+        assert np.array_equal(got.t_s, ref.t_s) and np.array_equal(got.accel, ref.accel)

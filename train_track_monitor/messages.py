@@ -137,6 +137,39 @@ def decode_accel_block(msg: Any, channels: Sequence[str] = CHANNELS) -> AccelBlo
                       np.column_stack([cols[c] for c in channels]))
 
 
+def decode_accel_blocks(datas: list[bytes | memoryview], channels: Sequence[str] = CHANNELS) -> list[AccelBlock]:
+    """Many ``axle_box/accel`` blocks at once: those laid out like the first one of
+    their length (same fields, width, frame; only the stamp differs) are read as one
+    2-D byte array; any other goes through ``decode_accel_block``. Raises
+    MessageError as that does."""
+    out: list[AccelBlock | None] = [None] * len(datas)
+    by_len: dict[int, list[int]] = {}
+    for i, d in enumerate(datas):
+        by_len.setdefault(len(d), []).append(i)
+    for length, idx in by_len.items():
+        first = deserialize(datas[idx[0]], POINTCLOUD2)
+        blk0 = decode_accel_block(first, channels)
+        n_bytes = int(first.width) * int(first.height) * int(first.point_step)
+        off = length - 1 - n_bytes                         # data, then is_dense (one byte)
+        raw = np.frombuffer(b"".join(bytes(datas[i]) for i in idx), np.uint8).reshape(len(idx), length)
+        same = (off > 16 and raw[0, 1] == 1 and int(raw[0, off - 4:off].view("<u4")[0]) == n_bytes
+                and bool(np.all(raw[:, 12:off] == raw[0, 12:off])))
+        if not same or len(idx) == 1:
+            for i in idx:
+                out[i] = decode_accel_block(deserialize(datas[i], POINTCLOUD2), channels)
+            continue
+        by_name = {f.name: f for f in first.fields}
+        dtype = np.dtype({"names": ["t", *channels], "formats": ["<f8"] * (1 + len(channels)),
+                          "offsets": [by_name[k].offset for k in ("t", *channels)], "itemsize": int(first.point_step)})
+        rec = np.frombuffer(raw[:, off:off + n_bytes].tobytes(), dtype=dtype).reshape(len(idx), -1)
+        stamps = (raw[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64) * 1_000_000_000
+                  + raw[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64))
+        acc = np.stack([rec[c] for c in channels], axis=-1)
+        for k, i in enumerate(idx):
+            out[i] = AccelBlock(int(stamps[k]), blk0.frame_id, rec["t"][k].copy(), acc[k])
+    return out  # type: ignore[return-value]
+
+
 def encode_profile(stamp: int, x_m: np.ndarray, y_m: np.ndarray, z_m: np.ndarray, sigma_m: np.ndarray) -> bytes:
     """``roughness/profile`` and ``ground_truth/profile``: x, y (±half gauge), z, sigma."""
     return encode_cloud(stamp, "track", {"x": x_m, "y": y_m, "z": z_m, "sigma": sigma_m})

@@ -200,17 +200,15 @@ def load_recording(path: str | Path) -> Recording:
 
 
 def _block_samples(raw: BagContents) -> tuple[np.ndarray, np.ndarray]:
-    st, acc = [], []
-    for r in raw.of(m.ACCEL_TOPIC):
-        try:
-            blk = m.decode_accel_block(m.deserialize(r.data, m.POINTCLOUD2))
-        except m.MessageError as exc:
-            raise BagError(f"{raw.path}: {m.ACCEL_TOPIC}: {exc} (8 channels {', '.join(m.CHANNELS)} needed)") from exc
-        st.append(blk.stamp_ns + np.round(blk.t_s * 1e9).astype(np.int64))
-        acc.append(blk.accel)
-    if not st:
+    msgs = raw.of(m.ACCEL_TOPIC)
+    if not msgs:
         return np.zeros(0, np.int64), np.zeros((0, 8))
-    return np.concatenate(st), np.vstack(acc)
+    try:
+        blocks = m.decode_accel_blocks([r.data for r in msgs])
+    except m.MessageError as exc:
+        raise BagError(f"{raw.path}: {m.ACCEL_TOPIC}: {exc} (8 channels {', '.join(m.CHANNELS)} needed)") from exc
+    st = [b.stamp_ns + np.round(b.t_s * 1e9).astype(np.int64) for b in blocks]
+    return np.concatenate(st), np.vstack([b.accel for b in blocks])
 
 
 def _imu_samples(raw: BagContents, notes: list[str]) -> tuple[np.ndarray, np.ndarray]:

@@ -12,8 +12,12 @@ from typing import Any
 import yaml
 
 
-class SafeLoader12(yaml.SafeLoader):
-    """``yaml.SafeLoader`` with YAML 1.2 float resolution."""
+# libyaml's C parser where PyYAML was built with it (the wheels are): 10x faster
+_Base = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+class SafeLoader12(_Base):  # type: ignore[misc, valid-type]
+    """The safe loader with YAML 1.2 float resolution."""
 
 
 SafeLoader12.add_implicit_resolver(
