@@ -21,3 +21,6 @@ estimator_node:
     imu_qos_depth: 1000                     # keep-last depth of each Imu subscription [messages]
     imu_best_effort: false                  # Imu subscriptions best effort instead of reliable
     diagnostics_period_s: 1.0               # period of /diagnostics [s]
+    defect_threshold: 6.0                   # defect detection score (robust sigmas of the matched filter)
+    defect_min_mm: 0.1                      # defects shallower than this are not reported [mm]
+    defect_alarm_mm: 0.5                    # defects this deep or deeper are ERROR, shallower WARN [mm]

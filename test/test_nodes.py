@@ -320,6 +320,8 @@ def test_parameters_refused_with_reason_and_old_value_kept():
         assert est.set_parameters([Parameter("saturation_mps2", value=300.0)])[0].successful
         assert est.intake.saturation == 300.0
         assert not est.set_parameters([Parameter("modes", value=8)])[0].successful     # read-only
+        assert est.set_parameters([Parameter("defect_alarm_mm", value=0.3)])[0].successful
+        assert est.est.detector.cfg.alarm_mm == 0.3
         d = est.describe_parameter("Qv")
         assert "N^2" in d.description and d.floating_point_range[0].to_value == 1e30
     with ros_context() as (ctx, ex, nodes), pytest.raises(ValueError, match="input must be one of"):

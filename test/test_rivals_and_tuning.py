@@ -111,6 +111,13 @@ def test_vehicle_that_does_not_match_the_bag(s2, tmp_path, capsys):
     assert err.count("\n") == 1 and "six_sensors.yaml" in err and "sensor" in err, err
 
 
+def test_detection_thresholds_from_the_params_file(tmp_path):
+    p = tmp_path / "p.yaml"
+    p.write_text("estimator:\n  defect_threshold: 9.5\n  defect_alarm_mm: 0.8\n  defect_min_mm: 0.2\n")
+    d = load_params(p).detector
+    assert (d.threshold, d.alarm_mm, d.min_amplitude_mm) == (9.5, 0.8, 0.2)
+
+
 @pytest.mark.parametrize("text, words", [("method: magic", "method"), ("variant: sideways", "variant"),
                                          ("Qv: -3", "must not be negative")])
 def test_bad_params_are_refused(tmp_path, text, words):

@@ -56,21 +56,29 @@ def load(dir_: Path) -> dict:
     except json.JSONDecodeError as exc:
         raise ReportError(f"{d}/summary.json is not JSON ({exc})") from exc
     truth = np.loadtxt(d / "truth.csv", delimiter=",", skiprows=1, ndmin=2) if (d / "truth.csv").is_file() else None
+    levels = {(round(float(d["chainage_m"]), 3), d["rail"]): d.get("level", "WARN")
+              for d in summary.get("defects") or []}
     return {"x": prof[:, 0], "left": prof[:, 1], "right": prof[:, 2], "summary": summary, "truth": truth,
+            "levels": levels,
             "defects": _read_csv(d / "defects.csv"), "truth_defects": _read_csv(d / "truth_defects.csv"),
             "quality": _read_csv(d / "quality.csv")}
 
 
-def _defect_marks(ax, defects, rail, y, truth: bool):
+def _is_error(r: dict, row) -> bool:
+    """The defect's level as the estimator set it (summary.json), by chainage and rail."""
+    return r["levels"].get((round(float(row["chainage_m"]), 3), str(row["rail"])), "WARN") == "ERROR"
+
+
+def _defect_marks(ax, defects, rail, y, truth: bool, r: dict | None = None):
     if defects is None or defects.size == 0:
         return
     sel = defects[defects["rail"] == rail]
     if truth:
         ax.plot(sel["chainage_m"], np.full(sel.size, y), "o", mfc="none", mec="k", ms=8, label="true defect")
     else:
-        amp = np.abs(sel["amplitude_mm"])
+        err = np.array([_is_error(r, row) for row in sel], dtype=bool)
         for alarm, colour, name in ((False, "orange", "detected (WARN)"), (True, "red", "detected (ERROR)")):
-            s = sel[(amp >= 0.5) == alarm]
+            s = sel[err == alarm]
             if s.size:
                 ax.plot(s["chainage_m"], np.full(s.size, y), "v", color=colour, ms=7, label=name)
 
@@ -100,7 +108,7 @@ def plot_profile(r: dict, rail: str, path: Path) -> None:
     a1.plot(x, z, color="C0", lw=0.7, label="estimate (fused, 4 wheels)")
     y = np.nanmin(z) - 0.15 * np.ptp(z)
     _defect_marks(a1, r["truth_defects"], rail, y, truth=True)
-    _defect_marks(a1, r["defects"], rail, y, truth=False)
+    _defect_marks(a1, r["defects"], rail, y, truth=False, r=r)
     a1.set(title=f"{rail} rail: vertical roughness by chainage (both high-passed at {SHOWN_M:.0f} m)",
            xlabel="chainage (m)", ylabel="roughness (mm)")
     a1.legend(loc="upper right", fontsize=8, ncol=4)
@@ -173,7 +181,7 @@ def plot_defects(r: dict, path: Path, max_panels: int = 24) -> int:
             ax.plot(r["x"][w] - c, shown_truth[rail][w] * 1e3, color="0.45", lw=1.2)
         ax.plot(r["x"][w] - c, shown[rail][w] * 1e3, "C0", lw=1)
         ax.set_title(f"{rail} {c:.2f} m: {dd['kind']} {dd['amplitude_mm']:.2f} mm / {dd['length_m']:.2f} m",
-                     fontsize=8, color="red" if abs(dd["amplitude_mm"]) >= 0.5 else "darkorange")
+                     fontsize=8, color="red" if _is_error(r, dd) else "darkorange")
         ax.set_xlabel("m from centre", fontsize=7)
         ax.set_ylabel("mm", fontsize=7)
     if n == 0:
@@ -283,7 +291,7 @@ def _markdown(r: dict, out: Path, files: list[Path], n_def: int) -> Path:
     else:
         lines += ["| chainage (m) | rail | kind | depth (mm) | length (m) | score | action |", "|---|---|---|---|---|---|---|"]
         for row in np.sort(d, order="chainage_m"):
-            act = "inspect (ERROR)" if abs(row["amplitude_mm"]) >= 0.5 else "monitor (WARN)"
+            act = "inspect (ERROR)" if _is_error(r, row) else "monitor (WARN)"
             lines.append(f"| {row['chainage_m']:.2f} | {row['rail']} | {row['kind']} | {row['amplitude_mm']:.2f} | "
                          f"{row['length_m']:.2f} | {row['score']:.1f} | {act} |")
         lines.append("")

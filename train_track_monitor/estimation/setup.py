@@ -10,9 +10,11 @@ from ..vehicle import Vehicle, build_vehicle, load_vehicle, load_vehicle_data, p
 from ..yamlio import load_yaml
 from .streaming import METHODS, EstimatorConfig, StreamingEstimator
 
+DETECTOR_KEYS = {"threshold": "defect_threshold", "alarm_mm": "defect_alarm_mm",
+                 "min_amplitude_mm": "defect_min_mm", "separation_m": "defect_separation_m"}
 PARAM_KEYS = {"Qw": float, "Qv": float, "Qr": float, "variant": str, "dx_m": float,
               "highpass_wavelength_m": float, "method": str, "dint_highpass_Hz": float,
-              "wheelset_mass_scale": float}
+              "wheelset_mass_scale": float, **{k: float for k in DETECTOR_KEYS.values()}}
 
 
 def load_params(path: str | Path | None) -> EstimatorConfig:
@@ -45,6 +47,9 @@ def load_params(path: str | Path | None) -> EstimatorConfig:
     for k in ("dx_m", "highpass_wavelength_m", "dint_highpass_Hz", "wheelset_mass_scale"):
         if k in data:
             setattr(cfg, k, float(data[k]))
+    for field, key in DETECTOR_KEYS.items():           # detection thresholds (detection.py)
+        if key in data:
+            setattr(cfg.detector, field, float(data[key]))
     if "method" in data:
         if data["method"] not in METHODS:
             raise ValueError(f"{p}: method: {data['method']!r} is not one of {', '.join(METHODS)}")

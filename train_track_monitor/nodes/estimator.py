@@ -19,6 +19,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import Imu, PointCloud2
 
 from .. import messages as m
+from ..detection import DetectorConfig
 from ..estimation.dkf import DKFParams
 from ..estimation.intake import ImuAligner, SampleIntake
 from ..estimation.setup import build_estimator
@@ -35,7 +36,10 @@ class EstimatorNode(Node):
         super().__init__("estimator_node", **kwargs)
         self.p = declare(self, ESTIMATOR, self._on_change)
         cfg = EstimatorConfig(dx_m=self.p["dx_m"], highpass_wavelength_m=self.p["highpass_wavelength_m"],
-                              dkf=DKFParams(Qw=self.p["Qw"], Qv=self.p["Qv"], Qr=self.p["Qr"]))
+                              dkf=DKFParams(Qw=self.p["Qw"], Qv=self.p["Qv"], Qr=self.p["Qr"]),
+                              detector=DetectorConfig(threshold=self.p["defect_threshold"],
+                                                      min_amplitude_mm=self.p["defect_min_mm"],
+                                                      alarm_mm=self.p["defect_alarm_mm"]))
         modes = None if self.p["modes"] == 0 else self.p["modes"]
         self.vehicle, self.est, self.info = build_estimator(self.p["vehicle"] or None, modes, self.p["fs_Hz"], cfg)
         if list(self.vehicle.sensor_names) != list(m.CHANNELS):
@@ -280,6 +284,8 @@ class EstimatorNode(Node):
             self.intake.silent_ns = value * 1e9
         elif name == "imu_timeout_s":
             self.aligner.timeout_s = value
+        elif name == "defect_alarm_mm" and self.est.detector is not None:
+            self.est.detector.cfg.alarm_mm = value
 
 
 def main(args: list[str] | None = None) -> int:

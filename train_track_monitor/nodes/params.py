@@ -91,6 +91,11 @@ ESTIMATOR = (
     ParamSpec("imu_qos_depth", 1000, "keep-last depth of each Imu subscription", "messages", 1, 100000),
     ParamSpec("imu_best_effort", False, "Imu subscriptions best effort instead of reliable"),
     ParamSpec("diagnostics_period_s", 1.0, "period of /diagnostics", "s", 0.05, 60.0),
+    ParamSpec("defect_threshold", 6.0, "defect detection score (robust sigmas of the matched filter)", "",
+              3.0, 100.0),
+    ParamSpec("defect_min_mm", 0.1, "defects shallower than this are not reported", "mm", 0.0, 10.0),
+    ParamSpec("defect_alarm_mm", 0.5, "defects this deep or deeper are ERROR, shallower WARN", "mm", 0.0, 20.0,
+              read_only=False),
 )
 
 SIMULATOR = (
