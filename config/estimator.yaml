@@ -13,7 +13,7 @@ estimator_node:
     dx_m: 0.04                              # chainage step of the published profile [m]
     highpass_wavelength_m: 1000.0           # cut-off wavelength of the drift high-pass; 0: off [m]
     saturation_mps2: 490.0                  # samples at or beyond this magnitude are treated as missing [m/s^2]
-    max_fill_s: 2.0                         # holes up to this long are bridged by prediction [s]
+    max_fill_s: 0.01                        # holes and NaN runs up to this long are interpolated; longer ones restart the filter [s]
     silent_s: 0.2                           # a channel without a changing finite value this long is reported silent [s]
     imu_timeout_s: 0.05                     # Imu form: an instant is released this long after newer stamps, complete or not [s]
     odom_timeout_s: 0.5                     # odometry older than this (stream time) is absent: ERROR, no profile [s]

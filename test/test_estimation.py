@@ -192,9 +192,12 @@ def test_estimate_nan_and_truncated(tmp_path, capsys, runs):
     write_run_bag(nan_run, path)
     assert main(["estimate", str(path), "--out", str(tmp_path / "o")]) == 0
     out = capsys.readouterr().out
-    assert "6 NaN/Inf samples: their filter updates are skipped" in out
+    assert "6 NaN/Inf samples: runs up to 10 ms are interpolated" in out
     summary = json.loads((tmp_path / "o" / "summary.json").read_text())
-    assert summary["samples_skipped"] == 6 and summary["scores"]["left"]["D1"]["corr"] > 0.98
+    f = summary["input_faults"]
+    assert f["rows_nonfinite"] == 6 and f["samples_interpolated"] == 6 and f["filter_restarts"] == 0
+    for rail in ("left", "right"):
+        assert summary["scores"][rail]["D1"]["corr"] > 0.999 and summary["scores"][rail]["short"]["corr"] > 0.999
     # truncated at half its size
     full = tmp_path / "full"
     write_run_bag(run, full)
@@ -208,3 +211,30 @@ def test_estimate_nan_and_truncated(tmp_path, capsys, runs):
     assert "truncated" in out and "s of the recording were lost to truncation" in out
     lost = json.loads((tmp_path / "oc" / "summary.json").read_text())["seconds_lost"]
     assert 0.3 * DURATION < lost < 0.7 * DURATION
+
+
+@pytest.mark.parametrize("case", ["dead channel", "channel out for 2 s", "hole of 0.5 s", "hole of 5 ms"])
+def test_faulty_input_keeps_the_profile_accurate(runs, case):
+    """A dead channel is predicted and its wheel left out of the fusion; a short hole is
+    interpolated; a long one (or a channel coming and going) restarts the filter. Bridging
+    by prediction instead cost the short band 0.8 of correlation (intake.GapRepair)."""
+    import dataclasses
+    from train_track_monitor.recording import Recording
+    run = runs["S2"]
+    bad = run.accel.copy()
+    if case == "dead channel":
+        bad[:, 3] = np.nan
+    elif case == "channel out for 2 s":
+        bad[4000:6000, 0] = np.nan
+    elif case == "hole of 0.5 s":
+        bad[4000:4500] = np.nan
+    else:
+        bad[4000:4005] = np.nan
+    st = np.round(run.t_s * 1e9).astype(np.int64)
+    rec = Recording(None, "block", st, bad, st[::10], run.chainage_m[::10], run.speed_mps[::10])
+    _, est, _ = build_estimator(None, 16, run.fs_Hz)
+    prof = ProfileBlock.concat(feed_recording(rec, est))
+    assert est.restarts == (2 if case == "channel out for 2 s" else 1 if case == "hole of 0.5 s" else 0)
+    sc = _scores(dataclasses.replace(run, accel=bad), prof)
+    for rail in ("left", "right"):
+        assert sc[rail]["D1"]["corr"] >= 0.995 and sc[rail]["short"]["corr"] >= 0.995, (rail, sc[rail])

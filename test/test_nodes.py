@@ -225,14 +225,17 @@ def test_stamps_out_of_order_and_duplicated(clean_run):
         return [blocks[-1]]
     v, _, _ = _drive(_edit_blocks(clean_run, fn))
     assert v["samples_duplicated"] == 50 and v["samples_out_of_order"] == 50
-    # the late block's samples are lost, bridged by prediction
-    assert v["samples_accepted"] == 2950 and v["samples_missing"] == 50 and v["profile_points"] > 1000
+    # the late block's samples are lost: a 50 ms hole, after which the filter restarts
+    assert v["samples_accepted"] == 2950 and v["long_gaps"] == 1 and v["filter_restarts"] == 1
+    assert v["profile_points"] > 1000
 
 
 def test_gap_of_half_a_second(clean_run):
     v, prof, _ = _drive(_edit_blocks(clean_run, lambda k, st, t, a: [] if 20 <= k < 30 else [_block(st, t, a)]))
-    assert v["gaps"] == 1 and v["samples_missing"] == 500 and v["samples_accepted"] == 2500
-    assert v["profile_points"] > 1000
+    assert v["long_gaps"] == 1 and v["filter_restarts"] == 1 and v["samples_accepted"] == 2500
+    # 3 s of data: the hole (21 m) and the restart's wheelbase (20 m) are not in the profile
+    x = profile_of(prof)["x"]
+    assert v["profile_points"] > 500 and x.max() > 100.0 and np.diff(x).max() > 30.0
 
 
 def test_one_channel_silent(clean_run):
@@ -242,7 +245,7 @@ def test_one_channel_silent(clean_run):
             a[:, 3] = 0.0                                    # a dead sensor reads zero
         return [_block(st, t, a)]
     v, _, diags = _drive(_edit_blocks(clean_run, fn))
-    assert v["silent_channels"] == "w2_right"
+    assert v["silent_channels"] == "w2_right" and v["values_silenced"] > 500
     last = deserialize_message(diags[-1], DiagnosticArray).status[0]
     assert last.level in (bytes([1]), bytes([2])) or last.level in (1, 2)
 
@@ -264,7 +267,7 @@ def test_bad_blocks_are_rejected(clean_run, case, words):
         return [(m.ACCEL_TOPIC, m.POINTCLOUD2, m.serialize(msg))]
     v, _, _ = _drive(_edit_blocks(clean_run, fn))
     assert v["messages_rejected"] == 1 and words in v["last_reject_reason"]
-    assert v["samples_accepted"] == 2950 and v["gaps"] == 1 and v["profile_points"] > 1000
+    assert v["samples_accepted"] == 2950 and v["long_gaps"] == 1 and v["profile_points"] > 1000
 
 
 def test_wrong_imu_frame_and_late_samples(clean_run):
@@ -304,7 +307,8 @@ def test_odometry_absent_then_back(clean_run):
     v, _, diags = _drive(msgs, extra=cut, per_spin=5)
     statuses = [deserialize_message(d, DiagnosticArray).status[0] for d in diags]
     assert seen["absent"] and any(s.level == bytes([2]) and "odometry absent" in s.message for s in statuses)
-    assert seen["points_during"] == seen["points_before"]           # nothing published in the outage
+    # in the outage only what late (queued) odometry from before it still covers: under 4 m
+    assert seen["points_during"] - seen["points_before"] < 100
     assert v["profile_points"] > seen["points_during"] + 1000       # resumed, the outage mapped afterwards
     assert not v["odom_absent"]
 

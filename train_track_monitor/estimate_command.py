@@ -15,6 +15,7 @@ import numpy as np
 from . import __version__
 from . import messages as m
 from .bags import BagWriter, qos
+from .estimation.intake import InputConditioner, drive
 from .estimation.setup import build_estimator, load_params
 from .estimation.streaming import ProfileBlock, StreamingEstimator
 from .recording import Recording, load_recording
@@ -24,21 +25,26 @@ from .scoring import match_defects, score_profile
 
 def feed_recording(rec: Recording, est: StreamingEstimator, block: int = 500, progress=None) -> list[ProfileBlock]:
     """Drive the streaming estimator with a recording: odometry and sample
-    blocks in stamp order, as the node receives them."""
+    blocks in stamp order, as the node receives them, through the same
+    ``InputConditioner`` as the node (holes, NaN, saturation, dead channels)."""
+    cond = InputConditioner(rec.fs_Hz, rec.accel.shape[1])
     out: list[ProfileBlock] = []
     oi = 0
     n = rec.stamps_ns.size
     for b0 in range(0, n, block):
         b1 = min(n, b0 + block)
-        while oi < rec.odom_stamps_ns.size and rec.odom_stamps_ns[oi] <= rec.stamps_ns[b1 - 1]:
-            out += est.add_odometry(int(rec.odom_stamps_ns[oi]), rec.odom_chainage_m[oi], rec.odom_speed_mps[oi])
-            oi += 1
-        out += est.add_samples(rec.stamps_ns[b0:b1], rec.accel[b0:b1])
+        oj = int(np.searchsorted(rec.odom_stamps_ns, rec.stamps_ns[b1 - 1], side="right"))
+        if oj > oi:
+            out += est.add_odometry_many(rec.odom_stamps_ns[oi:oj], rec.odom_chainage_m[oi:oj],
+                                         rec.odom_speed_mps[oi:oj])
+            oi = oj
+        out += drive(est, cond.add(rec.stamps_ns[b0:b1], rec.accel[b0:b1]))
         if progress is not None:
             progress(b1, n)
-    for k in range(oi, rec.odom_stamps_ns.size):
-        out += est.add_odometry(int(rec.odom_stamps_ns[k]), rec.odom_chainage_m[k], rec.odom_speed_mps[k])
+    out += est.add_odometry_many(rec.odom_stamps_ns[oi:], rec.odom_chainage_m[oi:], rec.odom_speed_mps[oi:])
+    out += drive(est, cond.finish())
     out += est.finish()
+    est.conditioner = cond
     return [b for b in out if b.x_m.size or b.defects or b.quality]
 
 
@@ -139,7 +145,7 @@ def run_estimate(bag: str, out: str, modes: int | None = 16, vehicle: str | None
     summary = {
         "train_track_monitor": __version__, "python": platform.python_version(), "numpy": np.__version__,
         "bag": str(bag), "input": rec.input_form, "duration_s": rec.duration_s, "fs_Hz": rec.fs_Hz,
-        "samples": int(rec.stamps_ns.size), "samples_skipped": est.samples_skipped,
+        "samples": int(rec.stamps_ns.size), "input_faults": _faults(est),
         "estimator": info, "params_file": params, "notes": rec.notes,
         "truncated": rec.truncated, "seconds_lost": lost_s,
         "profile_points": int(prof.x_m.size),
@@ -160,6 +166,17 @@ def run_estimate(bag: str, out: str, modes: int | None = 16, vehicle: str | None
                                                     cfg.quality_segment_m or 200.0)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True, default=_json))
     return summary
+
+
+def _faults(est: StreamingEstimator) -> dict:
+    """What the input conditioning did (the same counters the node publishes)."""
+    cond = getattr(est, "conditioner", None)
+    if cond is None:
+        return {}
+    c = cond.count
+    return {"rows_nonfinite": c.nonfinite, "values_saturated": c.saturated, "values_silenced": c.silenced,
+            "samples_interpolated": cond.repair.interpolated, "holes_filled": c.gaps, "long_gaps": c.long_gaps,
+            "filter_restarts": est.restarts, "rows_with_a_dead_channel": est.samples_skipped}
 
 
 def _json(o):

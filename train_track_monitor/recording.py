@@ -184,7 +184,8 @@ def load_recording(path: str | Path) -> Recording:
         raise BagError(f"{path}: axle-box stamps are not increasing ({bad} steps back or repeated)")
     bad = ~np.isfinite(accel)
     if bad.any():
-        notes.append(f"{int(bad.sum())} NaN/Inf samples: their filter updates are skipped")
+        notes.append(f"{int(bad.sum())} NaN/Inf samples: runs up to 10 ms are interpolated, a longer one "
+                     f"drops its channel (the filter restarts around it)")
     odom = raw.of(m.ODOM_TOPIC)
     if not odom:
         raise BagError(f"{path}: no odometry ({m.ODOM_TOPIC}): chainage and speed are unknown")

@@ -79,18 +79,34 @@ def third_octave_psd(z: np.ndarray, dx_m: float, band_m: tuple[float, float], np
 
 def score_profile(x_m: np.ndarray, est_m: np.ndarray, truth_x_m: np.ndarray, truth_m: np.ndarray,
                   bands: dict[str, tuple[float, float]] = BANDS_M, edge_m: float = EDGE_M) -> dict:
-    """Scores of one rail's estimate (x on a uniform grid) against the truth."""
+    """Scores of one rail's estimate (x on a uniform grid) against the truth.
+
+    A profile with holes (the estimator restarts after a data gap) is scored
+    piece by piece: each contiguous piece loses ``edge_m`` at both ends (the
+    filter's start-up), is band-passed on its own, and the pieces' band-passed
+    samples are pooled for the metrics.
+    """
     x_m = np.asarray(x_m, float)
     est_m = np.asarray(est_m, float)
     dx = float(np.median(np.diff(x_m)))
-    keep = (x_m >= x_m[0] + edge_m) & (x_m <= x_m[-1] - edge_m) & np.isfinite(est_m)
-    if keep.sum() < 64:
-        raise ValueError(f"too short to score: {keep.sum()} points after dropping {edge_m} m at each end")
-    x, e = x_m[keep], est_m[keep]
-    t = np.interp(x, truth_x_m, truth_m)
-    out: dict = {"length_m": float(x[-1] - x[0]), "dx_m": dx}
+    cuts = np.flatnonzero(np.diff(x_m) > 1.5 * dx) + 1
+    pieces = []
+    for a, b in zip(np.r_[0, cuts], np.r_[cuts, x_m.size]):
+        xs, es = x_m[a:b], est_m[a:b]
+        keep = (xs >= xs[0] + edge_m) & (xs <= xs[-1] - edge_m) & np.isfinite(es)
+        if keep.sum() >= 64:
+            pieces.append((xs[keep], es[keep]))
+    if not pieces:
+        raise ValueError(f"too short to score: no stretch of 64 points after dropping {edge_m} m at each end")
+    x = np.concatenate([p[0] for p in pieces])
+    out: dict = {"length_m": float(sum(p[0][-1] - p[0][0] for p in pieces)), "dx_m": dx, "pieces": len(pieces)}
     for name, band in bands.items():
-        eb, tb = bandpass(e - e.mean(), dx, band), bandpass(t - t.mean(), dx, band)
+        eb, tb = [], []
+        for xs, es in pieces:
+            ts = np.interp(xs, truth_x_m, truth_m)
+            eb.append(bandpass(es - es.mean(), dx, band))
+            tb.append(bandpass(ts - ts.mean(), dx, band))
+        eb, tb = np.concatenate(eb), np.concatenate(tb)
         lam, pe = third_octave_psd(eb, dx, band)
         _, pt = third_octave_psd(tb, dx, band)
         out[name] = {

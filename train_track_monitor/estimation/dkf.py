@@ -86,10 +86,17 @@ class DualKalmanFilter:
         self.Pu = params.P0_input_N ** 2 * np.eye(nu)
 
     def step(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """One sample; returns (p_k (N), σ_p (N)). NaN in y: prediction only."""
+        """One sample; returns (p_k (N), σ_p (N)). NaN channels: their prediction stands in;
+        all NaN: prediction only."""
         m = self.m
         Pu_pred = self.Pu + self.Qv
-        ok = bool(np.all(np.isfinite(y)))
+        finite = np.isfinite(y)
+        ok = bool(finite.any())
+        if ok and not finite.all():
+            # a missing channel is replaced by its prediction (no information from it),
+            # as SteadyStateDKF does; the covariances are updated as if it were measured
+            y_pred = m.C @ (m.Phi @ self.x + m.Gamma @ self.u) + m.D @ self.u
+            y = np.where(finite, y, y_pred)
         if self.p.variant == "consistent":
             x_pred = m.Phi @ self.x + m.Gamma @ self.u
             Px_pred = m.Phi @ self.Px @ m.Phi.T + self.Qw
@@ -143,7 +150,9 @@ class SteadyStateDKF:
     """The DKF with converged gains: an LTI map z_k = F z_{k−1} + G y_k, z = [ξ; p].
 
     ``run`` processes a block of samples (N×8) and keeps its state between
-    calls, so it streams. Rows with NaN/Inf take the prediction-only map.
+    calls, so it streams. A NaN/Inf channel gives no update: the filter uses
+    its prediction for it (the map for that missing-channel pattern); a row
+    with every channel missing is prediction only.
 
     Filter consistency: the innovation ν_k = y_k − C ξ⁻_k − D p⁻_k is an extra
     output of the same map, and ``nis`` is the running mean of the normalised
@@ -162,6 +171,7 @@ class SteadyStateDKF:
         self._S_inv = linalg.inv(0.5 * (S + S.T))
         self._H_pred = np.hstack([model.C @ model.Phi, model.C @ model.Gamma + model.D])
         self.nis_sum, self.nis_count = 0.0, 0
+        self._maps: dict[bytes, tuple] = {}     # per missing-channel pattern (``_pattern_map``)
         Phi, Gam, C, D = model.Phi, model.Gamma, model.C, model.D
         Gu, Gx = g["Gu"], g["Gx"]
         n, nu = Gam.shape
@@ -218,34 +228,53 @@ class SteadyStateDKF:
         samples wait for the next call (or ``flush``).
         """
         buf = np.vstack([self._pending, np.asarray(Y, dtype=float)])
-        bad = ~np.all(np.isfinite(buf), axis=1)
+        miss = ~np.isfinite(buf)
+        # runs of one missing-channel pattern (most often: none missing)
+        change = np.flatnonzero(np.any(miss[1:] != miss[:-1], axis=1)) + 1
+        bounds = np.r_[0, change, buf.shape[0]]
         outs = []
         start = 0
-        while start < buf.shape[0]:
-            nxt = np.flatnonzero(bad[start:])
-            end = start + (int(nxt[0]) if nxt.size else buf.shape[0] - start)
-            n_full = (end - start) // self.block * self.block
+        for a, b in zip(bounds[:-1], bounds[1:]):
+            last_run = b == buf.shape[0]
+            n_full = (b - a) // self.block * self.block
             if n_full:
-                outs.append(self._segment(buf[start:start + n_full]))
-                start += n_full
-            if nxt.size:                       # a bad row ends the segment: flush what is before it
-                if end > start:
-                    outs.append(self._segment(buf[start:end]))
-                self.z = self.F0 @ self.z      # prediction only
-                outs.append(self.z[self.n:][None, :].copy())
-                start = end + 1
-            else:
+                outs.append(self._segment(buf[a:a + n_full], miss[a]))
+            if last_run:                            # the tail waits for more samples of its run
+                start = a + n_full
                 break
+            if b > a + n_full:
+                outs.append(self._segment(buf[a + n_full:b], miss[a]))
+            start = b
         self._pending = buf[start:]
         return np.vstack(outs) if outs else np.zeros((0, self.nu))
 
     def flush(self) -> np.ndarray:
         """Process the samples still waiting (end of data)."""
-        out = self._segment(self._pending) if self._pending.shape[0] else np.zeros((0, self.nu))
+        buf = self._pending
         self._pending = np.zeros((0, self.G.shape[1]))
-        return out
+        return self._segment(buf, ~np.isfinite(buf[0])) if buf.shape[0] else np.zeros((0, self.nu))
 
-    def _segment(self, seg: np.ndarray) -> np.ndarray:
+    def _pattern_map(self, missing: np.ndarray) -> tuple:
+        """(F_S, G_S, C_S, D_S, lifted) with the missing channels S replaced by their
+        prediction (an infinite measurement variance: no update from them). All
+        channels missing gives the prediction-only map F0."""
+        key = missing.tobytes()
+        if key not in self._maps:
+            S = np.flatnonzero(missing)
+            F = self.F + self.G[:, S] @ self._H_pred[S]
+            G = self.G.copy()
+            G[:, S] = 0.0
+            rows = np.arange(self.n, self.n + self.nu)
+            C, D = F[rows], G[rows]
+            self._maps[key] = (F, G, C, D, lifted_matrices(F, G, C, D, self.block))
+        return self._maps[key]
+
+    def _segment(self, seg: np.ndarray, missing: np.ndarray | None = None) -> np.ndarray:
+        if missing is not None and missing.any():
+            F, G, C, D, lift = self._pattern_map(missing)
+            out, self.z = simulate_discrete(F, G, C, D, np.where(np.isfinite(seg), seg, 0.0), self.z,
+                                            block=self.block, lifted=lift if seg.shape[0] >= self.block else None)
+            return out
         lifted = self._lifted if seg.shape[0] >= self.block else None
         out, self.z = simulate_discrete(self.F, self.G, self._C, self._D, seg, self.z,
                                         block=self.block, lifted=lifted)

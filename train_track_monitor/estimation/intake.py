@@ -8,18 +8,22 @@ into the stream the DKF expects, and counts every fault for /diagnostics:
 - samples whose stamp is not after the last accepted one are dropped
   (``duplicated`` when equal, ``out_of_order`` when earlier);
 - a hole longer than 1.5 sample periods is filled with NaN rows at the
-  sample rate (the filter predicts through them: ``missing``), up to
-  ``max_fill_s``; a longer hole is not filled (``long_gaps``) and the filter
-  takes the next sample as the next step;
+  sample rate (``missing``, interpolated by ``GapRepair``), up to
+  ``max_fill_s``; a longer hole is not filled (``long_gaps``): the filter
+  restarts after it (``GapRepair``);
 - NaN/Inf values (``nonfinite``) and values at or beyond ±``saturation_mps2``
   (``saturated``, set to NaN) make their row prediction-only;
 - a channel that has given no finite, varying value for ``silent_s`` is
-  reported ``silent``.
+  reported ``silent`` and its values from then on are treated as missing
+  (``silenced``): the filter predicts that channel, fusion leaves the wheel out.
 
 ``ImuAligner`` groups single-channel Imu samples into rows by stamp (the
 eight samples of one instant carry one stamp) and releases a row when it is
 complete or ``timeout_s`` older than the newest stamp seen (missing channels
 NaN; ``late`` counts samples whose row was already released).
+
+``GapRepair`` then interpolates short gaps and cuts the stream where the
+filter must restart; ``InputConditioner`` chains the two for both drivers.
 
 No rclpy here: the node only calls these and publishes the counters.
 """
@@ -46,6 +50,7 @@ class IntakeCounters:
     saturated: int = 0         # values at or beyond the saturation limit
     late: int = 0              # Imu samples after their instant was released
     incomplete: int = 0        # Imu instants released with a channel missing
+    silenced: int = 0          # values of silent channels treated as missing
 
     @property
     def rejected(self) -> int:
@@ -56,7 +61,7 @@ class SampleIntake:
     """Blocks of (stamps ns, L×n m/s²) in, a clean uniformly sampled stream out."""
 
     def __init__(self, fs_Hz: float, n_channels: int = 8, saturation_mps2: float = 490.0,
-                 max_fill_s: float = 2.0, silent_s: float = 0.2):
+                 max_fill_s: float = 0.01, silent_s: float = 0.2):
         if not fs_Hz > 0:
             raise ValueError(f"sample rate must be positive, got {fs_Hz}")
         self.dt_ns = 1e9 / fs_Hz
@@ -107,6 +112,14 @@ class SampleIntake:
         if self.last_ns is None:
             self._alive_ns = np.maximum(self._alive_ns, t[0])   # grace from the first sample
         self._prev = a[-1].copy()
+        # a silent channel's values (a dead sensor's constant) are not measurements: the
+        # filter then predicts that channel and fusion leaves its wheel out
+        last = int(t[-1])
+        dead = [j for j in range(self.n) if last - self._alive_ns[j] > self.silent_ns]
+        if dead:
+            rows = t[:, None] - self._alive_ns[None, dead] > self.silent_ns
+            self.count.silenced += int(rows.sum())
+            a[:, dead] = np.where(rows, np.nan, a[:, dead])
         # holes → NaN rows at the sample rate
         full_t = np.concatenate([[self.last_ns if self.last_ns is not None else t[0] - round(self.dt_ns)], t])
         d = np.diff(full_t)
@@ -183,3 +196,139 @@ class ImuAligner:
             self._released_ns = out_t[-1]
         return (np.array(out_t, dtype=np.int64),
                 np.array(out_v) if out_v else np.zeros((0, self.n_channels)))
+
+
+class GapRepair:
+    """The uniformly sampled stream (NaN where missing) into filter segments.
+
+    The DKF's state update is inert here (the square feedthrough lets the
+    input take the whole innovation), so the state is driven open loop by the
+    estimated inputs: any stretch of prediction without data (a frozen input)
+    leaves an error in the lightly and un-damped modes that never decays.
+    Measured on S2: bridging a 5 ms hole by prediction costs the short band
+    0.8 of correlation for the rest of the run. So:
+
+    - a channel's NaN run of at most ``max_fill`` samples between finite
+      values is interpolated linearly (the tail waits for its right neighbour);
+    - a longer run makes the channel *dead*: its later values stay NaN (the
+      filter predicts that channel, fusion leaves its wheel out), and the
+      filter restarts where the set of dead channels changes, so each segment
+      starts consistent with it;
+    - a hole in the stamps longer than one sample period (``SampleIntake``
+      leaves those it does not fill) restarts the filter too; rows where every
+      channel is dead are dropped.
+
+    ``add`` returns [(restart_before, stamps, accel)]; a cold restart costs
+    the wheelbase of profile and settles within it (short band 0.998).
+    """
+
+    def __init__(self, fs_Hz: float, n_channels: int = 8, max_fill: int = 10):
+        self.dt_ns = 1e9 / fs_Hz
+        self.n = n_channels
+        self.max_fill = max_fill
+        self._t = np.zeros(0, np.int64)
+        self._a = np.zeros((0, n_channels))
+        self._last_t: int | None = None
+        self._last_a = np.full(n_channels, np.nan)    # last released finite value per channel
+        self.dead = np.zeros(n_channels, bool)
+        self.restarts = 0
+        self.interpolated = 0
+
+    def add(self, stamps_ns: np.ndarray, accel: np.ndarray) -> list[tuple[bool, np.ndarray, np.ndarray]]:
+        self._t = np.concatenate([self._t, np.asarray(stamps_ns, np.int64)])
+        self._a = np.vstack([self._a, np.asarray(accel, float).reshape(-1, self.n)])
+        return self._release(final=False)
+
+    def finish(self) -> list[tuple[bool, np.ndarray, np.ndarray]]:
+        return self._release(final=True)
+
+    def _release(self, final: bool) -> list[tuple[bool, np.ndarray, np.ndarray]]:
+        t, a = self._t, self._a.copy()
+        N = t.size
+        if N == 0:
+            return []
+        dead = np.zeros((N, self.n), bool)              # per row: channel inside a dead stretch
+        hold = N                                        # rows from here wait for more data
+        for j in range(self.n):
+            bad = ~np.isfinite(a[:, j])
+            if not bad.any():
+                continue
+            edges = np.diff(np.r_[0, bad.astype(np.int8), 0])
+            for s, e in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)):
+                continuing = s == 0 and self.dead[j]     # dead before this buffer and still NaN
+                if continuing or e - s > self.max_fill:
+                    dead[s:e, j] = True
+                    continue
+                if e == N and not final:
+                    hold = min(hold, s)                 # it may grow, or its right neighbour is to come
+                    continue
+                left = a[s - 1, j] if s > 0 else self._last_a[j]
+                right = a[e, j] if e < N else left
+                if not np.isfinite(left):
+                    left = right
+                if np.isfinite(left):
+                    a[s:e, j] = left + (right - left) * (np.arange(1, e - s + 1) / (e - s + 1))
+                    self.interpolated += e - s
+                else:
+                    dead[s:e, j] = True                 # nothing to interpolate from
+        if hold == 0:
+            return []
+        t, a, dead = t[:hold], a[:hold], dead[:hold]
+        a[dead] = np.nan
+        # segments: cut where the dead set changes or the stamps jump (a hole)
+        prev_t = self._last_t
+        jump = np.diff(np.r_[prev_t if prev_t is not None else t[0], t]) > 1.5 * self.dt_ns
+        change = np.r_[np.any(dead[0] != self.dead), np.any(dead[1:] != dead[:-1], axis=1)]
+        cuts = np.flatnonzero(jump | change)
+        bounds = np.unique(np.r_[0, cuts, hold])
+        out = []
+        for b0, b1 in zip(bounds[:-1], bounds[1:]):
+            restart = prev_t is not None and bool(jump[b0] or change[b0])
+            seg_dead = dead[b0]
+            self.dead = seg_dead.copy()
+            if not seg_dead.all():
+                if restart:
+                    self.restarts += 1
+                out.append((restart, t[b0:b1], a[b0:b1]))
+            else:
+                prev_t = None if prev_t is None else prev_t   # all dead: rows dropped
+            prev_t = int(t[b1 - 1])
+        for j in range(self.n):
+            f = np.flatnonzero(np.isfinite(a[:, j]))
+            if f.size:
+                self._last_a[j] = a[f[-1], j]
+        self._last_t = prev_t
+        self._t, self._a = self._t[hold:], self._a[hold:]
+        return out
+
+
+class InputConditioner:
+    """``SampleIntake`` then ``GapRepair``: what both drivers of the streaming estimator
+    (the node and ``estimate``) put between the data and it, so that they treat
+    faulty input alike. ``add``/``finish`` give [(restart_before, stamps, accel)]."""
+
+    def __init__(self, fs_Hz: float, n_channels: int = 8, saturation_mps2: float = 490.0,
+                 max_fill_s: float = 0.01, silent_s: float = 0.2):
+        self.intake = SampleIntake(fs_Hz, n_channels, saturation_mps2, max_fill_s, silent_s)
+        self.repair = GapRepair(fs_Hz, n_channels, max_fill=max(0, int(round(max_fill_s * fs_Hz))))
+
+    @property
+    def count(self) -> IntakeCounters:
+        return self.intake.count
+
+    def add(self, stamps_ns: np.ndarray, accel: np.ndarray) -> list[tuple[bool, np.ndarray, np.ndarray]]:
+        st, a = self.intake.add(stamps_ns, accel)
+        return self.repair.add(st, a) if st.size else []
+
+    def finish(self) -> list[tuple[bool, np.ndarray, np.ndarray]]:
+        return self.repair.finish()
+
+
+def drive(est, segments: list[tuple[bool, np.ndarray, np.ndarray]]) -> list:
+    """Feed conditioned segments to a StreamingEstimator (restarting where marked)."""
+    out = []
+    for restart, st, a in segments:
+        if restart:
+            out += est.restart()
+        out += est.add_samples(st, a)
+    return out

@@ -101,35 +101,59 @@ class StreamingEstimator:
         self.left = [j for j, r in enumerate(rails) if r == "left"]
         self.right = [j for j, r in enumerate(rails) if r == "right"]
         self.model = model
-        # the input estimator: p_k (N) per wheel from y_k, push/flush/sigma_p
-        if self.cfg.method == "dkf":
-            self.filter = SteadyStateDKF(model, self.cfg.dkf, block=self.cfg.block)
-        elif self.cfg.method == "akf":
-            self.filter = AugmentedKalmanFilter(model, self.cfg.dkf)
-        elif self.cfg.method == "dint":
-            self.filter = DoubleIntegration(1.0 / model.dt, self.kH, len(rails), self.cfg.dint_highpass_Hz)
-        else:
-            raise ValueError(f"unknown method {self.cfg.method!r} (known: {', '.join(METHODS)})")
+        self.filter = self._make_filter()
         self.sigma_r = self.filter.sigma_p / self.kH
         # fusion weights 1/σ²; a method without a posterior (dint) weighs the wheels equally
         self._w = 1.0 / self.sigma_r ** 2 if np.all(np.isfinite(self.sigma_r)) else np.ones(len(rails))
-        self._odom: list[tuple[int, float, float]] = []
-        self._dkf_t = np.zeros(0, np.int64)          # stamps of samples inside the filter's block buffer
-        self._pending_t: list[np.ndarray] = []      # estimates waiting for odometry
-        self._pending_r: list[np.ndarray] = []
-        self._wt = np.zeros(0, np.int64)             # mapped samples: stamps
-        self._wc = np.zeros((0, len(rails)))         # chainage per wheel
-        self._wr = np.zeros((0, len(rails)))         # roughness per wheel
-        self._next_i: int | None = None              # next grid index to emit
         self._hp = None
         if self.cfg.highpass_wavelength_m > 0:
             fc = 1.0 / self.cfg.highpass_wavelength_m
             self._hp = signal.butter(2, fc, btype="highpass", fs=1.0 / self.cfg.dx_m, output="sos")
+        self._odom: list[tuple[int, float, float]] = []
+        self._reset_stream(new_filter=False)
+        self.restarts = 0
+        self.samples_in = 0
+        self.samples_skipped = 0
+
+    def _make_filter(self):
+        """The input estimator: p_k (N) per wheel from y_k (push / flush / sigma_p)."""
+        n_wheels = len(self.delay)
+        if self.cfg.method == "dkf":
+            return SteadyStateDKF(self.model, self.cfg.dkf, block=self.cfg.block)
+        if self.cfg.method == "akf":
+            return AugmentedKalmanFilter(self.model, self.cfg.dkf)
+        if self.cfg.method == "dint":
+            return DoubleIntegration(1.0 / self.model.dt, self.kH, n_wheels, self.cfg.dint_highpass_Hz)
+        raise ValueError(f"unknown method {self.cfg.method!r} (known: {', '.join(METHODS)})")
+
+    def _reset_stream(self, new_filter: bool = True) -> None:
+        """Everything that follows the data: filter state, mapping, fusion, high-pass,
+        detector, quality index (odometry and counters stay)."""
+        n_wheels = len(self.delay)
+        if new_filter:
+            self.filter = self._make_filter()
+        self._dkf_t = np.zeros(0, np.int64)          # stamps of samples inside the filter's block buffer
+        self._dkf_v = np.zeros((0, n_wheels), bool)
+        self._pending_t: list[np.ndarray] = []      # estimates waiting for odometry
+        self._pending_r: list[np.ndarray] = []
+        self._pending_v: list[np.ndarray] = []      # and whether each wheel's channel was measured
+        self._wt = np.zeros(0, np.int64)             # mapped samples: stamps
+        self._wc = np.zeros((0, n_wheels))           # chainage per wheel
+        self._wr = np.zeros((0, n_wheels))           # roughness per wheel
+        self._wv = np.zeros((0, n_wheels))           # 1 where the wheel's channel was measured
+        self._next_i: int | None = None              # next grid index to emit
         self._zi = None
         self.detector = DefectDetector(self.cfg.dx_m, self.cfg.detector) if self.cfg.detect else None
         self.quality = QualityIndex(self.cfg.dx_m, self.cfg.quality_segment_m) if self.cfg.quality_segment_m else None
-        self.samples_in = 0
-        self.samples_skipped = 0
+
+    def restart(self) -> list[ProfileBlock]:
+        """A cold restart (after a hole, or when the set of dead channels changes; see
+        ``intake.GapRepair``): finish the current stretch like ``finish``, then start
+        afresh. The next profile point is where every wheel has passed since."""
+        out = self.finish()
+        self._reset_stream()
+        self.restarts += 1
+        return out
 
     # ------------------------------------------------------------ inputs
     def add_odometry(self, stamp_ns: int, chainage_m: float, speed_mps: float) -> list[ProfileBlock]:
@@ -137,8 +161,19 @@ class StreamingEstimator:
         if self._odom and stamp_ns <= self._odom[-1][0]:
             return []  # stale or repeated odometry: ignored (the node counts it)
         self._odom.append((int(stamp_ns), float(chainage_m), float(speed_mps)))
-        # mapping and fusion run once per sample block (add_samples), not per
-        # odometry message: the same results at a fifth of the cost
+        # mapping and fusion run when samples arrive (add_samples); here only when
+        # samples are waiting for this very message (odometry behind the samples)
+        if self._pending_t and self._pending_t[0].size and self._pending_t[0][0] <= stamp_ns:
+            return self._map_pending(final=False)
+        return []
+
+    def add_odometry_many(self, stamps_ns: np.ndarray, chainage_m: np.ndarray, speed_mps: np.ndarray
+                          ) -> list[ProfileBlock]:
+        """Several odometry messages at once, for an offline driver that gives the samples
+        right after: the next ``add_samples`` (or ``finish``) maps what they cover."""
+        for st, s_, v in zip(stamps_ns.tolist(), chainage_m.tolist(), speed_mps.tolist()):
+            if not self._odom or st > self._odom[-1][0]:
+                self._odom.append((int(st), float(s_), float(v)))
         return []
 
     def add_samples(self, stamps_ns: np.ndarray, accel: np.ndarray) -> list[ProfileBlock]:
@@ -147,6 +182,7 @@ class StreamingEstimator:
         self.samples_in += accel.shape[0]
         self.samples_skipped += int((~np.all(np.isfinite(accel), axis=1)).sum())
         self._dkf_t = np.concatenate([self._dkf_t, np.asarray(stamps_ns, dtype=np.int64)])
+        self._dkf_v = np.vstack([self._dkf_v, np.isfinite(accel)])
         self._take(self.filter.push(accel))
         return self._map_pending(final=False)
 
@@ -171,7 +207,8 @@ class StreamingEstimator:
         if k:
             self._pending_t.append(self._dkf_t[:k])
             self._pending_r.append(p / self.kH)
-            self._dkf_t = self._dkf_t[k:]
+            self._pending_v.append(self._dkf_v[:k])
+            self._dkf_t, self._dkf_v = self._dkf_t[k:], self._dkf_v[k:]
 
     # ---------------------------------------------------------- internals
     def _map_pending(self, final: bool) -> list[ProfileBlock]:
@@ -179,6 +216,7 @@ class StreamingEstimator:
             return []
         t = np.concatenate(self._pending_t)
         r = np.vstack(self._pending_r)
+        v = np.vstack(self._pending_v)
         od = np.array(self._odom, dtype=object)
         ot, os_, ov = od[:, 0].astype(np.int64), od[:, 1].astype(float), od[:, 2].astype(float)
         ready = np.ones(t.size, bool) if final else t <= ot[-1]
@@ -188,8 +226,10 @@ class StreamingEstimator:
         self._wt = np.concatenate([self._wt, t[ready]])
         self._wc = np.vstack([self._wc, s[:, None] - self.delay[None, :]])
         self._wr = np.vstack([self._wr, r[ready]])
+        self._wv = np.vstack([self._wv, v[ready]])
         self._pending_t = [t[~ready]] if (~ready).any() else []
         self._pending_r = [r[~ready]] if (~ready).any() else []
+        self._pending_v = [v[~ready]] if (~ready).any() else []
         # samples arrive in stamp order: odometry before the last mapped sample
         # (but the one bracketing it) is no longer needed
         first = max(0, int(np.searchsorted(ot, t[ready][-1], side="right")) - 2)
@@ -209,6 +249,9 @@ class StreamingEstimator:
             return []
         x = np.arange(self._next_i, last_i + 1) * dx
         r = np.column_stack([np.interp(x, c[:, j], self._wr[:, j]) for j in range(c.shape[1])])
+        # a wheel whose channel was missing around a point does not vote there (its estimate
+        # is the filter's prediction); where no wheel of a rail was measured, all four do
+        valid = np.column_stack([np.interp(x, c[:, j], self._wv[:, j]) for j in range(c.shape[1])]) > 0.999
         # stamp at which each point became final: when the last wheel passed it
         jl = int(np.argmax(self.delay))
         final_t = np.interp(x, c[:, jl], self._wt.astype(float)).astype(np.int64)
@@ -216,9 +259,11 @@ class StreamingEstimator:
         out = []
         fused = {}
         for name, cols in (("left", self.left), ("right", self.right)):
-            fused[name] = (r[:, cols] * w[cols]).sum(axis=1) / w[cols].sum()
-            sig = 1.0 / np.sqrt((1.0 / self.sigma_r[cols] ** 2).sum())
-            fused[name + "_sigma"] = np.full(x.size, sig)
+            vw = valid[:, cols] * w[cols]
+            vw[vw.sum(axis=1) == 0] = w[cols]
+            fused[name] = (r[:, cols] * vw).sum(axis=1) / vw.sum(axis=1)
+            prec = (valid[:, cols] / self.sigma_r[cols] ** 2).sum(axis=1)
+            fused[name + "_sigma"] = 1.0 / np.sqrt(np.where(prec > 0, prec, (1.0 / self.sigma_r[cols] ** 2).sum()))
         if self._hp is not None:
             z = np.column_stack([fused["left"], fused["right"]])
             if self._zi is None:
@@ -237,4 +282,5 @@ class StreamingEstimator:
         keep_from = max(0, int(np.searchsorted(c[:, 0], x[-1] - 1.0)) - 2)
         keep_from = min(keep_from, max(0, c.shape[0] - 2))
         self._wt, self._wc, self._wr = self._wt[keep_from:], c[keep_from:], self._wr[keep_from:]
+        self._wv = self._wv[keep_from:]
         return out

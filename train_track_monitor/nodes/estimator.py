@@ -21,7 +21,7 @@ from sensor_msgs.msg import Imu, PointCloud2
 from .. import messages as m
 from ..detection import DetectorConfig
 from ..estimation.dkf import DKFParams
-from ..estimation.intake import ImuAligner, SampleIntake
+from ..estimation.intake import ImuAligner, InputConditioner, drive
 from ..estimation.setup import build_estimator
 from ..estimation.streaming import EstimatorConfig, ProfileBlock
 from .common import declare, qos_profile, run
@@ -45,8 +45,9 @@ class EstimatorNode(Node):
         if list(self.vehicle.sensor_names) != list(m.CHANNELS):
             raise ValueError(f"vehicle sensors {self.vehicle.sensor_names} are not the channels {list(m.CHANNELS)}")
         self.half_gauge = self.vehicle.half_gauge_m
-        self.intake = SampleIntake(self.p["fs_Hz"], len(m.CHANNELS), self.p["saturation_mps2"],
-                                   self.p["max_fill_s"], self.p["silent_s"])
+        self.cond = InputConditioner(self.p["fs_Hz"], len(m.CHANNELS), self.p["saturation_mps2"],
+                                     self.p["max_fill_s"], self.p["silent_s"])
+        self.intake = self.cond.intake
         self.aligner = ImuAligner(len(m.CHANNELS), self.p["imu_timeout_s"])
         # counters beyond the intake's
         self.rejected_messages = 0
@@ -162,11 +163,10 @@ class EstimatorNode(Node):
         self.proc_s += time.perf_counter() - t0
 
     def _feed(self, stamps: np.ndarray, accel: np.ndarray) -> None:
-        st, a = self.intake.add(stamps, accel)
+        segments = self.cond.add(stamps, accel)
         self.last_sample_wall = time.monotonic()
-        if st.size:
-            self._period_samples += st.size
-            self._publish(self.est.add_samples(st, a))
+        self._period_samples += sum(st.size for _, st, _ in segments)
+        self._publish(drive(self.est, segments))
 
     # ------------------------------------------------------------- outputs
     def _publish(self, blocks: list[ProfileBlock]) -> None:
@@ -226,9 +226,11 @@ class EstimatorNode(Node):
         return {
             "input": self.p["input"], "input_rate_Hz": self._period_samples / period,
             "samples_received": c.received, "samples_accepted": c.accepted, "samples_missing": c.missing,
-            "samples_rejected": c.rejected, "samples_nonfinite": c.nonfinite, "values_saturated": c.saturated,
+            "samples_rejected": c.rejected, "samples_nonfinite": c.nonfinite, "values_saturated": c.saturated, "values_silenced": c.silenced,
             "samples_duplicated": c.duplicated, "samples_out_of_order": c.out_of_order, "samples_late": c.late,
             "instants_incomplete": c.incomplete, "gaps": c.gaps, "long_gaps": c.long_gaps,
+            "samples_interpolated": self.cond.repair.interpolated, "filter_restarts": self.est.restarts,
+            "dead_channels": ",".join(m.CHANNELS[j] for j in np.flatnonzero(self.cond.repair.dead)),
             "messages_rejected": self.rejected_messages, "last_reject_reason": self.last_reason,
             "silent_channels": ",".join(silent), "odom_received": self.odom_received,
             "odom_rejected": self.odom_rejected, "odom_absent": self.odom_absent(),
@@ -280,6 +282,7 @@ class EstimatorNode(Node):
             self.intake.saturation = value
         elif name == "max_fill_s":
             self.intake.max_fill_ns = value * 1e9
+            self.cond.repair.max_fill = int(round(value * self.p["fs_Hz"]))
         elif name == "silent_s":
             self.intake.silent_ns = value * 1e9
         elif name == "imu_timeout_s":

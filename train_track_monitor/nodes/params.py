@@ -80,7 +80,8 @@ ESTIMATOR = (
     ParamSpec("highpass_wavelength_m", 1000.0, "cut-off wavelength of the drift high-pass; 0: off", "m", 0.0, 1e5),
     ParamSpec("saturation_mps2", 490.0, "samples at or beyond this magnitude are treated as missing", "m/s^2",
               1.0, 1e5, read_only=False),
-    ParamSpec("max_fill_s", 2.0, "holes up to this long are bridged by prediction", "s", 0.0, 60.0, read_only=False),
+    ParamSpec("max_fill_s", 0.01, "holes and NaN runs up to this long are interpolated; longer ones restart "
+              "the filter", "s", 0.0, 1.0, read_only=False),
     ParamSpec("silent_s", 0.2, "a channel without a changing finite value this long is reported silent", "s",
               0.01, 60.0, read_only=False),
     ParamSpec("imu_timeout_s", 0.05, "Imu form: an instant is released this long after newer stamps, complete "
