@@ -124,3 +124,11 @@ def test_colcon_build_installs_the_executables(tmp_path):
     share = ws / "install" / "train_track_monitor" / "share" / "train_track_monitor"
     for f in ("package.xml", "config/estimator.yaml", "config/simulator.yaml", "config/recorder.yaml"):
         assert (share / f).is_file(), f
+
+
+def test_bad_parameter_at_start_up_is_one_line_and_exit_2(tmp_path):
+    env = ros_env(tmp_path)
+    r = subprocess.run(executable("estimator_node") + ["--ros-args", "-p", "input:=serial"], env=env,
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2, r.stderr
+    assert "input must be one of block, imu" in r.stderr and "Traceback" not in r.stderr
