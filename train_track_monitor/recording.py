@@ -40,7 +40,8 @@ def run_topics(input_form: str) -> list[tuple[str, str, object]]:
 
 def run_messages(result: SimResult, input_form: str = "block", block_len: int = 50,
                  start_ns: int = DEFAULT_START_NS, half_gauge_m: float = 0.75,
-                 first_sample: int = 0) -> Iterator[tuple[int, list[tuple[str, int, bytes]]]]:
+                 first_sample: int = 0, with_truth_defects: bool = True, truth_after_m: float | None = None
+                 ) -> Iterator[tuple[int, list[tuple[str, int, bytes]]]]:
     """The messages of a simulated run, block by block, in stamp order.
 
     Yields (index of the block's last sample + 1, [(topic, stamp ns, CDR bytes)]):
@@ -48,16 +49,22 @@ def run_messages(result: SimResult, input_form: str = "block", block_len: int = 
     profile blocks the leading wheelset has reached, odometry at 100 Hz and
     the accelerations (one block message, or one Imu per sample and channel).
     The bag writer and the simulator node both use it, so a bag and a live
-    run carry the same bytes. ``first_sample`` skips what was already sent.
+    run carry the same bytes. ``first_sample`` skips what was already sent;
+    for a run sent in chunks (``simulation.simulate_chunks``), the latched
+    defects go with the first chunk only and ``truth_after_m`` leaves out the
+    truth an earlier chunk already sent.
     """
     run_topics(input_form)
     stamps = start_ns + np.round(result.t_s * 1e9).astype(np.int64)
-    if first_sample == 0:
+    if first_sample == 0 and with_truth_defects:
         statuses = [m.defect_status({**d.record(), "score": 1.0}, "OK") for d in result.track.defects]
         yield 0, [(m.TRUTH_DEFECTS_TOPIC, start_ns, m.encode_diagnostics(start_ns, statuses))]
     # the truth profile in chainage blocks, each sent when the leading
     # wheelset reaches its start (so a cut bag keeps truth and data alike)
     x, left, right = truth_grid(result)
+    if truth_after_m is not None:
+        new = x > truth_after_m + 1e-9
+        x, left, right = x[new], left[new], right[new]
     truth_blocks = []
     for i in range(0, x.size, TRUTH_BLOCK_POINTS):
         sl = slice(i, i + TRUTH_BLOCK_POINTS)

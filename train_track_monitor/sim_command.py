@@ -19,12 +19,10 @@ from .vehicle import build_vehicle, load_vehicle_data, perturbed
 EDGE_M = 55.0  # random defects stay clear of the 50 m the scoring drops at each end
 
 
-def simulate_scenario(scn: Scenario, seed: int = 1, duration_s: float | None = None,
-                      vehicle_path: str | None = None, fs_Hz: float = 1000.0, oversample: int = 1,
-                      noise_rel: float | None = None, noise_sigma: float | None = None,
-                      welds: int | None = None, defects: list[dict] | None = None,
-                      spectrum: str = "low", speed_kmh: tuple[float, float] | None = None) -> SimResult:
-    """The simulation behind ``simulate`` (and the tests and benchmarks)."""
+def scenario_setup(scn: Scenario, seed: int = 1, duration_s: float | None = None,
+                   vehicle_path: str | None = None, welds: int | None = None, defects: list[dict] | None = None,
+                   spectrum: str = "low", speed_kmh: tuple[float, float] | None = None):
+    """(truth vehicle, track with defects, speed profile, start chainage) of a scenario run."""
     data, src = load_vehicle_data(vehicle_path)
     truth_vehicle = build_vehicle(perturbed(data, **scn.truth_perturbation) if scn.truth_perturbation else data, src)
     duration = duration_s if duration_s is not None else scn.duration_s
@@ -41,6 +39,17 @@ def simulate_scenario(scn: Scenario, seed: int = 1, duration_s: float | None = N
         if not lo <= d["chainage_m"] <= hi:
             raise ValueError(f"defect at {d['chainage_m']} m is outside the run ({lo:.1f}-{hi:.1f} m)")
         track.defects.append(Defect(wheel_radius_m=truth_vehicle.wheel_radius_m, **d))
+    return truth_vehicle, track, speed, s0
+
+
+def simulate_scenario(scn: Scenario, seed: int = 1, duration_s: float | None = None,
+                      vehicle_path: str | None = None, fs_Hz: float = 1000.0, oversample: int = 1,
+                      noise_rel: float | None = None, noise_sigma: float | None = None,
+                      welds: int | None = None, defects: list[dict] | None = None,
+                      spectrum: str = "low", speed_kmh: tuple[float, float] | None = None) -> SimResult:
+    """The simulation behind ``simulate`` (and the tests and benchmarks)."""
+    truth_vehicle, track, speed, s0 = scenario_setup(scn, seed, duration_s, vehicle_path, welds, defects,
+                                                     spectrum, speed_kmh)
     res = simulate(truth_vehicle, track, speed, fs_Hz=fs_Hz, oversample=oversample,
                    noise_rel=scn.noise_rel if noise_rel is None else noise_rel,
                    noise_sigma_mps2=noise_sigma, seed=seed, start_chainage_m=s0)

@@ -139,3 +139,46 @@ def simulate(vehicle: Vehicle, track: Track, speed: SpeedProfile, fs_Hz: float =
            "vehicle": vehicle.name, "spectrum": track.level, "band_m": list(track.band_m)}
     return SimResult(t, noisy, y, s0 + speed.distance(t), speed.speed(t), fs_Hz, track,
                      vehicle.wheel_delay_m.copy(), vehicle.rail_of_wheel(), sigma, cfg)
+
+
+def simulate_chunks(vehicle: Vehicle, track: Track, speed: SpeedProfile, fs_Hz: float = 1000.0,
+                    noise_rel: float = 0.0, noise_sigma_mps2: float | None = None, seed: int = 0,
+                    start_chainage_m: float | None = None, chunk_samples: int = 1000,
+                    model: DiscreteModel | None = None):
+    """``simulate`` generated in consecutive chunks (a live source: ``simulator_node``).
+
+    The same model, inputs and FOH recursion; the state carries over from chunk
+    to chunk, so the response is the one of a single run (up to round-off).
+    Differences from ``simulate``: no oversampling (its zero-phase decimation
+    needs the whole record), and σ = noise_rel × RMS is taken from the first
+    chunk's RMS (the run's RMS is not known yet); each chunk's noise has its own
+    seed [seed, 0xACCE1, k]. Yields SimResult pieces with run-global times.
+    """
+    if not fs_Hz > 0 or chunk_samples < 2:
+        raise ValueError("sampling rate must be positive and chunks at least 2 samples")
+    if noise_rel < 0 or (noise_sigma_mps2 is not None and noise_sigma_mps2 < 0):
+        raise ValueError("noise must not be negative")
+    n_total = int(round(speed.duration_s * fs_Hz))
+    s0 = float(vehicle.wheel_delay_m.max()) if start_chainage_m is None else float(start_chainage_m)
+    model = model if model is not None else discretise(continuous_model(vehicle), 1.0 / fs_Hz, "foh")
+    xi = None
+    sigma = None
+    for k, i0 in enumerate(range(0, n_total, chunk_samples)):
+        t = np.arange(i0, min(n_total, i0 + chunk_samples)) / fs_Hz
+        s = s0 + speed.distance(t)
+        p = vehicle.kH_N_per_m * wheel_inputs(track, vehicle, s)
+        if xi is None:
+            p1 = vehicle.kH_N_per_m * wheel_inputs(track, vehicle, s0 + speed.distance(np.array([1.0 / fs_Hz])))[0]
+            x0 = quasi_static_state(vehicle, p[0], (p1 - p[0]) * fs_Hz)
+            xi = x0 - model.Gamma2 @ p[0]
+        y, xi = simulate_discrete(model.Phi, model.Gamma, model.C, model.D, p, xi)
+        if sigma is None:
+            rms = np.sqrt(np.mean(y ** 2, axis=0))
+            sigma = np.full(y.shape[1], noise_sigma_mps2) if noise_sigma_mps2 is not None else noise_rel * rms
+        rng = np.random.default_rng([seed, 0xACCE1, k])
+        noisy = y + rng.standard_normal(y.shape) * sigma
+        cfg = {"fs_Hz": fs_Hz, "noise_rel": noise_rel, "seed": seed, "start_chainage_m": s0, "chunk": k,
+               "v_start_mps": speed.v_start_mps, "v_end_mps": speed.v_end_mps, "duration_s": speed.duration_s,
+               "vehicle": vehicle.name, "spectrum": track.level, "band_m": list(track.band_m)}
+        yield SimResult(t, noisy, y, s, speed.speed(t), fs_Hz, track, vehicle.wheel_delay_m.copy(),
+                        vehicle.rail_of_wheel(), sigma, cfg)

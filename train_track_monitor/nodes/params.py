@@ -102,7 +102,7 @@ ESTIMATOR = (
 SIMULATOR = (
     ParamSpec("mode", "synthesise", "synthesise a full-model run, or replay a bag", choices=("synthesise", "replay")),
     ParamSpec("scenario", "S2", "synthesise: the evaluation scenario preset", choices=tuple(SCENARIOS)),
-    ParamSpec("duration_s", 60.0, "synthesise: length of the run", "s", 1.0, 3600.0),
+    ParamSpec("duration_s", 60.0, "synthesise: length of the run", "s", 1.0, 86400.0),
     ParamSpec("seed", 1, "synthesise: random seed of rails and noise", "", 0, 2**31 - 1),
     ParamSpec("speed_kmh", 0.0, "synthesise: constant speed; 0: the scenario's", "km/h", 0.0, 400.0),
     ParamSpec("vehicle", "", "synthesise: vehicle YAML; empty: the reference car"),

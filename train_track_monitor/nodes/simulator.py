@@ -1,9 +1,11 @@
 """``simulator_node``: a synthetic 150 km/h run (full model) or a bag, published with its timing.
 
-``mode: synthesise`` simulates the scenario once at start-up (60 s take
-about 0.2 s), then sends its messages block by block as their time comes:
-the bytes are those of ``simulate``'s bags (``recording.run_messages``), and
-the stamps start at the node's clock, so latency can be measured.
+``mode: synthesise`` runs the full model as time passes, in chunks of about
+1 s (``simulation.simulate_chunks``: the state carries over, so it is one
+continuous run), and sends each chunk's messages block by block as their
+time comes: the bytes are those of ``simulate``'s bags
+(``recording.run_messages``), and the stamps start at the node's clock, so
+latency can be measured.
 ``mode: replay`` sends a bag's messages at their recorded log-time spacing,
 with their recorded stamps (as ``ros2 bag play`` does). ``rate`` scales the
 pace in both. ``ground_truth/defects`` is transient local (latched).
@@ -12,6 +14,8 @@ from __future__ import annotations
 
 import importlib
 import time
+
+import numpy as np
 from pathlib import Path
 
 from rclpy.node import Node
@@ -20,7 +24,7 @@ from .. import messages as m
 from ..bags import read_bag
 from ..recording import run_messages, run_topics
 from ..scenarios import SCENARIOS
-from ..simulation import KMH
+from ..simulation import KMH, simulate_chunks
 from .common import declare, qos_profile, run
 from .params import SIMULATOR
 
@@ -54,21 +58,42 @@ class SimulatorNode(Node):
                                                   qos_profile(1 if latched else depth, transient_local=latched))
 
     def _setup_synthesise(self) -> None:
-        from ..sim_command import simulate_scenario
+        from ..sim_command import scenario_setup
         scn = SCENARIOS[self.p["scenario"]]
         speed = (self.p["speed_kmh"],) * 2 if self.p["speed_kmh"] > 0 else None
-        res = simulate_scenario(scn, seed=self.p["seed"], duration_s=self.p["duration_s"],
-                                vehicle_path=self.p["vehicle"] or None, speed_kmh=speed)
-        self.result = res
+        self._scenario = scenario_setup(scn, seed=self.p["seed"], duration_s=self.p["duration_s"],
+                                        vehicle_path=self.p["vehicle"] or None, speed_kmh=speed)
+        self._noise_rel = scn.noise_rel
+        from ..statespace import continuous_model, discretise
+        self._model = discretise(continuous_model(self._scenario[0]), 1e-3, "foh")    # built before the clock runs
         for topic, msgtype, _ in run_topics(self.p["input"]):
             self._publisher(topic, msgtype)
         self._input_topics = [t for t, _, _ in run_topics(self.p["input"])
                               if t == m.ACCEL_TOPIC or t.endswith("/imu")]
-        self._source = None             # made at the start: stamps begin at the node's clock then
+        # chunks of about 1 s, a whole number of blocks and of odometry periods
+        step = int(np.lcm(self.p["block_len"], 10))
+        self._chunk_samples = step * max(1, int(round(1000 / step)))
+        self._chunks = None             # made at the start: stamps begin at the node's clock then
+        self._chunk = None
+        self._source = None
         self._pending = None
-        self.get_logger().info(f"synthesised {self.p['scenario']}: {res.duration_s:.0f} s at "
-                               f"{res.speed_mps[0] / KMH:.0f} km/h, {self.p['input']} input; publishing from "
-                               f"{self.p['start_delay_s']:.1f} s")
+        _, _, sp, _ = self._scenario
+        self.get_logger().info(f"synthesising {self.p['scenario']}: {sp.duration_s:.0f} s at "
+                               f"{sp.v_start_mps / KMH:.0f} km/h, {self.p['input']} input, in chunks of "
+                               f"{self._chunk_samples} samples as time passes")
+
+    def _next_chunk(self) -> bool:
+        """Simulate the next chunk and queue its messages; False at the end of the run."""
+        try:
+            chunk = next(self._chunks)
+        except StopIteration:
+            return False
+        first = self._chunk is None
+        after = None if first else float(self._chunk.chainage_m[-1])
+        self._chunk = chunk
+        self._source = run_messages(chunk, self.p["input"], self.p["block_len"], self._start_ns,
+                                    with_truth_defects=first, truth_after_m=after)
+        return True
 
     def _setup_replay(self) -> None:
         if not self.p["bag"]:
@@ -101,7 +126,10 @@ class SimulatorNode(Node):
                 return
             self._t_start = time.monotonic()
             if self.p["mode"] == "synthesise":
-                self._source = run_messages(self.result, self.p["input"], self.p["block_len"], time.time_ns())
+                veh, track, sp, s0 = self._scenario
+                self._start_ns = time.time_ns()
+                self._chunks = simulate_chunks(veh, track, sp, 1000.0, self._noise_rel, None, self.p["seed"], s0,
+                                               self._chunk_samples, self._model)
         now_s = (time.monotonic() - self._t_start) * self.p["rate"]    # stream time reached
         if self.p["mode"] == "synthesise":
             self._tick_synthesise(now_s)
@@ -115,13 +143,17 @@ class SimulatorNode(Node):
         while True:
             if self._pending is None:
                 try:
-                    self._pending = next(self._source)
+                    self._pending = next(self._source) if self._source is not None else None
                 except StopIteration:
-                    self.finished = True
-                    return
+                    self._pending = None
+                if self._pending is None:
+                    if not self._next_chunk():
+                        self.finished = True
+                        return
+                    continue
             done, msgs = self._pending
             # a block goes out once its last sample's time has come
-            t_last = self.result.t_s[done - 1] if done else 0.0
+            t_last = self._chunk.t_s[done - 1] if done else self._chunk.t_s[0]
             if t_last > now_s:
                 return
             for topic, _, data in msgs:
