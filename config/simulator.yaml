@@ -9,6 +9,7 @@ simulator_node:
     seed: 1                                 # synthesise: random seed of rails and noise
     speed_kmh: 0.0                          # synthesise: constant speed; 0: the scenario's [km/h]
     vehicle: ""                             # synthesise: vehicle YAML; empty: the reference car
+    fs_Hz: 1000.0                           # synthesise: sample rate (the estimator's fs_Hz must match) [Hz]
     input: "block"                          # synthesise: publish blocks or the eight Imu topics
     block_len: 20                           # synthesise: samples per axle_box/accel block (20: 50 Hz at 1 kHz) [samples]
     bag: ""                                 # replay: the bag folder

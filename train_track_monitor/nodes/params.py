@@ -106,6 +106,7 @@ SIMULATOR = (
     ParamSpec("seed", 1, "synthesise: random seed of rails and noise", "", 0, 2**31 - 1),
     ParamSpec("speed_kmh", 0.0, "synthesise: constant speed; 0: the scenario's", "km/h", 0.0, 400.0),
     ParamSpec("vehicle", "", "synthesise: vehicle YAML; empty: the reference car"),
+    ParamSpec("fs_Hz", 1000.0, "synthesise: sample rate (the estimator's fs_Hz must match)", "Hz", 100.0, 20000.0),
     ParamSpec("input", "block", "synthesise: publish blocks or the eight Imu topics", choices=("block", "imu")),
     ParamSpec("block_len", 20, "synthesise: samples per axle_box/accel block (20: 50 Hz at 1 kHz)", "samples", 1,
               10000),

@@ -24,7 +24,9 @@ from .. import messages as m
 from ..bags import read_bag
 from ..recording import run_messages, run_topics
 from ..scenarios import SCENARIOS
+from ..sim_command import scenario_setup
 from ..simulation import KMH, simulate_chunks
+from ..statespace import continuous_model, discretise
 from .common import declare, qos_profile, run
 from .params import SIMULATOR
 
@@ -58,21 +60,20 @@ class SimulatorNode(Node):
                                                   qos_profile(1 if latched else depth, transient_local=latched))
 
     def _setup_synthesise(self) -> None:
-        from ..sim_command import scenario_setup
         scn = SCENARIOS[self.p["scenario"]]
         speed = (self.p["speed_kmh"],) * 2 if self.p["speed_kmh"] > 0 else None
         self._scenario = scenario_setup(scn, seed=self.p["seed"], duration_s=self.p["duration_s"],
                                         vehicle_path=self.p["vehicle"] or None, speed_kmh=speed)
         self._noise_rel = scn.noise_rel
-        from ..statespace import continuous_model, discretise
-        self._model = discretise(continuous_model(self._scenario[0]), 1e-3, "foh")    # built before the clock runs
+        fs = self.p["fs_Hz"]
+        self._model = discretise(continuous_model(self._scenario[0]), 1.0 / fs, "foh")  # before the clock runs
         for topic, msgtype, _ in run_topics(self.p["input"]):
             self._publisher(topic, msgtype)
         self._input_topics = [t for t, _, _ in run_topics(self.p["input"])
                               if t == m.ACCEL_TOPIC or t.endswith("/imu")]
         # chunks of about 1 s, a whole number of blocks and of odometry periods
-        step = int(np.lcm(self.p["block_len"], 10))
-        self._chunk_samples = step * max(1, int(round(1000 / step)))
+        step = int(np.lcm(self.p["block_len"], max(1, int(round(fs / 100)))))
+        self._chunk_samples = step * max(1, int(round(fs / step)))
         self._chunks = None             # made at the start: stamps begin at the node's clock then
         self._chunk = None
         self._source = None
@@ -128,7 +129,7 @@ class SimulatorNode(Node):
             if self.p["mode"] == "synthesise":
                 veh, track, sp, s0 = self._scenario
                 self._start_ns = time.time_ns()
-                self._chunks = simulate_chunks(veh, track, sp, 1000.0, self._noise_rel, None, self.p["seed"], s0,
+                self._chunks = simulate_chunks(veh, track, sp, self.p["fs_Hz"], self._noise_rel, None, self.p["seed"], s0,
                                                self._chunk_samples, self._model)
         now_s = (time.monotonic() - self._t_start) * self.p["rate"]    # stream time reached
         if self.p["mode"] == "synthesise":
