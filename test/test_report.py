@@ -37,3 +37,26 @@ def test_report_of_a_folder_that_is_not_an_estimate(tmp_path, capsys):
     assert main(["report", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "not an estimate output folder" in err
+
+
+def test_report_of_a_field_recording_without_truth(tmp_path, capsys):
+    from train_track_monitor import messages as m
+    from train_track_monitor.bags import BagWriter, qos, read_bag
+    run = simulate_scenario(SCENARIOS["S5"], seed=4, duration_s=8.0)
+    write_run_bag(run, tmp_path / "bag")
+    raw = read_bag(tmp_path / "bag")
+    with BagWriter(tmp_path / "field") as bw:           # the data a train records: no ground truth
+        for t in (m.ACCEL_TOPIC, m.ODOM_TOPIC):
+            bw.add_topic(t, raw.topics[t], qos())
+        for r in raw.messages:
+            if r.topic in (m.ACCEL_TOPIC, m.ODOM_TOPIC):
+                bw.write(r.topic, r.log_time_ns, r.data)
+    est = tmp_path / "est"
+    assert main(["estimate", str(tmp_path / "field"), "--out", str(est)]) == 0
+    assert not (est / "truth.csv").exists()
+    assert main(["report", str(est)]) == 0
+    capsys.readouterr()
+    rep = est / "report"
+    assert not (rep / "scores.png").exists()
+    for name in ("profile_left", "profile_right", "psd", "defects", "quality"):
+        assert png_size(rep / f"{name}.png")[0] >= 600

@@ -173,10 +173,6 @@ class ImuAligner:
         if self._newest_ns is None or stamp_ns > self._newest_ns:
             self._newest_ns = stamp_ns
 
-    def add_batch(self, channel: int, stamps_ns: np.ndarray, values: np.ndarray) -> None:
-        for s, v in zip(stamps_ns.tolist(), values.tolist()):
-            self.add(channel, s, v)
-
     def pop_ready(self, flush: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Rows that are complete, or older than the timeout, in stamp order."""
         if not self._rows:
