@@ -11,6 +11,7 @@ last flush can be recovered with ``train-track-monitor recover NAME``.
 """
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 
@@ -67,7 +68,11 @@ class RecorderNode(Node):
             return
         self._closed = True
         self.bag.close()
-        self.get_logger().info(f"wrote {self.path}: " + ", ".join(f"{t} {n}" for t, n in self.count.items()))
+        msg = f"wrote {self.path}: " + ", ".join(f"{t} {n}" for t, n in self.count.items())
+        if self.context.ok():
+            self.get_logger().info(msg)
+        else:                      # after Ctrl-C the context is gone: /rosout cannot take it
+            print(f"[recorder_node] {msg}", file=sys.stderr)
 
 
 def main(args: list[str] | None = None) -> int:
