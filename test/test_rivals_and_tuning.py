@@ -113,9 +113,12 @@ def test_vehicle_that_does_not_match_the_bag(s2, tmp_path, capsys):
 
 def test_detection_thresholds_from_the_params_file(tmp_path):
     p = tmp_path / "p.yaml"
-    p.write_text("estimator:\n  defect_threshold: 9.5\n  defect_alarm_mm: 0.8\n  defect_min_mm: 0.2\n")
-    d = load_params(p).detector
+    p.write_text("estimator:\n  defect_threshold: 9.5\n  defect_alarm_mm: 0.8\n  defect_min_mm: 0.2\n"
+                 "  saturation_mps2: 300\n  max_fill_s: 0.005\n")
+    cfg = load_params(p)
+    d = cfg.detector
     assert (d.threshold, d.alarm_mm, d.min_amplitude_mm) == (9.5, 0.8, 0.2)
+    assert (cfg.saturation_mps2, cfg.max_fill_s) == (300.0, 0.005)
 
 
 @pytest.mark.parametrize("text, words", [("method: magic", "method"), ("variant: sideways", "variant"),

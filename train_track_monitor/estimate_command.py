@@ -27,7 +27,8 @@ def feed_recording(rec: Recording, est: StreamingEstimator, block: int = 500, pr
     """Drive the streaming estimator with a recording: odometry and sample
     blocks in stamp order, as the node receives them, through the same
     ``InputConditioner`` as the node (holes, NaN, saturation, dead channels)."""
-    cond = InputConditioner(rec.fs_Hz, rec.accel.shape[1])
+    c = est.cfg
+    cond = InputConditioner(rec.fs_Hz, rec.accel.shape[1], c.saturation_mps2, c.max_fill_s, c.silent_s)
     out: list[ProfileBlock] = []
     oi = 0
     n = rec.stamps_ns.size

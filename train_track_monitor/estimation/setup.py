@@ -14,7 +14,8 @@ DETECTOR_KEYS = {"threshold": "defect_threshold", "alarm_mm": "defect_alarm_mm",
                  "min_amplitude_mm": "defect_min_mm", "separation_m": "defect_separation_m"}
 PARAM_KEYS = {"Qw": float, "Qv": float, "Qr": float, "variant": str, "dx_m": float,
               "highpass_wavelength_m": float, "method": str, "dint_highpass_Hz": float,
-              "wheelset_mass_scale": float, **{k: float for k in DETECTOR_KEYS.values()}}
+              "wheelset_mass_scale": float, "saturation_mps2": float, "max_fill_s": float, "silent_s": float,
+              **{k: float for k in DETECTOR_KEYS.values()}}
 
 
 def load_params(path: str | Path | None) -> EstimatorConfig:
@@ -44,7 +45,8 @@ def load_params(path: str | Path | None) -> EstimatorConfig:
             setattr(cfg.dkf, k, PARAM_KEYS[k](data[k]))
     if "wheelset_mass_scale" in data and not 0.5 <= data["wheelset_mass_scale"] <= 2.0:
         raise ValueError(f"{p}: wheelset_mass_scale: {data['wheelset_mass_scale']} is outside [0.5, 2]")
-    for k in ("dx_m", "highpass_wavelength_m", "dint_highpass_Hz", "wheelset_mass_scale"):
+    for k in ("dx_m", "highpass_wavelength_m", "dint_highpass_Hz", "wheelset_mass_scale", "saturation_mps2",
+              "max_fill_s", "silent_s"):
         if k in data:
             setattr(cfg, k, float(data[k]))
     for field, key in DETECTOR_KEYS.items():           # detection thresholds (detection.py)

@@ -82,6 +82,10 @@ class EstimatorConfig:
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     quality_segment_m: float = 200.0   # track-quality index segments (quality.py); 0: off
     wheelset_mass_scale: float = 1.0   # model calibration (calibration.py, tune --calibrate)
+    # input conditioning before the estimator (intake.InputConditioner), the same in both drivers
+    saturation_mps2: float = 490.0
+    max_fill_s: float = 0.01
+    silent_s: float = 0.2
     dint_highpass_Hz: float = 0.5      # double integration only
 
 
