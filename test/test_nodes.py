@@ -330,3 +330,28 @@ def test_parameters_refused_with_reason_and_old_value_kept():
         assert "N^2" in d.description and d.floating_point_range[0].to_value == 1e30
     with ros_context() as (ctx, ex, nodes), pytest.raises(ValueError, match="input must be one of"):
         EstimatorNode(context=ctx, parameter_overrides=params(input="serial"))
+
+
+def test_simulator_and_recorder_report_on_diagnostics(tmp_path):
+    from train_track_monitor.nodes.recorder import RecorderNode
+    with ros_context() as (ctx, ex, nodes):
+        sim = SimulatorNode(context=ctx, parameter_overrides=params(duration_s=2.0, start_delay_s=0.0))
+        rec = RecorderNode(context=ctx, parameter_overrides=params(bag=str(tmp_path / "b"),
+                                                                    topics=["odom", "not/there"]))
+        probe = Probe(ctx, {m.DIAGNOSTICS_TOPIC: m.DIAGNOSTIC_ARRAY})
+        nodes += [sim, rec, probe.node]
+        for n in nodes:
+            ex.add_node(n)
+
+        def names():
+            out = {}
+            for d in probe.got[m.DIAGNOSTICS_TOPIC]:
+                for st in deserialize_message(d, DiagnosticArray).status:
+                    out[st.name] = st
+            return out
+        assert spin_until(ex, lambda: {"train_track_monitor/simulator", "train_track_monitor/recorder"} <= set(names()),
+                          5.0)
+        st = names()["train_track_monitor/recorder"]
+        assert st.level == bytes([1]) and "not/there" in st.message          # WARN: a topic never seen
+        assert rec.count.get("odom", 0) > 0
+    assert (tmp_path / "b" / "metadata.yaml").is_file()

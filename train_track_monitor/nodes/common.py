@@ -71,6 +71,26 @@ def declare(node: Node, specs: tuple[ParamSpec, ...], on_change: Callable[[str, 
     return values
 
 
+class Diagnostics:
+    """/diagnostics at a fixed period (REP 107): ``status()`` of the owner gives
+    (level, message, values) each time."""
+
+    def __init__(self, node: Node, name: str, hardware_id: str, status, period_s: float = 1.0):
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        from .. import messages as m
+        self._m = m
+        self._name, self._hw, self._status = name, hardware_id, status
+        self._pub = node.create_publisher(DiagnosticArray, m.DIAGNOSTICS_TOPIC, qos_profile(10))
+        node.create_timer(period_s, self.publish)
+
+    def publish(self) -> None:
+        import time
+        level, message, values = self._status()
+        st = self._m.status(level, self._name, message, self._hw, values)
+        self._pub.publish(self._m.encode_diagnostics(time.time_ns(), [st]))
+
+
 def run(node_factory: Callable[..., Node], args: list[str] | None = None) -> int:
     """``main`` of a node executable: init, spin, clean Ctrl-C (no traceback), try_shutdown."""
     rclpy.init(args=args if args is not None else sys.argv)

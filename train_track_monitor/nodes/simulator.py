@@ -27,7 +27,7 @@ from ..scenarios import SCENARIOS
 from ..sim_command import scenario_setup
 from ..simulation import KMH, simulate_chunks
 from ..statespace import continuous_model, discretise
-from .common import declare, qos_profile, run
+from .common import Diagnostics, declare, qos_profile, run
 from .params import SIMULATOR
 
 
@@ -52,6 +52,15 @@ class SimulatorNode(Node):
         self._t_start = None            # monotonic time of stream time 0
         self._created = time.monotonic()
         self.create_timer(0.005, self._tick)
+        Diagnostics(self, "train_track_monitor/simulator", self.p["mode"], self._status)
+
+    def _status(self) -> tuple[str, str, dict]:
+        stream_s = 0.0 if self._t_start is None else (time.monotonic() - self._t_start) * self.p["rate"]
+        values = {"mode": self.p["mode"], "messages_sent": self.sent, "stream_time_s": stream_s,
+                  "rate": self.p["rate"], "finished": self.finished}
+        if self._t_start is None:
+            return "OK", "waiting to start (start_delay_s, wait_for_subscribers)", values
+        return "OK", ("run complete" if self.finished else f"publishing, {stream_s:.1f} s of stream"), values
 
     # ------------------------------------------------------------ set-up
     def _publisher(self, topic: str, msgtype: str, depth: int = 1000):
