@@ -192,3 +192,10 @@ def test_accel_block_batch_decoding_equals_the_deserialiser():
         ref = m.decode_accel_block(m.deserialize(d, m.POINTCLOUD2))
         assert got.stamp_ns == ref.stamp_ns and got.frame_id == ref.frame_id
         assert np.array_equal(got.t_s, ref.t_s) and np.array_equal(got.accel, ref.accel)
+
+
+def test_imu_fixed_layout_reader():
+    lay = m.ImuLayout(m.imu_frame("w3_right"))
+    d = m.encode_imu(1_700_000_000_987_654_321, "w3_right", -3.25, 0.01)
+    assert lay.read(d) == (1_700_000_000_987_654_321, -3.25)
+    assert lay.read(m.encode_imu(5, "w3_left", 1.0)) is None          # another frame: not this layout

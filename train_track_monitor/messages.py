@@ -192,6 +192,29 @@ def encode_imu(stamp: int, channel: str, accel_z: float, variance: float = 0.0) 
     return serialize(msg)
 
 
+class ImuLayout:
+    """The fixed CDR layout of a little-endian sensor_msgs/Imu with a given frame id:
+    ``read`` gives (stamp ns, linear_acceleration.z) with two ``struct`` reads, or
+    None when a message does not have that layout (then use ``decode_imu_batch``)."""
+
+    def __init__(self, frame_id: str):
+        import struct
+        f = frame_id.encode() + b"\0"
+        self.prefix = b"\x00\x01\x00\x00"                  # CDR little endian
+        self.frame = struct.pack("<I", len(f)) + f
+        base = 4 + ((12 + len(f) + 7) // 8) * 8
+        self.length = base + 8 * 37
+        self.az_offset = base + 8 * 27
+        self._stamp = struct.Struct("<iI")
+        self._f64 = struct.Struct("<d")
+
+    def read(self, data: bytes) -> tuple[int, float] | None:
+        if len(data) != self.length or data[:4] != self.prefix or data[12:12 + len(self.frame)] != self.frame:
+            return None
+        sec, nsec = self._stamp.unpack_from(data, 4)
+        return sec * 1_000_000_000 + nsec, self._f64.unpack_from(data, self.az_offset)[0]
+
+
 def decode_imu_batch(datas: list[bytes | memoryview]) -> tuple[np.ndarray, np.ndarray, list[str]]:
     """Stamps (ns), ``linear_acceleration.z`` (m/s²) and frame ids of many Imu messages at once.
 

@@ -79,6 +79,7 @@ class EstimatorNode(Node):
                                      qos_profile(self.p["accel_qos_depth"]), raw=True)
         else:
             q = qos_profile(self.p["imu_qos_depth"], reliable=not self.p["imu_best_effort"])
+            self._imu_layout = [m.ImuLayout(m.imu_frame(c)) for c in m.CHANNELS]
             for j, c in enumerate(m.CHANNELS):
                 self.create_subscription(Imu, m.imu_topic(c), lambda d, j=j: self._on_imu(j, d), q, raw=True)
             self.create_timer(0.02, self._drain_imu)
@@ -114,6 +115,12 @@ class EstimatorNode(Node):
 
     def _on_imu(self, j: int, data: bytes) -> None:
         t0 = time.perf_counter()
+        fast = self._imu_layout[j].read(data)           # the usual message: two struct reads
+        if fast is not None:
+            self.aligner.add(j, fast[0], fast[1])
+            self._last_imu_wall = time.monotonic()
+            self.proc_s += time.perf_counter() - t0
+            return
         try:
             st, az, frames = m.decode_imu_batch([data])
             if frames[0] != m.imu_frame(m.CHANNELS[j]):
