@@ -156,6 +156,18 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
         if isinstance(sc, dict) and "D1" in sc:
             print(f"{rail:>5} rail: " + ", ".join(f"{b} corr {sc[b]['corr']:.4f} nrmse {sc[b]['nrmse']:.3f}"
                                                 for b in ("D1", "short", "D2")))
+    defects = summary.get("defects") or []
+    n_err = sum(d.get("level") == "ERROR" for d in defects)
+    line = f"defects: {len(defects)} ({n_err} ERROR, {len(defects) - n_err} WARN)"
+    ds = summary.get("defect_scores")
+    if ds:
+        line += f"; against the truth: {ds['n_matched']} of {ds['n_true']} found, {ds['false_alarms']} false"
+    q = [s_ for s_ in summary.get("track_quality") or [] if s_["complete"]]
+    if q:
+        worst = max(q, key=lambda s_: max(s_["left_sd_mm"], s_["right_sd_mm"]))
+        line += (f"; quality: {len(q)} complete 200 m segments, worst {worst['start_m']:.0f}-{worst['end_m']:.0f} m "
+                 f"(sigma {max(worst['left_sd_mm'], worst['right_sd_mm']):.2f} mm)")
+    print(line)
     return 0
 
 
