@@ -2,8 +2,9 @@
 
 A thin shell around the same ``StreamingEstimator`` that ``estimate`` runs
 offline: messages arrive as serialized CDR (``raw=True``), are decoded with
-``messages.py``, cleaned by ``SampleIntake`` (order, holes, NaN, saturation,
-silent channels) and, in the Imu form, aligned by stamp with ``ImuAligner``.
+``messages.py``, aligned by stamp in the Imu form (``ImuAligner``) and
+conditioned by the same ``InputConditioner`` as offline (order, holes, NaN,
+saturation, dead and silent channels, restarts).
 Profiles go out on ``roughness/profile`` as they become final; the state of
 the input and of the filter goes out on ``/diagnostics`` every second.
 """
@@ -29,6 +30,25 @@ from .params import ESTIMATOR
 
 STATUS_NAME = "train_track_monitor/estimator"
 QUALITY_NAME = "train_track_monitor/track_quality"   # the latest 200 m segment (quality.py)
+
+
+class LatencyHistogram:
+    """Profile latencies (ms) since the start in 1 ms bins up to 60 s: percentiles in bounded memory."""
+
+    def __init__(self, top_ms: int = 60_000):
+        self.counts = np.zeros(top_ms + 1, np.int64)
+        self.max_ms = float("nan")
+
+    def add(self, lat_ms: np.ndarray) -> None:
+        if lat_ms.size:
+            np.add.at(self.counts, np.clip(np.round(lat_ms), 0, self.counts.size - 1).astype(np.int64), 1)
+            self.max_ms = float(np.nanmax([self.max_ms, lat_ms.max()])) if np.isfinite(self.max_ms) else float(lat_ms.max())
+
+    def percentile(self, q: float) -> float:
+        n = int(self.counts.sum())
+        if n == 0:
+            return float("nan")
+        return float(np.searchsorted(np.cumsum(self.counts), q / 100 * n))
 
 
 class EstimatorNode(Node):
@@ -63,7 +83,7 @@ class EstimatorNode(Node):
         self.blocks_published = 0
         self.proc_s = 0.0                               # time spent in callbacks
         self._latency_ms: deque = deque(maxlen=20000)   # profile points since the last report
-        self._latency_all: list[float] = []
+        self._latency_all = LatencyHistogram()           # every point since the start, bounded memory
         self._period_start = time.monotonic()
         self._period_samples = 0
         self._last_counts = None
@@ -197,6 +217,7 @@ class EstimatorNode(Node):
             now_ns = time.time_ns()
             lat = (now_ns - b.final_stamp_ns) * 1e-6
             self._latency_ms.extend(lat.tolist())
+            self._latency_all.add(lat)
             self.points_published += n
             self.blocks_published += 1
 
@@ -227,7 +248,6 @@ class EstimatorNode(Node):
         c = self.intake.count
         period = max(time.monotonic() - self._period_start, 1e-6)
         lat = np.array(self._latency_ms) if self._latency_ms else np.zeros(0)
-        self._latency_all.extend(lat.tolist())
         data_s = c.accepted / self.p["fs_Hz"]
         silent = [m.CHANNELS[j] for j in self.intake.silent_channels()]
         return {
@@ -248,9 +268,9 @@ class EstimatorNode(Node):
             "latency_max_ms": float(lat.max()) if lat.size else float("nan"),
             "profile_points": self.points_published, "profile_blocks": self.blocks_published,
             "defects_published": self.defects_published,
-            "latency_p50_ms_all": float(np.percentile(self._latency_all, 50)) if self._latency_all else float("nan"),
-            "latency_p95_ms_all": float(np.percentile(self._latency_all, 95)) if self._latency_all else float("nan"),
-            "latency_max_ms_all": float(np.max(self._latency_all)) if self._latency_all else float("nan"),
+            "latency_p50_ms_all": self._latency_all.percentile(50),
+            "latency_p95_ms_all": self._latency_all.percentile(95),
+            "latency_max_ms_all": self._latency_all.max_ms,
         }
 
     def _publish_diagnostics(self) -> None:
