@@ -7,7 +7,14 @@ chainage), maps each wheel's estimate r_j = p_j / kH to chainage
 s(t) − d_j once odometry covers its stamp, and fuses the four wheels of each
 rail with inverse-variance weights on a fixed chainage grid x_i = i·dx. A
 grid point is final, and emitted, once every wheel (the last wheelset
-included) has passed it.
+included) has passed it. A wheel whose channel is missing (NaN: a dead
+sensor) does not vote where it was missing. Defect detection and the
+quality index run on the fused profile as it is emitted (``ProfileBlock``
+carries what became final). Both drivers condition the input first
+(``intake.InputConditioner``) and call ``restart`` where it says so; around
+a restart the node maps the last samples with the odometry it has by then
+(extrapolated), so there node and ``estimate`` can differ by that
+extrapolation; everywhere else they agree to round-off.
 
 Acceleration-only estimates drift at long wavelengths (the sensitivity falls
 with ω²); the fused profile is passed through a causal 2nd-order Butterworth
