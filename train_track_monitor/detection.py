@@ -250,7 +250,8 @@ class DefectDetector:
         zb = self._bandpass(zb0, prefiltered=True)
         corr = self._correlate_bank(zb)
         energy = np.array([t.energy for t in self.templates])[:, None]
-        mad = np.median(np.abs(corr - np.median(corr, axis=1, keepdims=True)), axis=1, keepdims=True)
+        sub = corr[:, ::3]                         # the robust level from every third sample: as good, 3x cheaper
+        mad = np.median(np.abs(sub - np.median(sub, axis=1, keepdims=True)), axis=1, keepdims=True)
         S = np.abs(corr) / np.where(mad > 0, 1.4826 * mad, np.inf)
         P = corr ** 2 / energy                     # energy the scaled template explains
         s = S.max(axis=0)
