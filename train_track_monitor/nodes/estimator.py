@@ -276,7 +276,8 @@ class EstimatorNode(Node):
     def _publish_diagnostics(self) -> None:
         v = self.status_values()
         c = self.intake.count
-        counts = (c.rejected, c.missing, c.saturated, c.long_gaps, c.incomplete, self.rejected_messages)
+        counts = (c.rejected, c.missing, c.saturated, c.long_gaps, c.incomplete, self.rejected_messages,
+                  self.cond.repair.interpolated, self.est.restarts)
         new_faults = self._last_counts is not None and counts != self._last_counts
         self._last_counts = counts
         idle_s = time.monotonic() - self.last_sample_wall if self.last_sample_wall is not None else None
