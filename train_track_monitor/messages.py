@@ -143,15 +143,12 @@ def decode_accel_blocks(datas: list[bytes | memoryview], channels: Sequence[str]
     2-D byte array; any other goes through ``decode_accel_block``. Raises
     MessageError as that does."""
     out: list[AccelBlock | None] = [None] * len(datas)
-    by_len: dict[int, list[int]] = {}
-    for i, d in enumerate(datas):
-        by_len.setdefault(len(d), []).append(i)
-    for length, idx in by_len.items():
+    for idx, raw in _by_length(datas):
+        length = raw.shape[1]
         first = deserialize(datas[idx[0]], POINTCLOUD2)
         blk0 = decode_accel_block(first, channels)
         n_bytes = int(first.width) * int(first.height) * int(first.point_step)
         off = length - 1 - n_bytes                         # data, then is_dense (one byte)
-        raw = np.frombuffer(b"".join(bytes(datas[i]) for i in idx), np.uint8).reshape(len(idx), length)
         same = (off > 16 and raw[0, 1] == 1 and int(raw[0, off - 4:off].view("<u4")[0]) == n_bytes
                 and bool(np.all(raw[:, 12:off] == raw[0, 12:off])))
         if not same or len(idx) == 1:
@@ -162,8 +159,7 @@ def decode_accel_blocks(datas: list[bytes | memoryview], channels: Sequence[str]
         dtype = np.dtype({"names": ["t", *channels], "formats": ["<f8"] * (1 + len(channels)),
                           "offsets": [by_name[k].offset for k in ("t", *channels)], "itemsize": int(first.point_step)})
         rec = np.frombuffer(raw[:, off:off + n_bytes].tobytes(), dtype=dtype).reshape(len(idx), -1)
-        stamps = (raw[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64) * 1_000_000_000
-                  + raw[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64))
+        stamps = _stamps(raw)
         acc = np.stack([rec[c] for c in channels], axis=-1)
         for k, i in enumerate(idx):
             out[i] = AccelBlock(int(stamps[k]), blk0.frame_id, rec["t"][k].copy(), acc[k])
@@ -190,6 +186,21 @@ def encode_imu(stamp: int, channel: str, accel_z: float, variance: float = 0.0) 
                  linear_acceleration=v3(x=0.0, y=0.0, z=float(accel_z)),
                  linear_acceleration_covariance=np.diag([variance] * 3).ravel())
     return serialize(msg)
+
+
+def _by_length(datas: list[bytes | memoryview]):
+    """Messages grouped by byte length: (indices, 2-D uint8 array of their bytes) per length."""
+    by_len: dict[int, list[int]] = {}
+    for i, d in enumerate(datas):
+        by_len.setdefault(len(d), []).append(i)
+    for length, idx in by_len.items():
+        yield idx, np.frombuffer(b"".join(bytes(datas[i]) for i in idx), np.uint8).reshape(len(idx), length)
+
+
+def _stamps(raw: np.ndarray) -> np.ndarray:
+    """header.stamp (ns) of every row of CDR bytes (sec at byte 4, nanosec at 8)."""
+    return (raw[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64) * 1_000_000_000
+            + raw[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64))
 
 
 class ImuLayout:
@@ -225,11 +236,8 @@ def decode_imu_batch(datas: list[bytes | memoryview]) -> tuple[np.ndarray, np.nd
     """
     n = len(datas)
     stamps, az, frames = np.zeros(n, np.int64), np.zeros(n), [""] * n
-    by_len: dict[int, list[int]] = {}
-    for i, d in enumerate(datas):
-        by_len.setdefault(len(d), []).append(i)
-    for length, idx in by_len.items():
-        raw = np.frombuffer(b"".join(bytes(datas[i]) for i in idx), np.uint8).reshape(len(idx), length)
+    for idx, raw in _by_length(datas):
+        length = raw.shape[1]
         flen = int(raw[0, 12:16].view("<u4")[0]) if length >= 16 else -1
         base = 4 + ((12 + flen + 7) // 8) * 8           # orientation, 8-aligned after the frame id
         if (length < 16 or raw[0, 1] != 1 or base + 8 * 37 != length
@@ -238,11 +246,9 @@ def decode_imu_batch(datas: list[bytes | memoryview]) -> tuple[np.ndarray, np.nd
                 msg = deserialize(datas[i], IMU)
                 stamps[i], az[i], frames[i] = stamp_ns(msg.header), msg.linear_acceleration.z, msg.header.frame_id
             continue
-        sec = raw[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64)
-        nsec = raw[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64)
         off = base + 8 * 27                               # after orientation 4, its cov 9, ω 3, cov 9, a.x, a.y
         sel = np.asarray(idx)
-        stamps[sel] = sec * 1_000_000_000 + nsec
+        stamps[sel] = _stamps(raw)
         az[sel] = raw[:, off:off + 8].copy().view("<f8")[:, 0]
         col = raw[:, 16:16 + flen - 1]                  # the frame id without its NUL
         if np.all(col == col[0]):                       # the usual case: one frame per topic
@@ -280,11 +286,8 @@ def decode_odometry_batch(datas: list[bytes | memoryview]) -> tuple[np.ndarray, 
     """
     n = len(datas)
     st, s, v = np.zeros(n, np.int64), np.zeros(n), np.zeros(n)
-    by_len: dict[int, list[int]] = {}
-    for i, d in enumerate(datas):
-        by_len.setdefault(len(d), []).append(i)
-    for length, idx in by_len.items():
-        raw = np.frombuffer(b"".join(bytes(datas[i]) for i in idx), np.uint8).reshape(len(idx), length)
+    for idx, raw in _by_length(datas):
+        length = raw.shape[1]
         ok = length > 40 and raw[0, 1] == 1
         if ok:
             f1 = int(raw[0, 12:16].view("<u4")[0])
@@ -301,8 +304,7 @@ def decode_odometry_batch(datas: list[bytes | memoryview]) -> tuple[np.ndarray, 
                 st[i], s[i], v[i] = decode_odometry(deserialize(datas[i], ODOMETRY))
             continue
         sel = np.asarray(idx)
-        st[sel] = (raw[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64) * 1_000_000_000
-                   + raw[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64))
+        st[sel] = _stamps(raw)
         s[sel] = raw[:, pos:pos + 8].copy().view("<f8")[:, 0]
         v[sel] = raw[:, twist:twist + 8].copy().view("<f8")[:, 0]
     return st, s, v

@@ -153,22 +153,6 @@ class Recording:
         return np.interp(x_m, self.truth_x_m, getattr(self, f"truth_{rail}_m"))
 
 
-def _decode_truth(msgs) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    if not msgs:
-        return None
-    cols = [m.decode_profile(m.deserialize(r.data, m.POINTCLOUD2)) for r in msgs]
-    x = np.concatenate([c["x"] for c in cols])
-    y = np.concatenate([c["y"] for c in cols])
-    z = np.concatenate([c["z"] for c in cols])
-    out = []
-    for side in (y > 0, y < 0):
-        xs, zs = x[side], z[side]
-        o = np.argsort(xs, kind="stable")
-        out.append((xs[o], zs[o]))
-    (xl, zl), (xr, zr) = out
-    return xl, zl, np.interp(xl, xr, zr)
-
-
 def load_recording(path: str | Path) -> Recording:
     """Read a bag of either input form; raises BagError with a one-line reason."""
     raw = read_bag(path)
@@ -199,9 +183,9 @@ def load_recording(path: str | Path) -> Recording:
     ost, os_, ov = m.decode_odometry_batch([r.data for r in odom])
     rec = Recording(Path(path), form, stamps, accel, ost, os_, ov, truncated=raw.truncated, notes=notes,
                     messages=raw)
-    truth = _decode_truth(raw.of(m.TRUTH_PROFILE_TOPIC))
-    if truth is not None:
-        rec.truth_x_m, rec.truth_left_m, rec.truth_right_m = truth
+    if raw.of(m.TRUTH_PROFILE_TOPIC):
+        truth = read_profile_topic(raw, m.TRUTH_PROFILE_TOPIC)
+        rec.truth_x_m, rec.truth_left_m, rec.truth_right_m = truth["x"], truth["left"], truth["right"]
     for r in raw.of(m.TRUTH_DEFECTS_TOPIC):
         rec.truth_defects.extend(m.decode_defects(m.deserialize(r.data, m.DIAGNOSTIC_ARRAY)))
     return rec
