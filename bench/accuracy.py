@@ -50,8 +50,7 @@ def main() -> None:
         methods += ["dkf-cal"] if name in ("S2", "S6") else []
         for seed in range(1, args.seeds + 1):
             run = simulate_scenario(scn, seed=seed, duration_s=args.duration)
-            st = np.round(run.t_s * 1e9).astype(np.int64)
-            rec = Recording(None, "block", st, run.accel, st[::10], run.chainage_m[::10], run.speed_mps[::10])
+            rec = Recording.from_run(run)
             for method in methods:
                 cfg = EstimatorConfig(method=method.split("-")[0])
                 if method == "dkf-cal":          # the wheelset mass fitted to the lateral mode in the data

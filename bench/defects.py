@@ -30,9 +30,7 @@ from train_track_monitor.sim_command import simulate_scenario
 
 
 def estimate(run, cfg: EstimatorConfig | None = None) -> ProfileBlock:
-    st = np.round(run.t_s * 1e9).astype(np.int64)
-    odom = max(1, int(round(run.fs_Hz / 100)))
-    rec = Recording(None, "block", st, run.accel, st[::odom], run.chainage_m[::odom], run.speed_mps[::odom])
+    rec = Recording.from_run(run)
     _, est, _ = build_estimator(None, 16, run.fs_Hz, cfg)
     return ProfileBlock.concat(feed_recording(rec, est, block=max(500, int(run.fs_Hz / 2))))
 

@@ -20,8 +20,7 @@ from train_track_monitor.sim_command import simulate_scenario
 
 
 def _estimate(run):
-    st = np.round(run.t_s * 1e9).astype(np.int64)
-    rec = Recording(None, "block", st, run.accel, st[::10], run.chainage_m[::10], run.speed_mps[::10])
+    rec = Recording.from_run(run)
     _, est, _ = build_estimator(None, 16, run.fs_Hz)
     return ProfileBlock.concat(feed_recording(rec, est))
 

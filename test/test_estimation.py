@@ -29,8 +29,7 @@ def runs():
 
 def _fused(run, modes):
     from train_track_monitor.recording import Recording
-    st = np.round(run.t_s * 1e9).astype(np.int64)
-    rec = Recording(None, "block", st, run.accel, st[::10], run.chainage_m[::10], run.speed_mps[::10])
+    rec = Recording.from_run(run)
     _, est, _ = build_estimator(None, modes, run.fs_Hz)
     return ProfileBlock.concat(feed_recording(rec, est))
 
@@ -86,8 +85,7 @@ def test_nan_samples_skip_updates_not_crash(runs, reduced):
 def test_streaming_is_independent_of_block_size_and_interleaving(runs):
     from train_track_monitor.recording import Recording
     run = runs["S1"]
-    st = np.round(run.t_s * 1e9).astype(np.int64)
-    rec = Recording(None, "block", st, run.accel, st[::10], run.chainage_m[::10], run.speed_mps[::10])
+    rec = Recording.from_run(run)
     outs = []
     for block in (50, 37):
         _, est, _ = build_estimator(None, 16, 1000.0)
@@ -97,6 +95,7 @@ def test_streaming_is_independent_of_block_size_and_interleaving(runs):
     blocks = []
     for k in range(rec.odom_stamps_ns.size):
         blocks += est.add_odometry(int(rec.odom_stamps_ns[k]), rec.odom_chainage_m[k], rec.odom_speed_mps[k])
+    st = rec.stamps_ns
     for b0 in range(0, st.size, 64):
         blocks += est.add_samples(st[b0:b0 + 64], run.accel[b0:b0 + 64])
     outs.append(ProfileBlock.concat(blocks + est.finish()))
@@ -230,8 +229,7 @@ def test_faulty_input_keeps_the_profile_accurate(runs, case):
         bad[4000:4500] = np.nan
     else:
         bad[4000:4005] = np.nan
-    st = np.round(run.t_s * 1e9).astype(np.int64)
-    rec = Recording(None, "block", st, bad, st[::10], run.chainage_m[::10], run.speed_mps[::10])
+    rec = Recording.from_run(run, bad)
     _, est, _ = build_estimator(None, 16, run.fs_Hz)
     prof = ProfileBlock.concat(feed_recording(rec, est))
     assert est.restarts == (2 if case == "channel out for 2 s" else 1 if case == "hole of 0.5 s" else 0)

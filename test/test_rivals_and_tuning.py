@@ -25,8 +25,7 @@ def s2():
 
 
 def _score(run, method):
-    st = np.round(run.t_s * 1e9).astype(np.int64)
-    rec = Recording(None, "block", st, run.accel, st[::10], run.chainage_m[::10], run.speed_mps[::10])
+    rec = Recording.from_run(run)
     _, est, _ = build_estimator(None, 16, run.fs_Hz, EstimatorConfig(method=method))
     prof = ProfileBlock.concat(feed_recording(rec, est))
     return score_profile(prof.x_m, prof.left_m, prof.x_m, run.track("left", prof.x_m))

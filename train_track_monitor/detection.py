@@ -35,7 +35,7 @@ the first ``margin_m`` of a run is not judged either (filter edges).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy import linalg, signal

@@ -144,6 +144,17 @@ class Recording:
     def duration_s(self) -> float:
         return float((self.stamps_ns[-1] - self.stamps_ns[0]) * 1e-9 + 1 / self.fs_Hz)
 
+    @classmethod
+    def from_run(cls, result: SimResult, accel: np.ndarray | None = None,
+                 odom_rate_Hz: float = ODOM_RATE_HZ) -> "Recording":
+        """A simulated run as if read from its bag (stamps from 0, odometry at 100 Hz, no
+        truth topics): what tests and benchmarks feed the estimator. ``accel`` replaces
+        the run's accelerations (faults)."""
+        st = np.round(result.t_s * 1e9).astype(np.int64)
+        k = max(1, int(round(result.fs_Hz / odom_rate_Hz)))
+        return cls(None, "block", st, result.accel if accel is None else accel, st[::k], result.chainage_m[::k],
+                   result.speed_mps[::k])
+
     @property
     def has_truth(self) -> bool:
         return self.truth_x_m is not None

@@ -98,7 +98,6 @@ def score_profile(x_m: np.ndarray, est_m: np.ndarray, truth_x_m: np.ndarray, tru
             pieces.append((xs[keep], es[keep]))
     if not pieces:
         raise ValueError(f"too short to score: no stretch of 64 points after dropping {edge_m} m at each end")
-    x = np.concatenate([p[0] for p in pieces])
     out: dict = {"length_m": float(sum(p[0][-1] - p[0][0] for p in pieces)), "dx_m": dx, "pieces": len(pieces)}
     for name, band in bands.items():
         eb, tb = [], []
