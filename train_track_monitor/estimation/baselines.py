@@ -61,6 +61,11 @@ class AugmentedKalmanFilter:
             P = self._update_cov(self.F @ P @ self.F.T + self.Q)[1]
         self.sigma_p = self.s * np.sqrt(np.diag(P)[n:])
 
+    def reset(self) -> None:
+        """Back to the initial state and covariance (a cold restart)."""
+        self.z = np.zeros(self.n + self.nu)
+        self.P = self.P0.copy()
+
     def _update_cov(self, P_prior: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         K = _gain(P_prior, self.H, self.R)
         return K, _joseph(P_prior, K, self.H, self.R)
@@ -97,6 +102,10 @@ class DoubleIntegration:
         self.nu = n_channels
         self.sigma_p = np.full(n_channels, np.nan)   # no posterior: fusion weighs the wheels equally
         self._buf: list[np.ndarray] = []
+
+    def reset(self) -> None:
+        """Forget the buffered record (a cold restart)."""
+        self._buf = []
 
     def push(self, Y: np.ndarray) -> np.ndarray:
         self._buf.append(np.asarray(Y, dtype=float))

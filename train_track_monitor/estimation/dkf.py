@@ -212,6 +212,7 @@ class SteadyStateDKF:
         return self.nis_sum / self.nis_count if self.nis_count else float("nan")
 
     def reset(self) -> None:
+        """Back to z = 0 with nothing pending (a cold restart); the gains and maps stay."""
         self.z = np.zeros(self.n + self.nu)
         self._pending = np.zeros((0, self.G.shape[1]))
 

@@ -77,9 +77,10 @@ class SampleIntake:
 
     def silent_channels(self) -> list[int]:
         """Channels without a finite, changing value in the last ``silent_s`` of stream time."""
-        if self.last_ns is None:
-            return []
-        return [j for j in range(self.n) if self.last_ns - self._alive_ns[j] > self.silent_ns]
+        return [] if self.last_ns is None else self._silent_at(self.last_ns)
+
+    def _silent_at(self, stamp_ns: int) -> list[int]:
+        return [j for j in range(self.n) if stamp_ns - self._alive_ns[j] > self.silent_ns]
 
     def add(self, stamps_ns: np.ndarray, accel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         t = np.asarray(stamps_ns, dtype=np.int64)
@@ -114,8 +115,7 @@ class SampleIntake:
         self._prev = a[-1].copy()
         # a silent channel's values (a dead sensor's constant) are not measurements: the
         # filter then predicts that channel and fusion leaves its wheel out
-        last = int(t[-1])
-        dead = [j for j in range(self.n) if last - self._alive_ns[j] > self.silent_ns]
+        dead = self._silent_at(int(t[-1]))
         if dead:
             rows = t[:, None] - self._alive_ns[None, dead] > self.silent_ns
             self.count.silenced += int(rows.sum())
@@ -227,7 +227,6 @@ class GapRepair:
         self._last_t: int | None = None
         self._last_a = np.full(n_channels, np.nan)    # last released finite value per channel
         self.dead = np.zeros(n_channels, bool)
-        self.restarts = 0
         self.interpolated = 0
 
     def add(self, stamps_ns: np.ndarray, accel: np.ndarray) -> list[tuple[bool, np.ndarray, np.ndarray]]:
@@ -282,12 +281,8 @@ class GapRepair:
             restart = prev_t is not None and bool(jump[b0] or change[b0])
             seg_dead = dead[b0]
             self.dead = seg_dead.copy()
-            if not seg_dead.all():
-                if restart:
-                    self.restarts += 1
+            if not seg_dead.all():                      # rows with every channel dead are dropped
                 out.append((restart, t[b0:b1], a[b0:b1]))
-            else:
-                prev_t = None if prev_t is None else prev_t   # all dead: rows dropped
             prev_t = int(t[b1 - 1])
         for j in range(self.n):
             f = np.flatnonzero(np.isfinite(a[:, j]))

@@ -121,7 +121,7 @@ class StreamingEstimator:
             fc = 1.0 / self.cfg.highpass_wavelength_m
             self._hp = signal.butter(2, fc, btype="highpass", fs=1.0 / self.cfg.dx_m, output="sos")
         self._odom: list[tuple[int, float, float]] = []
-        self._reset_stream(new_filter=False)
+        self._reset_stream()
         self.restarts = 0
         self.samples_in = 0
         self.samples_skipped = 0
@@ -137,12 +137,11 @@ class StreamingEstimator:
             return DoubleIntegration(1.0 / self.model.dt, self.kH, n_wheels, self.cfg.dint_highpass_Hz)
         raise ValueError(f"unknown method {self.cfg.method!r} (known: {', '.join(METHODS)})")
 
-    def _reset_stream(self, new_filter: bool = True) -> None:
+    def _reset_stream(self) -> None:
         """Everything that follows the data: filter state, mapping, fusion, high-pass,
-        detector, quality index (odometry and counters stay)."""
+        detector, quality index (odometry, counters and the filter's gains stay)."""
         n_wheels = len(self.delay)
-        if new_filter:
-            self.filter = self._make_filter()
+        self.filter.reset()
         self._dkf_t = np.zeros(0, np.int64)          # stamps of samples inside the filter's block buffer
         self._dkf_v = np.zeros((0, n_wheels), bool)
         self._pending_t: list[np.ndarray] = []      # estimates waiting for odometry
@@ -169,9 +168,8 @@ class StreamingEstimator:
     # ------------------------------------------------------------ inputs
     def add_odometry(self, stamp_ns: int, chainage_m: float, speed_mps: float) -> list[ProfileBlock]:
         """One odometry message (chainage of the leading wheelset m, speed m/s)."""
-        if self._odom and stamp_ns <= self._odom[-1][0]:
+        if not self._append_odom(stamp_ns, chainage_m, speed_mps):
             return []  # stale or repeated odometry: ignored (the node counts it)
-        self._odom.append((int(stamp_ns), float(chainage_m), float(speed_mps)))
         # mapping and fusion run when samples arrive (add_samples); here only when
         # samples are waiting for this very message (odometry behind the samples)
         if self._pending_t and self._pending_t[0].size and self._pending_t[0][0] <= stamp_ns:
@@ -183,9 +181,15 @@ class StreamingEstimator:
         """Several odometry messages at once, for an offline driver that gives the samples
         right after: the next ``add_samples`` (or ``finish``) maps what they cover."""
         for st, s_, v in zip(stamps_ns.tolist(), chainage_m.tolist(), speed_mps.tolist()):
-            if not self._odom or st > self._odom[-1][0]:
-                self._odom.append((int(st), float(s_), float(v)))
+            self._append_odom(st, s_, v)
         return []
+
+    def _append_odom(self, stamp_ns: int, chainage_m: float, speed_mps: float) -> bool:
+        """Keep an odometry message unless it is not newer than the last one."""
+        if self._odom and stamp_ns <= self._odom[-1][0]:
+            return False
+        self._odom.append((int(stamp_ns), float(chainage_m), float(speed_mps)))
+        return True
 
     def add_samples(self, stamps_ns: np.ndarray, accel: np.ndarray) -> list[ProfileBlock]:
         """A block of samples (L stamps, L×8 m/s²); NaN rows skip their updates."""
