@@ -6,9 +6,11 @@ readers all read. A bag is written into a hidden temporary folder beside the
 target and renamed into place on success, so a crash never leaves a
 half-written bag under the final name.
 
-Reading goes record by record through the ``mcap`` stream reader, so a bag
-whose tail is missing (a crash, a copy cut short) yields everything up to
-the last complete chunk, and says so (``BagContents.truncated``).
+A complete bag is read through its index (``rosbags``); a bag whose tail is
+missing (a crash, a copy cut short) goes record by record through the
+``mcap`` stream reader instead and yields everything up to the last complete
+chunk, and says so (``BagContents.truncated``); ``recover_bag`` rewrites that
+as a complete bag.
 """
 from __future__ import annotations
 
@@ -69,20 +71,21 @@ class BagWriter:
 
     def write(self, topic: str, stamp_ns: int, data: bytes) -> None:
         self._writer.write(self._conns[topic], int(stamp_ns), data)
-        # rosbags closes MCAP chunks at 1 MiB; closing them sooner bounds what
-        # a crash can lose (uses its storage's close_chunk where it has one)
+        # rosbags closes MCAP chunks at 1 MiB; closing them sooner bounds what a crash can lose
+        if self._open_chunk_bytes() > CHUNK_BYTES:
+            self.flush()
+
+    def _open_chunk_bytes(self) -> int:
+        """Uncompressed bytes in the open chunk (0 where the storage has none to close)."""
         storage = getattr(self._writer, "storage", None)
         chunk = getattr(storage, "chunk", None)
-        if chunk is not None and hasattr(storage, "close_chunk") and chunk.bio.tell() > CHUNK_BYTES:
-            storage.close_chunk()
-            storage.bio.flush()
+        return chunk.bio.tell() if chunk is not None and hasattr(storage, "close_chunk") else 0
 
     def flush(self) -> None:
         """Close the open chunk (if it holds messages) and flush the file: after a
         SIGKILL everything written before this call can be recovered (``recover_bag``)."""
         storage = getattr(self._writer, "storage", None)
-        chunk = getattr(storage, "chunk", None)
-        if chunk is not None and hasattr(storage, "close_chunk") and chunk.bio.tell() > 0:
+        if self._open_chunk_bytes() > 0:
             storage.close_chunk()
         bio = getattr(storage, "bio", None)
         if bio is not None:

@@ -88,12 +88,10 @@ def write_estimate_bag(path: Path, blocks: list[ProfileBlock], half_gauge_m: flo
         bw.add_topic(m.DEFECTS_TOPIC, m.DIAGNOSTIC_ARRAY, qos(depth=100))
         last = 0
         for b in blocks:
-            n = b.x_m.size
-            if n:
+            if b.x_m.size:
                 last = st = int(b.final_stamp_ns.max())
-                bw.write(m.PROFILE_TOPIC, st, m.encode_profile(
-                    st, np.r_[b.x_m, b.x_m], np.r_[np.full(n, half_gauge_m), np.full(n, -half_gauge_m)],
-                    np.r_[b.left_m, b.right_m], np.r_[b.left_sigma_m, b.right_sigma_m]))
+                bw.write(m.PROFILE_TOPIC, st, m.encode_rails(st, b.x_m, b.left_m, b.right_m, half_gauge_m,
+                                                            b.left_sigma_m, b.right_sigma_m))
             if b.defects:
                 bw.write(m.DEFECTS_TOPIC, last, m.encode_defects(last, b.defects))
 
@@ -112,13 +110,19 @@ def score_recording(rec: Recording, prof: ProfileBlock) -> dict:
                                 getattr(rec, f"truth_{rail}_m")) for rail in ("left", "right")}
 
 
+def output_folder(out: str | Path, overwrite: bool) -> Path:
+    """An output folder that is new, empty, or may be written over (``--overwrite``)."""
+    out_dir = Path(out)
+    if out_dir.exists() and any(out_dir.iterdir()) and not overwrite:
+        raise ValueError(f"{out_dir} exists and is not empty (use --overwrite)")
+    return out_dir
+
+
 def run_estimate(bag: str, out: str, modes: int | None = 16, vehicle: str | None = None,
                  params: str | None = None, overwrite: bool = False, progress=None,
                  method: str | None = None) -> dict:
     """The whole command; returns the summary (also written to summary.json)."""
-    out_dir = Path(out)
-    if out_dir.exists() and any(out_dir.iterdir()) and not overwrite:
-        raise ValueError(f"{out_dir} exists and is not empty (use --overwrite)")
+    out_dir = output_folder(out, overwrite)
     rec = load_recording(bag)
     cfg = load_params(params)
     if method is not None:

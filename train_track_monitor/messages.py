@@ -171,6 +171,17 @@ def encode_profile(stamp: int, x_m: np.ndarray, y_m: np.ndarray, z_m: np.ndarray
     return encode_cloud(stamp, "track", {"x": x_m, "y": y_m, "z": z_m, "sigma": sigma_m})
 
 
+def encode_rails(stamp: int, x_m: np.ndarray, left_m: np.ndarray, right_m: np.ndarray, half_gauge_m: float,
+                 left_sigma_m: np.ndarray | None = None, right_sigma_m: np.ndarray | None = None) -> bytes:
+    """Both rails on one chainage grid as one profile message: the left rail's points at
+    y = +half gauge, then the right rail's at −half gauge (σ = 0 where not given: truth)."""
+    n = x_m.size
+    zeros = np.zeros(n)
+    return encode_profile(stamp, np.r_[x_m, x_m], np.r_[np.full(n, half_gauge_m), np.full(n, -half_gauge_m)],
+                          np.r_[left_m, right_m], np.r_[zeros if left_sigma_m is None else left_sigma_m,
+                                                        zeros if right_sigma_m is None else right_sigma_m])
+
+
 def decode_profile(msg: Any) -> dict[str, np.ndarray]:
     return decode_cloud(msg, ["x", "y", "z", "sigma"])
 

@@ -79,10 +79,7 @@ def run_messages(result: SimResult, input_form: str = "block", block_len: int = 
         out: list[tuple[str, int, bytes]] = []
         while truth_blocks and truth_blocks[0][0] <= stamps[b1 - 1]:
             st, sl = truth_blocks.pop(0)
-            npt = x[sl].size
-            out.append((m.TRUTH_PROFILE_TOPIC, st, m.encode_profile(
-                st, np.concatenate([x[sl], x[sl]]), np.r_[np.full(npt, half_gauge_m), np.full(npt, -half_gauge_m)],
-                np.concatenate([left[sl], right[sl]]), np.zeros(2 * npt))))
+            out.append((m.TRUTH_PROFILE_TOPIC, st, m.encode_rails(st, x[sl], left[sl], right[sl], half_gauge_m)))
         for k in range(b0, b1):
             if k % odom_every == 0:
                 out.append((m.ODOM_TOPIC, int(stamps[k]),

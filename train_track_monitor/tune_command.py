@@ -2,10 +2,10 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 
+from .estimate_command import output_folder
 from .estimation.setup import build_estimator, load_params
 from .estimation.tuning import l_curve, plot_l_curve
 from .recording import load_recording
@@ -15,9 +15,7 @@ def run_tune(bag: str, out: str, modes: int | None = 16, vehicle: str | None = N
              seconds: float = 20.0, rule: str = "corner", qv_range: tuple[float, float] = (1e4, 1e14),
              per_decade: int = 3, overwrite: bool = False, progress=None, calibrate: bool = False) -> dict:
     """Sweep Q^v over the first ``seconds`` of the bag; the chosen value goes to OUT/params.yaml."""
-    out_dir = Path(out)
-    if out_dir.exists() and any(out_dir.iterdir()) and not overwrite:
-        raise ValueError(f"{out_dir} exists and is not empty (use --overwrite)")
+    out_dir = output_folder(out, overwrite)
     if not (0 < qv_range[0] < qv_range[1]):
         raise ValueError(f"the Q^v range must be 0 < min < max, got {qv_range[0]:g}:{qv_range[1]:g}")
     rec = load_recording(bag)
