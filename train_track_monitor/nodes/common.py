@@ -72,23 +72,21 @@ def declare(node: Node, specs: tuple[ParamSpec, ...], on_change: Callable[[str, 
 
 
 class Diagnostics:
-    """/diagnostics at a fixed period (REP 107): ``status()`` of the owner gives
-    (level, message, values) each time."""
+    """/diagnostics at a fixed period (REP 107). ``statuses()`` of the owner gives the
+    DiagnosticStatus records (``messages.status``) to publish each time."""
 
-    def __init__(self, node: Node, name: str, hardware_id: str, status, period_s: float = 1.0):
+    def __init__(self, node: Node, statuses, period_s: float = 1.0):
         from diagnostic_msgs.msg import DiagnosticArray
 
         from .. import messages as m
         self._m = m
-        self._name, self._hw, self._status = name, hardware_id, status
+        self._statuses = statuses
         self._pub = node.create_publisher(DiagnosticArray, m.DIAGNOSTICS_TOPIC, qos_profile(10))
         node.create_timer(period_s, self.publish)
 
     def publish(self) -> None:
         import time
-        level, message, values = self._status()
-        st = self._m.status(level, self._name, message, self._hw, values)
-        self._pub.publish(self._m.encode_diagnostics(time.time_ns(), [st]))
+        self._pub.publish(self._m.encode_diagnostics(time.time_ns(), self._statuses()))
 
 
 def run(node_factory: Callable[..., Node], args: list[str] | None = None) -> int:

@@ -25,7 +25,7 @@ from ..estimation.dkf import DKFParams
 from ..estimation.intake import ImuAligner, InputConditioner, drive
 from ..estimation.setup import build_estimator
 from ..estimation.streaming import EstimatorConfig, ProfileBlock
-from .common import declare, qos_profile, run
+from .common import Diagnostics, declare, qos_profile, run
 from .params import ESTIMATOR
 
 STATUS_NAME = "train_track_monitor/estimator"
@@ -90,7 +90,6 @@ class EstimatorNode(Node):
         self._nis_prev = (0.0, 0)
         # topics
         self.pub_profile = self.create_publisher(PointCloud2, m.PROFILE_TOPIC, qos_profile(100))
-        self.pub_diag = self.create_publisher(DiagnosticArray, m.DIAGNOSTICS_TOPIC, qos_profile(10))
         self.pub_defects = self.create_publisher(DiagnosticArray, m.DEFECTS_TOPIC, qos_profile(100))
         self.defects_published = 0
         self.quality_segments: list[dict] = []
@@ -104,7 +103,7 @@ class EstimatorNode(Node):
                 self.create_subscription(Imu, m.imu_topic(c), lambda d, j=j: self._on_imu(j, d), q, raw=True)
             self.create_timer(0.02, self._drain_imu)
         self.create_subscription(Odometry, m.ODOM_TOPIC, self._on_odom, qos_profile(100), raw=True)
-        self.create_timer(self.p["diagnostics_period_s"], self._publish_diagnostics)
+        self.diagnostics = Diagnostics(self, self._statuses, self.p["diagnostics_period_s"])
         self.get_logger().info(f"estimating from {self.p['input']} input at {self.p['fs_Hz']:g} Hz, "
                                f"{self.info['model']} ({self.info['states']} states)")
 
@@ -210,10 +209,8 @@ class EstimatorNode(Node):
             if not n:
                 continue
             stamp = int(b.final_stamp_ns.max())
-            data = m.encode_profile(stamp, np.r_[b.x_m, b.x_m],
-                                    np.r_[np.full(n, self.half_gauge), np.full(n, -self.half_gauge)],
-                                    np.r_[b.left_m, b.right_m], np.r_[b.left_sigma_m, b.right_sigma_m])
-            self.pub_profile.publish(data)
+            self.pub_profile.publish(m.encode_rails(stamp, b.x_m, b.left_m, b.right_m, self.half_gauge,
+                                                    b.left_sigma_m, b.right_sigma_m))
             now_ns = time.time_ns()
             lat = (now_ns - b.final_stamp_ns) * 1e-6
             self._latency_ms.extend(lat.tolist())
@@ -273,7 +270,8 @@ class EstimatorNode(Node):
             "latency_max_ms_all": self._latency_all.max_ms,
         }
 
-    def _publish_diagnostics(self) -> None:
+    def _statuses(self) -> list:
+        """This period's statuses (the estimator's, and the latest quality segment); starts the next period."""
         v = self.status_values()
         c = self.intake.count
         counts = (c.rejected, c.missing, c.saturated, c.long_gaps, c.incomplete, self.rejected_messages,
@@ -300,10 +298,10 @@ class EstimatorNode(Node):
                                      f"{q['start_m']:.0f}-{q['end_m']:.0f} m: D1 standard deviation left "
                                      f"{q['left_sd_mm']:.2f} mm, right {q['right_sd_mm']:.2f} mm", "track",
                                      {**q, "segments": len(self.quality_segments)}))
-        self.pub_diag.publish(m.encode_diagnostics(time.time_ns(), statuses))
         self._latency_ms.clear()
         self._period_start = time.monotonic()
         self._period_samples = 0
+        return statuses
 
     def _on_change(self, name: str, value) -> None:
         if name == "saturation_mps2":

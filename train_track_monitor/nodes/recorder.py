@@ -18,6 +18,7 @@ from pathlib import Path
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy
 
+from .. import messages as m
 from ..bags import BagWriter, qos
 from .common import Diagnostics, declare, qos_profile, run
 from .params import RECORDER
@@ -37,7 +38,7 @@ class RecorderNode(Node):
         self._closed = False
         self.create_timer(self.p["discovery_period_s"], self._discover)
         self.create_timer(self.p["flush_period_s"], self.bag.flush)
-        Diagnostics(self, "train_track_monitor/recorder", str(path), self._status)
+        Diagnostics(self, self._statuses)
         self.get_logger().info(f"recording {len(self._wanted)} topics to {path} "
                                f"(growing in {self.bag.partial_path.parent})")
         self._discover()
@@ -57,7 +58,7 @@ class RecorderNode(Node):
                 qos_profile(1 if latched else self.p["qos_depth"], transient_local=latched), raw=True)
             self.get_logger().info(f"recording {name} ({msgtype}{', latched' if latched else ''})")
 
-    def _status(self) -> tuple[str, str, dict]:
+    def _statuses(self) -> list:
         missing = [name for name in self._wanted.values() if name not in self._subs]
         values = {"bag": str(self.path), "partial": str(self.bag.partial_path),
                   "messages": sum(self.count.values()), **{f"messages {t}": n for t, n in self.count.items()},
@@ -65,7 +66,7 @@ class RecorderNode(Node):
         level = "WARN" if missing else "OK"
         msg = f"recording {len(self._subs)} of {len(self._wanted)} topics" + (
             f"; not on the graph yet: {', '.join(missing)}" if missing else "")
-        return level, msg, values
+        return [m.status(level, "train_track_monitor/recorder", msg, str(self.path), values)]
 
     def _write(self, topic: str, data: bytes) -> None:
         if self._closed:

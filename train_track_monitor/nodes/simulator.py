@@ -52,15 +52,17 @@ class SimulatorNode(Node):
         self._t_start = None            # monotonic time of stream time 0
         self._created = time.monotonic()
         self.create_timer(0.005, self._tick)
-        Diagnostics(self, "train_track_monitor/simulator", self.p["mode"], self._status)
+        Diagnostics(self, self._statuses)
 
-    def _status(self) -> tuple[str, str, dict]:
+    def _statuses(self) -> list:
         stream_s = 0.0 if self._t_start is None else (time.monotonic() - self._t_start) * self.p["rate"]
         values = {"mode": self.p["mode"], "messages_sent": self.sent, "stream_time_s": stream_s,
                   "rate": self.p["rate"], "finished": self.finished}
         if self._t_start is None:
-            return "OK", "waiting to start (start_delay_s, wait_for_subscribers)", values
-        return "OK", ("run complete" if self.finished else f"publishing, {stream_s:.1f} s of stream"), values
+            msg = "waiting to start (start_delay_s, wait_for_subscribers)"
+        else:
+            msg = "run complete" if self.finished else f"publishing, {stream_s:.1f} s of stream"
+        return [m.status("OK", "train_track_monitor/simulator", msg, self.p["mode"], values)]
 
     # ------------------------------------------------------------ set-up
     def _publisher(self, topic: str, msgtype: str, depth: int = 1000):
