@@ -17,16 +17,16 @@ import time
 
 import numpy as np
 
-from train_track_monitor.estimate_command import feed_recording
+from train_track_monitor.pipeline.estimate import feed_recording
 from train_track_monitor.estimation.calibration import wheelset_mass_scale
 from train_track_monitor.estimation.dkf import SteadyStateDKF
 from train_track_monitor.estimation.setup import build_estimator
 from train_track_monitor.estimation.streaming import EstimatorConfig, ProfileBlock
-from train_track_monitor.recording import Recording
-from train_track_monitor.scenarios import SCENARIOS
-from train_track_monitor.scoring import score_profile
-from train_track_monitor.sim_command import simulate_scenario
-from train_track_monitor.vehicle import load_vehicle
+from train_track_monitor.pipeline.recording import Recording
+from train_track_monitor.sim.scenarios import SCENARIOS
+from train_track_monitor.evaluation.scoring import score_profile
+from train_track_monitor.sim.scenarios import simulate_scenario
+from train_track_monitor.model.vehicle import load_vehicle
 
 BANDS = ("D1", "short", "D2")
 

@@ -19,14 +19,14 @@ import argparse
 
 import numpy as np
 
-from train_track_monitor.estimate_command import feed_recording
+from train_track_monitor.pipeline.estimate import feed_recording
 from train_track_monitor.estimation.setup import build_estimator
 from train_track_monitor.estimation.streaming import EstimatorConfig, ProfileBlock
-from train_track_monitor.quality import quality_of
-from train_track_monitor.recording import Recording
-from train_track_monitor.scenarios import SCENARIOS
-from train_track_monitor.scoring import match_defects
-from train_track_monitor.sim_command import simulate_scenario
+from train_track_monitor.detection.quality import quality_of
+from train_track_monitor.pipeline.recording import Recording
+from train_track_monitor.sim.scenarios import SCENARIOS
+from train_track_monitor.evaluation.scoring import match_defects
+from train_track_monitor.sim.scenarios import simulate_scenario
 
 
 def estimate(run, cfg: EstimatorConfig | None = None) -> ProfileBlock:

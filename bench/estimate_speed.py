@@ -19,14 +19,14 @@ from pathlib import Path
 
 import numpy as np
 
-from train_track_monitor import messages as m
-from train_track_monitor.bags import BagWriter, qos, read_bag
-from train_track_monitor.estimate_command import run_estimate
+from train_track_monitor.io import messages as m
+from train_track_monitor.io.bags import BagWriter, qos, read_bag
+from train_track_monitor.pipeline.estimate import run_estimate
 from train_track_monitor.estimation.dkf import DKFParams, DualKalmanFilter, SteadyStateDKF
 from train_track_monitor.estimation.setup import build_estimator
-from train_track_monitor.recording import write_run_bag
-from train_track_monitor.scenarios import SCENARIOS
-from train_track_monitor.sim_command import simulate_scenario
+from train_track_monitor.pipeline.recording import write_run_bag
+from train_track_monitor.sim.scenarios import SCENARIOS
+from train_track_monitor.sim.scenarios import simulate_scenario
 
 
 def main() -> None:

@@ -13,10 +13,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from train_track_monitor.recording import write_run_bag
-from train_track_monitor.roughness import Track
-from train_track_monitor.simulation import KMH, SpeedProfile, simulate
-from train_track_monitor.vehicle import load_vehicle
+from train_track_monitor.pipeline.recording import write_run_bag
+from train_track_monitor.rail.roughness import Track
+from train_track_monitor.sim.simulation import KMH, SpeedProfile, simulate
+from train_track_monitor.model.vehicle import load_vehicle
 
 
 def main() -> None:

@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import pytest
 
-from train_track_monitor.modal import reduced_model
-from train_track_monitor.statespace import continuous_model
-from train_track_monitor.vehicle import load_vehicle
+from train_track_monitor.model.modal import reduced_model
+from train_track_monitor.model.statespace import continuous_model
+from train_track_monitor.model.vehicle import load_vehicle
 
 
 @pytest.fixture(scope="session")

@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from train_track_monitor import messages as m
+from train_track_monitor.io import messages as m
 from train_track_monitor.cli import main
-from train_track_monitor.recording import load_recording
+from train_track_monitor.pipeline.recording import load_recording
 
 FS = 1000.0
 DURATION = 2.0
@@ -109,7 +109,7 @@ def test_official_mcap_decoder_reads_the_same(bag):
 
 
 def test_metadata_complete(bag):
-    from train_track_monitor.yamlio import load_yaml
+    from train_track_monitor.io.yamlio import load_yaml
     form, path = bag
     info = load_yaml((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert info["storage_identifier"] == "mcap" and info["version"] == 9

@@ -7,16 +7,16 @@ import numpy as np
 import pytest
 
 from train_track_monitor.cli import main
-from train_track_monitor.detection import DefectDetector
-from train_track_monitor.estimate_command import feed_recording
+from train_track_monitor.detection.defects import DefectDetector
+from train_track_monitor.pipeline.estimate import feed_recording
 from train_track_monitor.estimation.setup import build_estimator
 from train_track_monitor.estimation.streaming import ProfileBlock
-from train_track_monitor.quality import QualityIndex, quality_of
-from train_track_monitor.recording import Recording, write_run_bag
-from train_track_monitor.roughness import Defect
-from train_track_monitor.scenarios import SCENARIOS
-from train_track_monitor.scoring import match_defects
-from train_track_monitor.sim_command import simulate_scenario
+from train_track_monitor.detection.quality import QualityIndex, quality_of
+from train_track_monitor.pipeline.recording import Recording, write_run_bag
+from train_track_monitor.rail.roughness import Defect
+from train_track_monitor.sim.scenarios import SCENARIOS
+from train_track_monitor.evaluation.scoring import match_defects
+from train_track_monitor.sim.scenarios import simulate_scenario
 
 
 def _estimate(run):
@@ -101,8 +101,8 @@ def test_estimate_writes_defects_quality_and_scores(s5, tmp_path, capsys):
     assert s["defect_scores"]["recall"] == 1.0 and s["defect_scores"]["false_alarms"] == 0
     assert s["track_quality"] and (out / "quality.csv").is_file()
     assert (out / "truth.csv").is_file() and (out / "truth_defects.csv").is_file()
-    from train_track_monitor import messages as m
-    from train_track_monitor.bags import read_bag
+    from train_track_monitor.io import messages as m
+    from train_track_monitor.io.bags import read_bag
     flags = [d for r in read_bag(out / "estimate_bag").of(m.DEFECTS_TOPIC)
              for d in m.decode_defects(m.deserialize(r.data, m.DIAGNOSTIC_ARRAY))]
     assert len(flags) == len(lines) - 1

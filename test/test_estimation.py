@@ -6,18 +6,18 @@ import json
 import numpy as np
 import pytest
 
-from train_track_monitor import messages as m
-from train_track_monitor.bags import BagWriter, qos
+from train_track_monitor.io import messages as m
+from train_track_monitor.io.bags import BagWriter, qos
 from train_track_monitor.cli import main
-from train_track_monitor.estimate_command import feed_recording
+from train_track_monitor.pipeline.estimate import feed_recording
 from train_track_monitor.estimation.dkf import DKFParams, DualKalmanFilter, SteadyStateDKF
 from train_track_monitor.estimation.setup import build_estimator
 from train_track_monitor.estimation.streaming import ProfileBlock
-from train_track_monitor.recording import write_run_bag
-from train_track_monitor.scenarios import SCENARIOS
-from train_track_monitor.scoring import score_profile
-from train_track_monitor.sim_command import simulate_scenario
-from train_track_monitor.statespace import discretise
+from train_track_monitor.pipeline.recording import write_run_bag
+from train_track_monitor.sim.scenarios import SCENARIOS
+from train_track_monitor.evaluation.scoring import score_profile
+from train_track_monitor.sim.scenarios import simulate_scenario
+from train_track_monitor.model.statespace import discretise
 
 DURATION = 12.0
 
@@ -28,7 +28,7 @@ def runs():
 
 
 def _fused(run, modes):
-    from train_track_monitor.recording import Recording
+    from train_track_monitor.pipeline.recording import Recording
     rec = Recording.from_run(run)
     _, est, _ = build_estimator(None, modes, run.fs_Hz)
     return ProfileBlock.concat(feed_recording(rec, est))
@@ -83,7 +83,7 @@ def test_nan_samples_skip_updates_not_crash(runs, reduced):
 
 
 def test_streaming_is_independent_of_block_size_and_interleaving(runs):
-    from train_track_monitor.recording import Recording
+    from train_track_monitor.pipeline.recording import Recording
     run = runs["S1"]
     rec = Recording.from_run(run)
     outs = []
@@ -140,7 +140,7 @@ def test_estimate_command_outputs_and_scores(s2_bag, tmp_path, capsys):
 
 
 def load_recording_profile(path):
-    from train_track_monitor.bags import read_bag
+    from train_track_monitor.io.bags import read_bag
     raw = read_bag(path)
     return np.concatenate([m.decode_profile(m.deserialize(r.data, m.POINTCLOUD2))["z"]
                            for r in raw.of(m.PROFILE_TOPIC)])
@@ -218,7 +218,7 @@ def test_faulty_input_keeps_the_profile_accurate(runs, case):
     interpolated; a long one (or a channel coming and going) restarts the filter. Bridging
     by prediction instead cost the short band 0.8 of correlation (intake.GapRepair)."""
     import dataclasses
-    from train_track_monitor.recording import Recording
+    from train_track_monitor.pipeline.recording import Recording
     run = runs["S2"]
     bad = run.accel.copy()
     if case == "dead channel":

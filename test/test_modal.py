@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from train_track_monitor.cli import main
-from train_track_monitor.modal import fidelity, reduce, select_modes
-from train_track_monitor.statespace import freqresp
+from train_track_monitor.model.modal import fidelity, reduce, select_modes
+from train_track_monitor.model.statespace import freqresp
 
 
 def test_real_modal_form_is_similar_to_full(full_ss, reduced):
@@ -23,7 +23,7 @@ def test_real_modal_form_is_similar_to_full(full_ss, reduced):
 
 
 def _as_ss(modal):
-    from train_track_monitor.statespace import StateSpace
+    from train_track_monitor.model.statespace import StateSpace
     return StateSpace(modal.A, modal.B, modal.C, modal.D)
 
 

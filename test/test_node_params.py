@@ -4,8 +4,8 @@ from __future__ import annotations
 import pytest
 
 from train_track_monitor.nodes.params import SPECS, ParamSpec, defaults
-from train_track_monitor.paths import config_path
-from train_track_monitor.yamlio import load_yaml
+from train_track_monitor.io.paths import config_path
+from train_track_monitor.io.yamlio import load_yaml
 
 FILES = {"estimator_node": "estimator.yaml", "simulator_node": "simulator.yaml", "recorder_node": "recorder.yaml"}
 

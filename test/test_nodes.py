@@ -12,15 +12,15 @@ from nav_msgs.msg import Odometry  # noqa: E402
 from rclpy.serialization import deserialize_message  # noqa: E402
 from sensor_msgs.msg import Imu, PointCloud2  # noqa: E402
 
-from train_track_monitor import messages as m  # noqa: E402
-from train_track_monitor.bags import BagWriter, qos  # noqa: E402
-from train_track_monitor.estimate_command import run_estimate  # noqa: E402
+from train_track_monitor.io import messages as m  # noqa: E402
+from train_track_monitor.io.bags import BagWriter, qos  # noqa: E402
+from train_track_monitor.pipeline.estimate import run_estimate  # noqa: E402
 from train_track_monitor.nodes.estimator import EstimatorNode  # noqa: E402
 from train_track_monitor.nodes.simulator import SimulatorNode  # noqa: E402
 from pathlib import Path  # noqa: E402
-from train_track_monitor.recording import DEFAULT_START_NS, run_messages  # noqa: E402
-from train_track_monitor.scenarios import SCENARIOS  # noqa: E402
-from train_track_monitor.sim_command import simulate_scenario  # noqa: E402
+from train_track_monitor.pipeline.recording import DEFAULT_START_NS, run_messages  # noqa: E402
+from train_track_monitor.sim.scenarios import SCENARIOS  # noqa: E402
+from train_track_monitor.sim.scenarios import simulate_scenario  # noqa: E402
 
 TYPES = {m.POINTCLOUD2: PointCloud2, m.IMU: Imu, m.ODOMETRY: Odometry, m.DIAGNOSTIC_ARRAY: DiagnosticArray}
 
@@ -46,8 +46,8 @@ class Probe:
 
 
 def profile_of(datas: list[bytes]) -> dict[str, np.ndarray]:
-    from train_track_monitor.bags import BagContents, RawMessage
-    from train_track_monitor.recording import read_profile_topic
+    from train_track_monitor.io.bags import BagContents, RawMessage
+    from train_track_monitor.pipeline.recording import read_profile_topic
     raw = BagContents(None, [RawMessage(m.PROFILE_TOPIC, m.POINTCLOUD2, 0, d) for d in datas])
     return read_profile_topic(raw)
 

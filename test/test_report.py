@@ -4,9 +4,9 @@ from __future__ import annotations
 import struct
 
 from train_track_monitor.cli import main
-from train_track_monitor.recording import write_run_bag
-from train_track_monitor.scenarios import SCENARIOS
-from train_track_monitor.sim_command import simulate_scenario
+from train_track_monitor.pipeline.recording import write_run_bag
+from train_track_monitor.sim.scenarios import SCENARIOS
+from train_track_monitor.sim.scenarios import simulate_scenario
 
 
 def png_size(path) -> tuple[int, int]:
@@ -40,8 +40,8 @@ def test_report_of_a_folder_that_is_not_an_estimate(tmp_path, capsys):
 
 
 def test_report_of_a_field_recording_without_truth(tmp_path, capsys):
-    from train_track_monitor import messages as m
-    from train_track_monitor.bags import BagWriter, qos, read_bag
+    from train_track_monitor.io import messages as m
+    from train_track_monitor.io.bags import BagWriter, qos, read_bag
     run = simulate_scenario(SCENARIOS["S5"], seed=4, duration_s=8.0)
     write_run_bag(run, tmp_path / "bag")
     raw = read_bag(tmp_path / "bag")

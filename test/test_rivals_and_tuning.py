@@ -7,16 +7,16 @@ import numpy as np
 import pytest
 
 from train_track_monitor.cli import main
-from train_track_monitor.estimate_command import feed_recording
+from train_track_monitor.pipeline.estimate import feed_recording
 from train_track_monitor.estimation.baselines import DoubleIntegration
 from train_track_monitor.estimation.setup import build_estimator, load_params
 from train_track_monitor.estimation.streaming import EstimatorConfig, ProfileBlock
 from train_track_monitor.estimation.tuning import curvature
-from train_track_monitor.paths import config_path
-from train_track_monitor.recording import Recording, write_run_bag
-from train_track_monitor.scenarios import SCENARIOS
-from train_track_monitor.scoring import score_profile
-from train_track_monitor.sim_command import simulate_scenario
+from train_track_monitor.io.paths import config_path
+from train_track_monitor.pipeline.recording import Recording, write_run_bag
+from train_track_monitor.sim.scenarios import SCENARIOS
+from train_track_monitor.evaluation.scoring import score_profile
+from train_track_monitor.sim.scenarios import simulate_scenario
 
 
 @pytest.fixture(scope="module")
@@ -135,7 +135,7 @@ def test_akf_is_exact_on_its_own_model_when_it_starts_right():
     input directions of acceleration-only data (baselines.py), not a bug."""
     from train_track_monitor.estimation.baselines import AugmentedKalmanFilter
     from train_track_monitor.estimation.dkf import DKFParams
-    from train_track_monitor.statespace import simulate_discrete
+    from train_track_monitor.model.statespace import simulate_discrete
     _, est, _ = build_estimator(None, 16, 1000.0)
     mdl = est.model
     rng = np.random.default_rng(0)
@@ -149,7 +149,7 @@ def test_akf_is_exact_on_its_own_model_when_it_starts_right():
 
 def test_lateral_mode_calibration_finds_the_heavier_wheelsets(tmp_path):
     from train_track_monitor.estimation.calibration import wheelset_mass_scale
-    from train_track_monitor.vehicle import load_vehicle
+    from train_track_monitor.model.vehicle import load_vehicle
     veh = load_vehicle()
     s6 = simulate_scenario(SCENARIOS["S6"], seed=2, duration_s=20.0)     # truth: wheelsets x 1.10
     cal = wheelset_mass_scale(veh, s6.accel, s6.fs_Hz)

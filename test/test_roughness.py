@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from train_track_monitor.roughness import Defect, Track, german_psd, random_welds, spectrum_variance
-from train_track_monitor.scoring import third_octave_psd
+from train_track_monitor.rail.roughness import Defect, Track, german_psd, random_welds, spectrum_variance
+from train_track_monitor.evaluation.scoring import third_octave_psd
 
 
 def test_psd_matches_target_within_1db_over_20_seeds():

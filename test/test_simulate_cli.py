@@ -6,7 +6,7 @@ import os
 import pytest
 
 from train_track_monitor.cli import main
-from train_track_monitor.recording import load_recording
+from train_track_monitor.pipeline.recording import load_recording
 
 
 def _err(capsys) -> str:
@@ -50,7 +50,7 @@ def test_existing_output_and_unwritable_path(tmp_path, capsys):
 
 
 def test_crash_leaves_no_half_written_bag(tmp_path, monkeypatch, capsys):
-    import train_track_monitor.recording as rec_mod
+    import train_track_monitor.pipeline.recording as rec_mod
     out = tmp_path / "bag"
 
     def boom(done, total):
@@ -58,7 +58,7 @@ def test_crash_leaves_no_half_written_bag(tmp_path, monkeypatch, capsys):
             raise RuntimeError("simulated crash")
 
     original = rec_mod.write_run_bag
-    monkeypatch.setattr("train_track_monitor.sim_command.write_run_bag",
+    monkeypatch.setattr("train_track_monitor.pipeline.simulate.write_run_bag",
                         lambda *a, **k: original(*a, **{**k, "progress": boom}))
     with pytest.raises(RuntimeError):
         main(["simulate", "--out", str(out), "--duration", "2"])

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from train_track_monitor.roughness import Track
-from train_track_monitor.simulation import KMH, SpeedProfile, quasi_static_state, simulate, wheel_inputs
+from train_track_monitor.rail.roughness import Track
+from train_track_monitor.sim.simulation import KMH, SpeedProfile, quasi_static_state, simulate, wheel_inputs
 
 
 def test_accelerations_match_independent_lsim(vehicle, full_ss):
@@ -76,9 +76,9 @@ def test_bad_arguments(vehicle, kwargs, words):
 
 def test_chunked_simulation_is_one_continuous_run():
     """simulate_chunks (simulator_node) carries the state over: the response equals simulate's."""
-    from train_track_monitor.scenarios import SCENARIOS
-    from train_track_monitor.sim_command import scenario_setup, simulate_scenario
-    from train_track_monitor.simulation import simulate_chunks
+    from train_track_monitor.sim.scenarios import SCENARIOS
+    from train_track_monitor.sim.scenarios import scenario_setup, simulate_scenario
+    from train_track_monitor.sim.simulation import simulate_chunks
     full = simulate_scenario(SCENARIOS["S1"], seed=3, duration_s=3.0)
     veh, track, speed, s0 = scenario_setup(SCENARIOS["S1"], seed=3, duration_s=3.0)
     chunks = list(simulate_chunks(veh, track, speed, 1000.0, 0.0, None, 3, s0, chunk_samples=700))

@@ -6,8 +6,8 @@ import pytest
 from scipy import signal
 from scipy.integrate import solve_ivp
 
-from train_track_monitor.statespace import (StateSpace, discretise, foh_closed_form, simulate_discrete)
-from train_track_monitor.vehicle import DOFS_PER_BODY
+from train_track_monitor.model.statespace import StateSpace, discretise, foh_closed_form, simulate_discrete
+from train_track_monitor.model.vehicle import DOFS_PER_BODY
 
 
 def newton_euler_accel(v, u, ud, p):

@@ -13,10 +13,10 @@ import pytest
 
 from rosutil import next_domain  # noqa: I100 - skips the module without rclpy
 
-from train_track_monitor import messages as m  # noqa: E402
-from train_track_monitor.bags import read_bag  # noqa: E402
-from train_track_monitor.recording import read_profile_topic  # noqa: E402
-from train_track_monitor.scoring import score_profile  # noqa: E402
+from train_track_monitor.io import messages as m  # noqa: E402
+from train_track_monitor.io.bags import read_bag  # noqa: E402
+from train_track_monitor.pipeline.recording import read_profile_topic  # noqa: E402
+from train_track_monitor.evaluation.scoring import score_profile  # noqa: E402
 
 CONFIG = Path(__file__).resolve().parent.parent / "config"
 

@@ -6,8 +6,8 @@ import copy
 import numpy as np
 import pytest
 
-from train_track_monitor.vehicle import (VehicleError, build_vehicle, load_vehicle, load_vehicle_data,
-                                         perturbed)
+from train_track_monitor.model.vehicle import (VehicleError, build_vehicle, load_vehicle, load_vehicle_data,
+                                               perturbed)
 
 S6 = dict(mass_scale={"car": 1.2, "ws": 1.1}, stiffness_scale={"primary_z": 0.9}, kH_scale=0.8)
 

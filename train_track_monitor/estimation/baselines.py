@@ -30,8 +30,9 @@ from __future__ import annotations
 import numpy as np
 from scipy import integrate, linalg, signal
 
-from ..statespace import DiscreteModel
-from .dkf import DKFParams, _gain, _joseph
+from ..model.statespace import DiscreteModel
+from .dkf import DKFParams
+from .kalman import joseph_update, kalman_gain
 
 
 class AugmentedKalmanFilter:
@@ -67,8 +68,8 @@ class AugmentedKalmanFilter:
         self.P = self.P0.copy()
 
     def _update_cov(self, P_prior: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        K = _gain(P_prior, self.H, self.R)
-        return K, _joseph(P_prior, K, self.H, self.R)
+        K = kalman_gain(P_prior, self.H, self.R)
+        return K, joseph_update(P_prior, K, self.H, self.R)
 
     def push(self, Y: np.ndarray) -> np.ndarray:
         Y = np.asarray(Y, dtype=float)

@@ -23,9 +23,9 @@ from __future__ import annotations
 import numpy as np
 from scipy import signal
 
-from ..modal import real_modal_form
-from ..statespace import continuous_model, freqresp
-from ..vehicle import Vehicle
+from ..model.modal import real_modal_form
+from ..model.statespace import continuous_model, freqresp
+from ..model.vehicle import Vehicle
 
 
 def model_lateral_mode_Hz(vehicle: Vehicle) -> float:

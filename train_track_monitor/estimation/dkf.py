@@ -40,7 +40,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import linalg
 
-from ..statespace import DiscreteModel, lifted_matrices, simulate_discrete
+from .kalman import joseph_update, kalman_gain
+from ..model.statespace import DiscreteModel, lifted_matrices, simulate_discrete
 
 
 @dataclass
@@ -54,17 +55,6 @@ class DKFParams:
     variant: str = "consistent"
     P0_state: float = 1e-8
     P0_input_N: float = 1e6
-
-
-def _joseph(P: np.ndarray, G: np.ndarray, H: np.ndarray, R: np.ndarray) -> np.ndarray:
-    IKH = np.eye(P.shape[0]) - G @ H
-    out = IKH @ P @ IKH.T + G @ R @ G.T
-    return 0.5 * (out + out.T)
-
-
-def _gain(P: np.ndarray, H: np.ndarray, R: np.ndarray) -> np.ndarray:
-    S = H @ P @ H.T + R
-    return linalg.solve(S, H @ P, assume_a="pos").T
 
 
 class DualKalmanFilter:
@@ -101,27 +91,27 @@ class DualKalmanFilter:
             x_pred = m.Phi @ self.x + m.Gamma @ self.u
             Px_pred = m.Phi @ self.Px @ m.Phi.T + self.Qw
             if ok:
-                Gu = _gain(Pu_pred, m.D, self.Qr)
+                Gu = kalman_gain(Pu_pred, m.D, self.Qr)
                 self.u = self.u + Gu @ (y - m.C @ x_pred - m.D @ self.u)
-                self.Pu = _joseph(Pu_pred, Gu, m.D, self.Qr)
-                Gx = _gain(Px_pred, m.C, self.Qr)
+                self.Pu = joseph_update(Pu_pred, Gu, m.D, self.Qr)
+                Gx = kalman_gain(Px_pred, m.C, self.Qr)
                 self.x = x_pred + Gx @ (y - m.C @ x_pred - m.D @ self.u)
-                self.Px = _joseph(Px_pred, Gx, m.C, self.Qr)
+                self.Px = joseph_update(Px_pred, Gx, m.C, self.Qr)
             else:
                 self.x, self.Px, self.Pu = x_pred, Px_pred, Pu_pred
         else:
             if ok:
-                Gu = _gain(Pu_pred, m.D, self.Qr)
+                Gu = kalman_gain(Pu_pred, m.D, self.Qr)
                 self.u = self.u + Gu @ (y - m.C @ self.x - m.D @ self.u)
-                self.Pu = _joseph(Pu_pred, Gu, m.D, self.Qr)
+                self.Pu = joseph_update(Pu_pred, Gu, m.D, self.Qr)
             else:
                 self.Pu = Pu_pred
             x_pred = m.Phi @ self.x + m.Gamma @ self.u
             Px_pred = m.Phi @ self.Px @ m.Phi.T + self.Qw
             if ok:
-                Gx = _gain(Px_pred, m.C, self.Qr)
+                Gx = kalman_gain(Px_pred, m.C, self.Qr)
                 self.x = x_pred + Gx @ (y - m.C @ x_pred - m.D @ self.u)
-                self.Px = _joseph(Px_pred, Gx, m.C, self.Qr)
+                self.Px = joseph_update(Px_pred, Gx, m.C, self.Qr)
             else:
                 self.x, self.Px = x_pred, Px_pred
         return self.u.copy(), np.sqrt(np.diag(self.Pu))
@@ -138,10 +128,10 @@ def steady_state_gains(model: DiscreteModel, params: DKFParams) -> dict[str, np.
     Qr = params.Qr * np.eye(ny)
     # input: random walk p observed through D (A = I): prior P^p⁻
     Pu_prior = linalg.solve_discrete_are(np.eye(nu), model.D.T, params.Qv * np.eye(nu), Qr)
-    Gu = _gain(Pu_prior, model.D, Qr)
-    Pu_post = _joseph(Pu_prior, Gu, model.D, Qr)
+    Gu = kalman_gain(Pu_prior, model.D, Qr)
+    Pu_post = joseph_update(Pu_prior, Gu, model.D, Qr)
     Px_prior = linalg.solve_discrete_are(model.Phi.T, model.C.T, params.Qw * np.eye(n), Qr)
-    Gx = _gain(Px_prior, model.C, Qr)
+    Gx = kalman_gain(Px_prior, model.C, Qr)
     return {"Gu": Gu, "Gx": Gx, "Pu": Pu_post, "Pu_prior": Pu_prior, "Px_prior": Px_prior,
             "sigma_p": np.sqrt(np.diag(Pu_post))}
 

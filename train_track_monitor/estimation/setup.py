@@ -4,10 +4,10 @@ from __future__ import annotations
 from dataclasses import asdict
 from pathlib import Path
 
-from ..modal import reduced_model
-from ..statespace import continuous_model, discretise
-from ..vehicle import Vehicle, build_vehicle, load_vehicle, load_vehicle_data, perturbed
-from ..yamlio import load_yaml
+from ..model.modal import reduced_model
+from ..model.statespace import continuous_model, discretise
+from ..model.vehicle import Vehicle, build_vehicle, load_vehicle, load_vehicle_data, perturbed
+from ..io.yamlio import load_yaml
 from .streaming import METHODS, EstimatorConfig, StreamingEstimator
 
 DETECTOR_KEYS = {"threshold": "defect_threshold", "alarm_mm": "defect_alarm_mm",
@@ -49,7 +49,7 @@ def load_params(path: str | Path | None) -> EstimatorConfig:
               "max_fill_s", "silent_s"):
         if k in data:
             setattr(cfg, k, float(data[k]))
-    for field, key in DETECTOR_KEYS.items():           # detection thresholds (detection.py)
+    for field, key in DETECTOR_KEYS.items():           # detection thresholds (detection/defects.py)
         if key in data:
             setattr(cfg.detector, field, float(data[key]))
     if "method" in data:

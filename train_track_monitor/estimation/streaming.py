@@ -28,12 +28,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import signal
 
-from ..detection import DefectDetector, DetectorConfig
-from ..quality import QualityIndex
+from ..detection.defects import DefectDetector, DetectorConfig
+from ..detection.quality import QualityIndex
 from .baselines import AugmentedKalmanFilter, DoubleIntegration
 from .dkf import DKFParams, SteadyStateDKF
-from ..statespace import DiscreteModel
-from ..vehicle import Vehicle
+from ..model.statespace import DiscreteModel
+from ..model.vehicle import Vehicle
 
 
 @dataclass
@@ -85,9 +85,9 @@ class EstimatorConfig:
     dkf: DKFParams = field(default_factory=DKFParams)
     block: int = 20                   # DKF lifted block (samples): node and offline must agree
     method: str = "dkf"                # "dkf", or the rivals "akf", "dint" (estimation/baselines.py)
-    detect: bool = True                # defect detection on the fused profile (detection.py)
+    detect: bool = True                # defect detection on the fused profile (detection/defects.py)
     detector: DetectorConfig = field(default_factory=DetectorConfig)
-    quality_segment_m: float = 200.0   # track-quality index segments (quality.py); 0: off
+    quality_segment_m: float = 200.0   # track-quality index segments (detection/quality.py); 0: off
     wheelset_mass_scale: float = 1.0   # model calibration (calibration.py, tune --calibrate)
     # input conditioning before the estimator (intake.InputConditioner), the same in both drivers
     saturation_mps2: float = 490.0

@@ -30,7 +30,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy import signal
 
-from ..statespace import DiscreteModel, simulate_discrete
+from ..model.statespace import DiscreteModel, simulate_discrete
 from .dkf import DKFParams, SteadyStateDKF
 
 

@@ -78,7 +78,7 @@ class Diagnostics:
     def __init__(self, node: Node, statuses, period_s: float = 1.0):
         from diagnostic_msgs.msg import DiagnosticArray
 
-        from .. import messages as m
+        from ..io import messages as m
         self._m = m
         self._statuses = statuses
         self._pub = node.create_publisher(DiagnosticArray, m.DIAGNOSTICS_TOPIC, qos_profile(10))

@@ -2,7 +2,7 @@
 
 A thin shell around the same ``StreamingEstimator`` that ``estimate`` runs
 offline: messages arrive as serialized CDR (``raw=True``), are decoded with
-``messages.py``, aligned by stamp in the Imu form (``ImuAligner``) and
+``io/messages.py``, aligned by stamp in the Imu form (``ImuAligner``) and
 conditioned by the same ``InputConditioner`` as offline (order, holes, NaN,
 saturation, dead and silent channels, restarts).
 Profiles go out on ``roughness/profile`` as they become final; the state of
@@ -19,8 +19,8 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from sensor_msgs.msg import Imu, PointCloud2
 
-from .. import messages as m
-from ..detection import DetectorConfig
+from ..io import messages as m
+from ..detection.defects import DetectorConfig
 from ..estimation.dkf import DKFParams
 from ..estimation.intake import ImuAligner, InputConditioner, drive
 from ..estimation.setup import build_estimator
@@ -29,7 +29,7 @@ from .common import Diagnostics, declare, qos_profile, run
 from .params import ESTIMATOR
 
 STATUS_NAME = "train_track_monitor/estimator"
-QUALITY_NAME = "train_track_monitor/track_quality"   # the latest 200 m segment (quality.py)
+QUALITY_NAME = "train_track_monitor/track_quality"   # the latest 200 m segment (detection/quality.py)
 
 
 class LatencyHistogram:

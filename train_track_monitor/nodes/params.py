@@ -10,7 +10,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from ..scenarios import SCENARIOS
+from ..sim.scenarios import SCENARIOS
 
 
 @dataclass(frozen=True)

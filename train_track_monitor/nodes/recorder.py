@@ -18,11 +18,10 @@ from pathlib import Path
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy
 
-from .. import messages as m
-from ..bags import BagWriter, qos
+from ..io import messages as m
+from ..io.bags import BagWriter, qos
 from .common import Diagnostics, declare, qos_profile, run
 from .params import RECORDER
-from .simulator import msg_class
 
 
 class RecorderNode(Node):
@@ -54,7 +53,7 @@ class RecorderNode(Node):
             self.bag.add_topic(name, msgtype, qos(depth=self.p["qos_depth"], transient_local=latched))
             self.count[name] = 0
             self._subs[name] = self.create_subscription(
-                msg_class(msgtype), name, lambda data, n=name: self._write(n, data),
+                m.msg_class(msgtype), name, lambda data, n=name: self._write(n, data),
                 qos_profile(1 if latched else self.p["qos_depth"], transient_local=latched), raw=True)
             self.get_logger().info(f"recording {name} ({msgtype}{', latched' if latched else ''})")
 

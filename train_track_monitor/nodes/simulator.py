@@ -12,7 +12,6 @@ pace in both. ``ground_truth/defects`` is transient local (latched).
 """
 from __future__ import annotations
 
-import importlib
 import time
 
 import numpy as np
@@ -20,21 +19,14 @@ from pathlib import Path
 
 from rclpy.node import Node
 
-from .. import messages as m
-from ..bags import read_bag
-from ..recording import run_messages, run_topics
-from ..scenarios import SCENARIOS
-from ..sim_command import scenario_setup
-from ..simulation import KMH, simulate_chunks
-from ..statespace import continuous_model, discretise
+from ..io import messages as m
+from ..io.bags import read_bag
+from ..pipeline.recording import run_messages, run_topics
+from ..sim.scenarios import SCENARIOS, scenario_setup
+from ..sim.simulation import KMH, simulate_chunks
+from ..model.statespace import continuous_model, discretise
 from .common import Diagnostics, declare, qos_profile, run
 from .params import SIMULATOR
-
-
-def msg_class(msgtype: str):
-    """The rclpy message class of 'pkg/msg/Name'."""
-    pkg, _, name = msgtype.split("/")
-    return getattr(importlib.import_module(f"{pkg}.msg"), name)
 
 
 class SimulatorNode(Node):
@@ -67,7 +59,7 @@ class SimulatorNode(Node):
     # ------------------------------------------------------------ set-up
     def _publisher(self, topic: str, msgtype: str, depth: int = 1000):
         latched = topic.endswith(m.TRUTH_DEFECTS_TOPIC)
-        self._pubs[topic] = self.create_publisher(msg_class(msgtype), topic,
+        self._pubs[topic] = self.create_publisher(m.msg_class(msgtype), topic,
                                                   qos_profile(1 if latched else depth, transient_local=latched))
 
     def _setup_synthesise(self) -> None:

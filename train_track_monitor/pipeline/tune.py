@@ -5,9 +5,9 @@ import json
 
 import numpy as np
 
-from .estimate_command import output_folder
-from .estimation.setup import build_estimator, load_params
-from .estimation.tuning import l_curve, plot_l_curve
+from .outputs import output_folder
+from ..estimation.setup import build_estimator, load_params
+from ..estimation.tuning import l_curve, plot_l_curve
 from .recording import load_recording
 
 
@@ -22,8 +22,8 @@ def run_tune(bag: str, out: str, modes: int | None = 16, vehicle: str | None = N
     cfg = load_params(params)
     cal = None
     if calibrate:
-        from .estimation.calibration import wheelset_mass_scale
-        from .vehicle import load_vehicle
+        from ..estimation.calibration import wheelset_mass_scale
+        from ..model.vehicle import load_vehicle
         cal = wheelset_mass_scale(load_vehicle(vehicle), rec.accel, rec.fs_Hz)
         cfg.wheelset_mass_scale = cal["wheelset_mass_scale"]
     _, est, info = build_estimator(vehicle, modes, rec.fs_Hz, cfg)

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .scoring import BANDS_M, bandpass
+from .filters import BANDS_M, bandpass
 
 
 class QualityIndex:

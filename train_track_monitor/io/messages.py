@@ -374,3 +374,10 @@ def decode_defects(msg: Any) -> list[dict]:
                     "amplitude_mm": float(v["amplitude_mm"]), "length_m": float(v["length_m"]),
                     "score": float(v.get("score", 0.0)), "level": level_of(st)})
     return out
+
+
+def msg_class(msgtype: str):
+    """The generated (rclpy) message class of 'pkg/msg/Name'; needs the ROS message packages."""
+    import importlib
+    pkg, _, name = msgtype.split("/")
+    return getattr(importlib.import_module(f"{pkg}.msg"), name)

@@ -10,11 +10,8 @@ import argparse
 import sys
 from typing import Callable, Sequence
 
-from . import __version__
-
-
-class UsageError(Exception):
-    """Bad input from the user: reported in one line, exit code 2."""
+from .. import __version__
+from ..pipeline.errors import UsageError
 
 
 def _positive(kind: type = float) -> Callable[[str], float]:
@@ -38,7 +35,7 @@ def _add_model(sub) -> None:
 
 
 def _cmd_model(args: argparse.Namespace) -> int:
-    from .report_text import model_report
+    from ..pipeline.model_report import model_report
     try:
         print(model_report(args.vehicle, args.modes))
     except ValueError as exc:  # e.g. more modes than the vehicle has
@@ -78,7 +75,7 @@ def _defect(text: str) -> dict:
 
 
 def _add_simulate(sub) -> None:
-    from .scenarios import SCENARIOS
+    from ..sim.scenarios import SCENARIOS
     p = sub.add_parser("simulate", help="full-model run over random rails, written as a bag with ground truth")
     p.add_argument("--out", required=True, help="output bag folder (must not exist unless --overwrite)")
     p.add_argument("--scenario", choices=sorted(SCENARIOS), help="preset of evaluation.md (S0-S6); "
@@ -104,7 +101,7 @@ def _add_simulate(sub) -> None:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from .sim_command import run_simulate
+    from ..pipeline.simulate import run_simulate
     return run_simulate(args)
 
 
@@ -136,9 +133,9 @@ def _add_estimate(sub) -> None:
 
 
 def _cmd_estimate(args: argparse.Namespace) -> int:
-    from .bags import BagError
-    from .estimate_command import run_estimate
-    from .progress import Progress
+    from ..io.bags import BagError
+    from ..pipeline.estimate import run_estimate
+    from ..pipeline.progress import Progress
     try:
         summary = run_estimate(args.bag, args.out, None if args.full else args.modes, args.vehicle,
                                args.params, args.overwrite, progress=Progress("estimating"), method=args.method)
@@ -197,9 +194,9 @@ def _add_tune(sub) -> None:
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
-    from .bags import BagError
-    from .progress import Progress
-    from .tune_command import run_tune
+    from ..io.bags import BagError
+    from ..pipeline.progress import Progress
+    from ..pipeline.tune import run_tune
     try:
         res = run_tune(args.bag, args.out, None if args.full else args.modes, args.vehicle, args.params,
                        args.seconds, args.rule, args.qv_range, args.per_decade, args.overwrite,
@@ -226,7 +223,7 @@ def _add_recover(sub) -> None:
 
 
 def _cmd_recover(args: argparse.Namespace) -> int:
-    from .bags import BagError, recover_bag
+    from ..io.bags import BagError, recover_bag
     try:
         n, raw = recover_bag(args.source, args.out, args.overwrite)
     except BagError as exc:
@@ -244,7 +241,7 @@ def _add_report(sub) -> None:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from .report import ReportError, write_report
+    from ..pipeline.report import ReportError, write_report
     try:
         files = write_report(args.dir, args.tune)
     except (ReportError, OSError) as exc:
@@ -264,7 +261,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the exit code."""
-    from .vehicle import VehicleError
+    from ..model.vehicle import VehicleError
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

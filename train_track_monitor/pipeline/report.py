@@ -136,7 +136,7 @@ def _psd(z: np.ndarray, dx: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def plot_psd(r: dict, path: Path) -> None:
-    from .roughness import german_psd
+    from ..rail.roughness import german_psd
     plt = _plt()
     x = r["x"]
     dx = float(np.median(np.diff(x)))
@@ -246,7 +246,7 @@ def plot_scores(r: dict, path: Path) -> bool:
 def plot_lcurve(tune_json: Path, path: Path) -> bool:
     if not tune_json.is_file():
         return False
-    from .estimation.tuning import LCurve, plot_l_curve
+    from ..estimation.tuning import LCurve, plot_l_curve
     d = json.loads(tune_json.read_text())
     lc = LCurve(np.array(d["Qv"]), np.array(d["residual_mps2"]), np.array(d["input_norm_N"]),
                 np.array([np.nan if v is None else v for v in d["curvature"]], dtype=float),

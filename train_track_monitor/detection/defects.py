@@ -40,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import linalg, signal
 
-from .scoring import ZeroPhase
+from .filters import ZeroPhase
 
 
 @dataclass

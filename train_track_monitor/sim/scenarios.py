@@ -1,20 +1,43 @@
-"""``train-track-monitor simulate``: a full-model run written as a bag with ground truth."""
+"""The public scenarios S0–S6 of evaluation.md, as presets.
+
+All at fs = 1 kHz, the low-disturbance German spectrum over 1–120 m,
+independent left and right rails, the reference vehicle, ≥ 10 s (≥ 400 m).
+"""
 from __future__ import annotations
 
-import argparse
-import sys
-from pathlib import Path
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from .bags import BagError
-from .cli import UsageError
-from .progress import Progress
-from .recording import write_run_bag
-from .roughness import Defect, Track, random_welds
-from .scenarios import SCENARIOS, Scenario
+from ..model.vehicle import build_vehicle, load_vehicle_data, perturbed
+from ..rail.roughness import Defect, Track, random_welds
 from .simulation import KMH, SimResult, SpeedProfile, simulate
-from .vehicle import build_vehicle, load_vehicle_data, perturbed
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    speed_kmh: tuple[float, float] = (150.0, 150.0)   # start, end (a ramp if they differ)
+    noise_rel: float = 0.0
+    welds: int = 0
+    estimator_model: str = "reduced"                # "full" (35 DOF) or "reduced" (16 modes)
+    truth_perturbation: dict = field(default_factory=dict)
+    duration_s: float = 10.0
+    note: str = ""
+
+
+S6_PERTURBATION = {"mass_scale": {"car": 1.2, "ws": 1.1}, "stiffness_scale": {"primary_z": 0.9}, "kH_scale": 0.8}
+
+SCENARIOS: dict[str, Scenario] = {
+    "S0": Scenario("S0", estimator_model="full", note="paper, Figs. 11.2-11.3"),
+    "S1": Scenario("S1", note="paper, Figs. 11.4-11.5"),
+    "S2": Scenario("S2", noise_rel=0.01),
+    "S3": Scenario("S3", noise_rel=0.02),
+    "S4": Scenario("S4", speed_kmh=(120.0, 180.0), noise_rel=0.01, note="speed from odom"),
+    "S5": Scenario("S5", noise_rel=0.01, welds=10, note="10 welds, a = 0.2-0.8 mm, lambda = 0.5-1.2 m"),
+    "S6": Scenario("S6", noise_rel=0.01, truth_perturbation=S6_PERTURBATION, note="model error"),
+}
+
 
 EDGE_M = 55.0  # random defects stay clear of the 50 m the scoring drops at each end
 
@@ -56,29 +79,3 @@ def simulate_scenario(scn: Scenario, seed: int = 1, duration_s: float | None = N
     res.config.update({"scenario": scn.name, "estimator_model": scn.estimator_model,
                        "truth_perturbation": scn.truth_perturbation})
     return res
-
-
-def run_simulate(args: argparse.Namespace) -> int:
-    scn = SCENARIOS[args.scenario] if args.scenario else Scenario("custom")
-    out = Path(args.out)
-    if out.exists() and not args.overwrite:
-        raise UsageError(f"{out} exists (use --overwrite to replace it)")
-    if not out.parent.is_dir():
-        raise UsageError(f"folder {out.parent} does not exist")
-    if args.welds is not None and args.welds < 0:
-        raise UsageError(f"--welds must not be negative, got {args.welds}")
-    speed = (args.speed, args.speed) if args.speed else args.speed_profile
-    try:
-        res = simulate_scenario(scn, seed=args.seed, duration_s=args.duration, vehicle_path=args.vehicle,
-                                fs_Hz=args.fs, oversample=args.oversample, noise_rel=args.noise_rel,
-                                noise_sigma=args.noise_sigma, welds=args.welds, defects=args.defect,
-                                spectrum=args.spectrum, speed_kmh=speed)
-        write_run_bag(res, out, args.input, block_len=max(1, int(round(args.fs / 20))),
-                      overwrite=args.overwrite, progress=Progress("writing bag"))
-    except (ValueError, BagError) as exc:
-        raise UsageError(str(exc)) from exc
-    lo, hi = res.truth_range_m()
-    print(f"wrote {out}: {res.duration_s:.1f} s at {res.fs_Hz:g} Hz, {args.input} input, "
-          f"{res.speed_mps[0] / KMH:.0f}->{res.speed_mps[-1] / KMH:.0f} km/h, chainage {lo:.1f}-{hi:.1f} m, "
-          f"{len(res.track.defects)} defects, noise sigma {np.mean(res.noise_sigma):.3g} m/s^2", file=sys.stdout)
-    return 0

@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 
 PACKAGE = "train_track_monitor"
-_SOURCE_ROOT = Path(__file__).resolve().parent.parent
+_SOURCE_ROOT = Path(__file__).resolve().parents[2]
 
 
 def share_dirs() -> list[Path]:

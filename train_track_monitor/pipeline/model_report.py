@@ -1,9 +1,9 @@
 """Plain-text reports printed by the commands (modal table, fidelity)."""
 from __future__ import annotations
 
-from .modal import DEFAULT_BAND_HZ, fidelity, reduce, real_modal_form, select_modes
-from .statespace import continuous_model
-from .vehicle import load_vehicle
+from ..model.modal import DEFAULT_BAND_HZ, fidelity, reduce, real_modal_form, select_modes
+from ..model.statespace import continuous_model
+from ..model.vehicle import load_vehicle
 
 
 def model_report(vehicle_path: str | None = None, n_modes: int = 16) -> str:

@@ -12,15 +12,16 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from . import messages as m
-from .bags import BagWriter, qos
-from .estimation.intake import InputConditioner, drive
-from .estimation.setup import build_estimator, load_params
-from .estimation.streaming import ProfileBlock, StreamingEstimator
+from .. import __version__
+from ..io import messages as m
+from ..io.bags import BagWriter, qos
+from .outputs import output_folder
+from ..estimation.intake import InputConditioner, drive
+from ..estimation.setup import build_estimator, load_params
+from ..estimation.streaming import ProfileBlock, StreamingEstimator
 from .recording import Recording, load_recording
-from .quality import quality_of
-from .scoring import match_defects, score_profile
+from ..detection.quality import quality_of
+from ..evaluation.scoring import match_defects, score_profile
 
 
 def feed_recording(rec: Recording, est: StreamingEstimator, block: int = 500, progress=None) -> list[ProfileBlock]:
@@ -110,14 +111,6 @@ def score_recording(rec: Recording, prof: ProfileBlock) -> dict:
                                 getattr(rec, f"truth_{rail}_m")) for rail in ("left", "right")}
 
 
-def output_folder(out: str | Path, overwrite: bool) -> Path:
-    """An output folder that is new, empty, or may be written over (``--overwrite``)."""
-    out_dir = Path(out)
-    if out_dir.exists() and any(out_dir.iterdir()) and not overwrite:
-        raise ValueError(f"{out_dir} exists and is not empty (use --overwrite)")
-    return out_dir
-
-
 def run_estimate(bag: str, out: str, modes: int | None = 16, vehicle: str | None = None,
                  params: str | None = None, overwrite: bool = False, progress=None,
                  method: str | None = None) -> dict:
@@ -197,7 +190,7 @@ def _cores() -> int:
 
 def _metadata_duration_s(path: Path) -> float | None:
     try:
-        from .yamlio import load_yaml
+        from ..io.yamlio import load_yaml
         info = load_yaml((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
         return info["duration"]["nanoseconds"] * 1e-9
     except Exception:  # noqa: BLE001 - no metadata: the loss is unknown

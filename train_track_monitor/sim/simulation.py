@@ -15,9 +15,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import linalg, signal
 
-from .roughness import Track
-from .statespace import DiscreteModel, continuous_model, discretise, simulate_discrete
-from .vehicle import Vehicle
+from ..rail.roughness import Track
+from ..model.statespace import DiscreteModel, continuous_model, discretise, simulate_discrete
+from ..model.vehicle import Vehicle
 
 KMH = 1 / 3.6
 

@@ -29,8 +29,8 @@ from typing import Any, Mapping
 import numpy as np
 import yaml
 
-from .paths import config_path
-from .yamlio import load_yaml
+from ..io.paths import config_path
+from ..io.yamlio import load_yaml
 
 DOFS_PER_BODY = 5
 DOF_NAMES = ("y", "z", "phi", "theta", "psi")

@@ -10,9 +10,9 @@ from typing import Iterator
 
 import numpy as np
 
-from . import messages as m
-from .bags import BagContents, BagError, BagWriter, qos, read_bag
-from .simulation import SimResult
+from ..io import messages as m
+from ..io.bags import BagContents, BagError, BagWriter, qos, read_bag
+from ..sim.simulation import SimResult
 
 DEFAULT_START_NS = 1_700_000_000 * 1_000_000_000   # fixed epoch: the same run gives the same bag
 TRUTH_DX_M = 0.02

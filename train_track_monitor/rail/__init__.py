@@ -1,0 +1,1 @@
+"""The two rails: roughness spectra, their sampling, and isolated defect shapes. May import io."""
