@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from train_track_monitor.io import messages as m
+from train_track_monitor.io import cdr, messages as m
 from train_track_monitor.cli import main
 from train_track_monitor.pipeline.recording import load_recording
 
@@ -163,7 +163,7 @@ def test_imu_batch_decoding_equals_the_deserialiser():
     datas = [m.encode_imu(1_700_000_000_123_456_789 + k * 1_000_000, c, 0.1 * k + j + 0.5, 0.01)
              for k in range(20) for j, c in enumerate(m.CHANNELS)]
     datas.append(m.encode_imu(5, "w1_left", 1.25).replace(b"axle_box_1_left", b"axle_box_1_lefT"))
-    st, az, frames = m.decode_imu_batch(datas)
+    st, az, frames = cdr.decode_imu_batch(datas)
     for d, s, a, f in zip(datas, st, az, frames):
         ref = m.deserialize(d, m.IMU)
         assert (s, a, f) == (m.stamp_ns(ref.header), ref.linear_acceleration.z, ref.header.frame_id)
@@ -176,7 +176,7 @@ def test_odometry_batch_decoding_equals_the_deserialiser():
     other.header.frame_id = "map"                       # other string lengths: the deserialiser path
     other.child_frame_id = "base_footprint"
     datas.append(m.serialize(other))
-    st, s, v = m.decode_odometry_batch(datas)
+    st, s, v = cdr.decode_odometry_batch(datas)
     for d, a, b, c in zip(datas, st, s, v):
         assert (a, b, c) == m.decode_odometry(m.deserialize(d, m.ODOMETRY))
 
@@ -188,14 +188,14 @@ def test_accel_block_batch_decoding_equals_the_deserialiser():
     datas.append(m.encode_accel_block(5, np.arange(7) * 1e-3, rng.normal(size=(7, 8))))     # a short last block
     cols = {"t": np.arange(50) * 1e-3, **{c: rng.normal(size=50) for c in reversed(m.CHANNELS)}}
     datas.append(m.encode_cloud(9, "base_link", cols))                                         # fields reordered
-    for got, d in zip(m.decode_accel_blocks(datas), datas):
+    for got, d in zip(cdr.decode_accel_blocks(datas), datas):
         ref = m.decode_accel_block(m.deserialize(d, m.POINTCLOUD2))
         assert got.stamp_ns == ref.stamp_ns and got.frame_id == ref.frame_id
         assert np.array_equal(got.t_s, ref.t_s) and np.array_equal(got.accel, ref.accel)
 
 
 def test_imu_fixed_layout_reader():
-    lay = m.ImuLayout(m.imu_frame("w3_right"))
+    lay = cdr.ImuLayout(m.imu_frame("w3_right"))
     d = m.encode_imu(1_700_000_000_987_654_321, "w3_right", -3.25, 0.01)
     assert lay.read(d) == (1_700_000_000_987_654_321, -3.25)
     assert lay.read(m.encode_imu(5, "w3_left", 1.0)) is None          # another frame: not this layout

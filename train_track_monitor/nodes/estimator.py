@@ -19,7 +19,7 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from sensor_msgs.msg import Imu, PointCloud2
 
-from ..io import messages as m
+from ..io import cdr, messages as m
 from ..detection.defects import DetectorConfig
 from ..estimation.dkf import DKFParams
 from ..estimation.intake import ImuAligner, InputConditioner, drive
@@ -98,7 +98,7 @@ class EstimatorNode(Node):
                                      qos_profile(self.p["accel_qos_depth"]), raw=True)
         else:
             q = qos_profile(self.p["imu_qos_depth"], reliable=not self.p["imu_best_effort"])
-            self._imu_layout = [m.ImuLayout(m.imu_frame(c)) for c in m.CHANNELS]
+            self._imu_layout = [cdr.ImuLayout(m.imu_frame(c)) for c in m.CHANNELS]
             for j, c in enumerate(m.CHANNELS):
                 self.create_subscription(Imu, m.imu_topic(c), lambda d, j=j: self._on_imu(j, d), q, raw=True)
             self.create_timer(0.02, self._drain_imu)
@@ -141,7 +141,7 @@ class EstimatorNode(Node):
             self.proc_s += time.perf_counter() - t0
             return
         try:
-            st, az, frames = m.decode_imu_batch([data])
+            st, az, frames = cdr.decode_imu_batch([data])
             if frames[0] != m.imu_frame(m.CHANNELS[j]):
                 raise m.MessageError(f"wrong frame: '{frames[0]}' on {m.imu_topic(m.CHANNELS[j])}, "
                                      f"expected '{m.imu_frame(m.CHANNELS[j])}'")

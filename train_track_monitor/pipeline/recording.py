@@ -10,7 +10,7 @@ from typing import Iterator
 
 import numpy as np
 
-from ..io import messages as m
+from ..io import cdr, messages as m
 from ..io.bags import BagContents, BagError, BagWriter, qos, read_bag
 from ..sim.simulation import SimResult
 
@@ -188,7 +188,7 @@ def load_recording(path: str | Path) -> Recording:
     odom = raw.of(m.ODOM_TOPIC)
     if not odom:
         raise BagError(f"{path}: no odometry ({m.ODOM_TOPIC}): chainage and speed are unknown")
-    ost, os_, ov = m.decode_odometry_batch([r.data for r in odom])
+    ost, os_, ov = cdr.decode_odometry_batch([r.data for r in odom])
     rec = Recording(Path(path), form, stamps, accel, ost, os_, ov, truncated=raw.truncated, notes=notes,
                     messages=raw)
     if raw.of(m.TRUTH_PROFILE_TOPIC):
@@ -204,7 +204,7 @@ def _block_samples(raw: BagContents) -> tuple[np.ndarray, np.ndarray]:
     if not msgs:
         return np.zeros(0, np.int64), np.zeros((0, 8))
     try:
-        blocks = m.decode_accel_blocks([r.data for r in msgs])
+        blocks = cdr.decode_accel_blocks([r.data for r in msgs])
     except m.MessageError as exc:
         raise BagError(f"{raw.path}: {m.ACCEL_TOPIC}: {exc} (8 channels {', '.join(m.CHANNELS)} needed)") from exc
     st = [b.stamp_ns + np.round(b.t_s * 1e9).astype(np.int64) for b in blocks]
@@ -218,7 +218,7 @@ def _imu_samples(raw: BagContents, notes: list[str]) -> tuple[np.ndarray, np.nda
     if missing:
         raise BagError(f"{raw.path}: Imu input lacks channels {', '.join(missing)} (8 needed)")
     for c in m.CHANNELS:
-        st, az, _ = m.decode_imu_batch([r.data for r in raw.of(m.imu_topic(c))])
+        st, az, _ = cdr.decode_imu_batch([r.data for r in raw.of(m.imu_topic(c))])
         per[c] = (st, az)
     stamps = np.unique(np.concatenate([s for s, _ in per.values()]))
     accel = np.full((stamps.size, len(m.CHANNELS)), np.nan)

@@ -1,0 +1,153 @@
+"""Fast batch decoders of CDR messages at fixed offsets (hand-computed layouts).
+
+``messages.py`` is the codec (the rosbags type store); this module reads many
+messages of one layout at once as a 2-D byte array with ``numpy.frombuffer``,
+about 50× faster than one deserialisation per message. Any message whose
+layout is not the plain little-endian one falls back to ``messages``.
+Offsets follow the CDR rules: a 4-byte encapsulation header, then fields
+aligned to their size; a string is a uint32 length (with its NUL) and bytes.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from .messages import (CHANNELS, IMU, ODOMETRY, POINTCLOUD2, AccelBlock, decode_accel_block, decode_odometry,
+                       deserialize, stamp_ns)
+
+
+def _by_length(datas: list[bytes | memoryview]):
+    """Messages grouped by byte length: (indices, 2-D uint8 array of their bytes) per length."""
+    by_len: dict[int, list[int]] = {}
+    for i, d in enumerate(datas):
+        by_len.setdefault(len(d), []).append(i)
+    for length, idx in by_len.items():
+        yield idx, np.frombuffer(b"".join(bytes(datas[i]) for i in idx), np.uint8).reshape(len(idx), length)
+
+
+def _stamps(raw: np.ndarray) -> np.ndarray:
+    """header.stamp (ns) of every row of CDR bytes (sec at byte 4, nanosec at 8)."""
+    return (raw[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64) * 1_000_000_000
+            + raw[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64))
+
+
+class ImuLayout:
+    """The fixed CDR layout of a little-endian sensor_msgs/Imu with a given frame id:
+    ``read`` gives (stamp ns, linear_acceleration.z) with two ``struct`` reads, or
+    None when a message does not have that layout (then use ``decode_imu_batch``)."""
+
+    def __init__(self, frame_id: str):
+        import struct
+        f = frame_id.encode() + b"\0"
+        self.prefix = b"\x00\x01\x00\x00"                  # CDR little endian
+        self.frame = struct.pack("<I", len(f)) + f
+        base = 4 + ((12 + len(f) + 7) // 8) * 8
+        self.length = base + 8 * 37
+        self.az_offset = base + 8 * 27
+        self._stamp = struct.Struct("<iI")
+        self._f64 = struct.Struct("<d")
+
+    def read(self, data: bytes) -> tuple[int, float] | None:
+        if len(data) != self.length or data[:4] != self.prefix or data[12:12 + len(self.frame)] != self.frame:
+            return None
+        sec, nsec = self._stamp.unpack_from(data, 4)
+        return sec * 1_000_000_000 + nsec, self._f64.unpack_from(data, self.az_offset)[0]
+
+
+def decode_imu_batch(datas: list[bytes | memoryview]) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Stamps (ns), ``linear_acceleration.z`` (m/s²) and frame ids of many Imu messages at once.
+
+    The CDR layout of sensor_msgs/Imu is fixed once the frame id's length is
+    known; messages of one length are decoded together as a 2-D byte array
+    (one ``numpy.frombuffer``), about 50× faster than one deserialisation per
+    message. Big-endian payloads or odd lengths fall back to the deserialiser.
+    """
+    n = len(datas)
+    stamps, az, frames = np.zeros(n, np.int64), np.zeros(n), [""] * n
+    for idx, raw in _by_length(datas):
+        length = raw.shape[1]
+        flen = int(raw[0, 12:16].view("<u4")[0]) if length >= 16 else -1
+        base = 4 + ((12 + flen + 7) // 8) * 8           # orientation, 8-aligned after the frame id
+        if (length < 16 or raw[0, 1] != 1 or base + 8 * 37 != length
+                or not np.all(raw[:, 12:16].view("<u4")[:, 0] == flen)):
+            for i in idx:                              # not the plain little-endian layout
+                msg = deserialize(datas[i], IMU)
+                stamps[i], az[i], frames[i] = stamp_ns(msg.header), msg.linear_acceleration.z, msg.header.frame_id
+            continue
+        off = base + 8 * 27                               # after orientation 4, its cov 9, ω 3, cov 9, a.x, a.y
+        sel = np.asarray(idx)
+        stamps[sel] = _stamps(raw)
+        az[sel] = raw[:, off:off + 8].copy().view("<f8")[:, 0]
+        col = raw[:, 16:16 + flen - 1]                  # the frame id without its NUL
+        if np.all(col == col[0]):                       # the usual case: one frame per topic
+            name = col[0].tobytes().decode(errors="replace")
+            for i in idx:
+                frames[i] = name
+        else:
+            name_of = {u.tobytes(): u.tobytes().decode(errors="replace") for u in np.unique(col, axis=0)}
+            for k, i in enumerate(idx):
+                frames[i] = name_of[col[k].tobytes()]
+    return stamps, az, frames
+
+
+def decode_accel_blocks(datas: list[bytes | memoryview], channels: Sequence[str] = CHANNELS) -> list[AccelBlock]:
+    """Many ``axle_box/accel`` blocks at once: those laid out like the first one of
+    their length (same fields, width, frame; only the stamp differs) are read as one
+    2-D byte array; any other goes through ``decode_accel_block``. Raises
+    MessageError as that does."""
+    out: list[AccelBlock | None] = [None] * len(datas)
+    for idx, raw in _by_length(datas):
+        length = raw.shape[1]
+        first = deserialize(datas[idx[0]], POINTCLOUD2)
+        blk0 = decode_accel_block(first, channels)
+        n_bytes = int(first.width) * int(first.height) * int(first.point_step)
+        off = length - 1 - n_bytes                         # data, then is_dense (one byte)
+        same = (off > 16 and raw[0, 1] == 1 and int(raw[0, off - 4:off].view("<u4")[0]) == n_bytes
+                and bool(np.all(raw[:, 12:off] == raw[0, 12:off])))
+        if not same or len(idx) == 1:
+            for i in idx:
+                out[i] = decode_accel_block(deserialize(datas[i], POINTCLOUD2), channels)
+            continue
+        by_name = {f.name: f for f in first.fields}
+        dtype = np.dtype({"names": ["t", *channels], "formats": ["<f8"] * (1 + len(channels)),
+                          "offsets": [by_name[k].offset for k in ("t", *channels)], "itemsize": int(first.point_step)})
+        rec = np.frombuffer(raw[:, off:off + n_bytes].tobytes(), dtype=dtype).reshape(len(idx), -1)
+        stamps = _stamps(raw)
+        acc = np.stack([rec[c] for c in channels], axis=-1)
+        for k, i in enumerate(idx):
+            out[i] = AccelBlock(int(stamps[k]), blk0.frame_id, rec["t"][k].copy(), acc[k])
+    return out  # type: ignore[return-value]
+
+
+def decode_odometry_batch(datas: list[bytes | memoryview]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Stamps (ns), chainage (m) and speed (m/s) of many Odometry messages at once.
+
+    As ``decode_imu_batch``: messages whose two frame ids have the lengths of
+    the first are decoded as one 2-D byte array (pose.position.x and
+    twist.linear.x at fixed offsets); any other goes through the deserialiser.
+    """
+    n = len(datas)
+    st, s, v = np.zeros(n, np.int64), np.zeros(n), np.zeros(n)
+    for idx, raw in _by_length(datas):
+        length = raw.shape[1]
+        ok = length > 40 and raw[0, 1] == 1
+        if ok:
+            f1 = int(raw[0, 12:16].view("<u4")[0])
+            c0 = 4 + ((12 + f1 + 3) // 4) * 4                 # child_frame_id length, 4-aligned
+            ok = c0 + 4 <= length
+        if ok:
+            f2 = int(raw[0, c0:c0 + 4].view("<u4")[0])
+            pos = 4 + ((c0 - 4 + 4 + f2 + 7) // 8) * 8          # pose.position.x, 8-aligned
+            twist = pos + 8 * (3 + 4 + 36)                    # after position, orientation, covariance
+            ok = (twist + 8 * (6 + 36) == length and np.all(raw[:, 12:16].view("<u4")[:, 0] == f1)
+                  and np.all(raw[:, c0:c0 + 4].copy().view("<u4")[:, 0] == f2))
+        if not ok:
+            for i in idx:
+                st[i], s[i], v[i] = decode_odometry(deserialize(datas[i], ODOMETRY))
+            continue
+        sel = np.asarray(idx)
+        st[sel] = _stamps(raw)
+        s[sel] = raw[:, pos:pos + 8].copy().view("<f8")[:, 0]
+        v[sel] = raw[:, twist:twist + 8].copy().view("<f8")[:, 0]
+    return st, s, v
