@@ -58,63 +58,67 @@ class DKFParams:
 
 
 class DualKalmanFilter:
-    """Time-varying DKF: the reference (``step`` one sample at a time)."""
+    """Time-varying DKF: the reference (``step`` one sample at a time).
+
+    State: ξ (``xi``) with covariance P^ξ (``P_xi``), input p (``p``, N) with P^p
+    (``P_p``); the noise covariances Q^w, Q^v, Q^r are scalars × I (``params``).
+    """
 
     def __init__(self, model: DiscreteModel, params: DKFParams):
         if params.variant not in ("consistent", "paper"):
             raise ValueError(f"unknown DKF variant {params.variant!r}")
         self.m = model
-        self.p = params
+        self.params = params
         n, nu = model.Gamma.shape
         ny = model.C.shape[0]
         self.Qw = params.Qw * np.eye(n)
         self.Qv = params.Qv * np.eye(nu)
         self.Qr = params.Qr * np.eye(ny)
-        self.x = np.zeros(n)
-        self.u = np.zeros(nu)
-        self.Px = params.P0_state * np.eye(n)
-        self.Pu = params.P0_input_N ** 2 * np.eye(nu)
+        self.xi = np.zeros(n)
+        self.p = np.zeros(nu)
+        self.P_xi = params.P0_state * np.eye(n)
+        self.P_p = params.P0_input_N ** 2 * np.eye(nu)
 
     def step(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One sample; returns (p_k (N), σ_p (N)). NaN channels: their prediction stands in;
         all NaN: prediction only."""
-        m = self.m
-        Pu_pred = self.Pu + self.Qv
+        Phi, Gamma, C, D, Qw, Qr = self.m.Phi, self.m.Gamma, self.m.C, self.m.D, self.Qw, self.Qr
+        P_p_pred = self.P_p + self.Qv                                  # 1. P^p⁻ = P^p_{k−1} + Q^v  (p⁻ = p_{k−1})
         finite = np.isfinite(y)
         ok = bool(finite.any())
         if ok and not finite.all():
             # a missing channel is replaced by its prediction (no information from it),
             # as SteadyStateDKF does; the covariances are updated as if it were measured
-            y_pred = m.C @ (m.Phi @ self.x + m.Gamma @ self.u) + m.D @ self.u
+            y_pred = C @ (Phi @ self.xi + Gamma @ self.p) + D @ self.p
             y = np.where(finite, y, y_pred)
-        if self.p.variant == "consistent":
-            x_pred = m.Phi @ self.x + m.Gamma @ self.u
-            Px_pred = m.Phi @ self.Px @ m.Phi.T + self.Qw
+        if self.params.variant == "consistent":
+            xi_pred = Phi @ self.xi + Gamma @ self.p                    # 2. ξ⁻ = Φ ξ_{k−1} + Γ p_{k−1}
+            P_xi_pred = Phi @ self.P_xi @ Phi.T + Qw                   #    P^ξ⁻ = Φ P^ξ Φᵀ + Q^w
             if ok:
-                Gu = kalman_gain(Pu_pred, m.D, self.Qr)
-                self.u = self.u + Gu @ (y - m.C @ x_pred - m.D @ self.u)
-                self.Pu = joseph_update(Pu_pred, Gu, m.D, self.Qr)
-                Gx = kalman_gain(Px_pred, m.C, self.Qr)
-                self.x = x_pred + Gx @ (y - m.C @ x_pred - m.D @ self.u)
-                self.Px = joseph_update(Px_pred, Gx, m.C, self.Qr)
+                G_p = kalman_gain(P_p_pred, D, Qr)                     # 3. G^p = P^p⁻ Dᵀ (D P^p⁻ Dᵀ + Q^r)⁻¹
+                self.p = self.p + G_p @ (y - C @ xi_pred - D @ self.p)  #    p_k = p⁻ + G^p (y_k − C ξ⁻ − D p⁻)
+                self.P_p = joseph_update(P_p_pred, G_p, D, Qr)         #    P^p = (I − G^p D) P^p⁻ (…)ᵀ + G^p Q^r G^pᵀ
+                G_xi = kalman_gain(P_xi_pred, C, Qr)                   # 4. G^ξ = P^ξ⁻ Cᵀ (C P^ξ⁻ Cᵀ + Q^r)⁻¹
+                self.xi = xi_pred + G_xi @ (y - C @ xi_pred - D @ self.p)  # ξ_k = ξ⁻ + G^ξ (y_k − C ξ⁻ − D p_k)
+                self.P_xi = joseph_update(P_xi_pred, G_xi, C, Qr)      #    P^ξ = (I − G^ξ C) P^ξ⁻ (…)ᵀ + G^ξ Q^r G^ξᵀ
             else:
-                self.x, self.Px, self.Pu = x_pred, Px_pred, Pu_pred
-        else:
+                self.xi, self.P_xi, self.P_p = xi_pred, P_xi_pred, P_p_pred   # prediction only
+        else:                                                          # the chapter's order: input first
             if ok:
-                Gu = kalman_gain(Pu_pred, m.D, self.Qr)
-                self.u = self.u + Gu @ (y - m.C @ self.x - m.D @ self.u)
-                self.Pu = joseph_update(Pu_pred, Gu, m.D, self.Qr)
+                G_p = kalman_gain(P_p_pred, D, Qr)                     # G^p = P^p⁻ Dᵀ (D P^p⁻ Dᵀ + Q^r)⁻¹
+                self.p = self.p + G_p @ (y - C @ self.xi - D @ self.p)  # p_k = p⁻ + G^p (y_k − C ξ_{k−1} − D p⁻)
+                self.P_p = joseph_update(P_p_pred, G_p, D, Qr)
             else:
-                self.Pu = Pu_pred
-            x_pred = m.Phi @ self.x + m.Gamma @ self.u
-            Px_pred = m.Phi @ self.Px @ m.Phi.T + self.Qw
+                self.P_p = P_p_pred
+            xi_pred = Phi @ self.xi + Gamma @ self.p                    # ξ⁻ = Φ ξ_{k−1} + Γ p_k
+            P_xi_pred = Phi @ self.P_xi @ Phi.T + Qw                   # P^ξ⁻ = Φ P^ξ Φᵀ + Q^w
             if ok:
-                Gx = kalman_gain(Px_pred, m.C, self.Qr)
-                self.x = x_pred + Gx @ (y - m.C @ x_pred - m.D @ self.u)
-                self.Px = joseph_update(Px_pred, Gx, m.C, self.Qr)
+                G_xi = kalman_gain(P_xi_pred, C, Qr)                   # G^ξ = P^ξ⁻ Cᵀ (C P^ξ⁻ Cᵀ + Q^r)⁻¹
+                self.xi = xi_pred + G_xi @ (y - C @ xi_pred - D @ self.p)  # ξ_k = ξ⁻ + G^ξ (y_k − C ξ⁻ − D p_k)
+                self.P_xi = joseph_update(P_xi_pred, G_xi, C, Qr)
             else:
-                self.x, self.Px = x_pred, Px_pred
-        return self.u.copy(), np.sqrt(np.diag(self.Pu))
+                self.xi, self.P_xi = xi_pred, P_xi_pred
+        return self.p.copy(), np.sqrt(np.diag(self.P_p))                # p_k, σ_p = √diag P^p
 
     def run(self, Y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         out = [self.step(y) for y in Y]
