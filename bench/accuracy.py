@@ -54,7 +54,7 @@ def main() -> None:
             for method in methods:
                 cfg = EstimatorConfig(method=method.split("-")[0])
                 if method == "dkf-cal":          # the wheelset mass fitted to the lateral mode in the data
-                    cfg.wheelset_mass_scale = wheelset_mass_scale(load_vehicle(), run.accel, run.fs_Hz)[
+                    cfg.calibration.wheelset_mass_scale = wheelset_mass_scale(load_vehicle(), run.accel, run.fs_Hz)[
                         "wheelset_mass_scale"]
                 veh, est, _ = build_estimator(None, modes, run.fs_Hz, cfg)
                 t0 = time.perf_counter()

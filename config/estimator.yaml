@@ -7,20 +7,27 @@ estimator_node:
     vehicle: ""                             # vehicle YAML file; empty: the reference ICE3-type car
     modes: 16                               # modes of the reduced model; 0: the full 35-DOF model
     fs_Hz: 1000.0                           # sample rate of the axle-box accelerometers [Hz]
-    Qv: 1.0e+10                             # DKF random-walk input noise Q^v (L-curve: train-track-monitor tune) [N^2]
-    Qw: 1.0e-10                             # DKF state noise Q^w [model units^2]
-    Qr: 0.01                                # DKF measurement noise Q^r [(m/s^2)^2]
-    dx_m: 0.04                              # chainage step of the published profile [m]
-    highpass_wavelength_m: 1000.0           # cut-off wavelength of the drift high-pass; 0: off [m]
-    saturation_mps2: 490.0                  # samples at or beyond this magnitude are treated as missing [m/s^2]
-    max_fill_s: 0.01                        # holes and NaN runs up to this long are interpolated; longer ones restart the filter [s]
-    silent_s: 0.2                           # a channel without a changing finite value this long is reported silent [s]
     imu_timeout_s: 0.05                     # Imu form: an instant is released this long after newer stamps, complete or not [s]
     odom_timeout_s: 0.5                     # odometry older than this (stream time) is absent: ERROR, no profile [s]
     accel_qos_depth: 100                    # keep-last depth of the axle_box/accel subscription [messages]
     imu_qos_depth: 1000                     # keep-last depth of each Imu subscription [messages]
     imu_best_effort: false                  # Imu subscriptions best effort instead of reliable
     diagnostics_period_s: 1.0               # period of /diagnostics [s]
+    method: "dkf"                           # estimator: the DKF, or the rivals (augmented KF, double integration)
+    Qv: 10000000000.0                       # DKF random-walk input noise Q^v (L-curve: train-track-monitor tune) [N^2]
+    Qw: 1.0e-10                             # DKF state noise Q^w [model units^2]
+    Qr: 0.01                                # DKF measurement noise Q^r [(m/s^2)^2]
+    variant: "consistent"                   # DKF form: 'consistent' (prediction, then the updates) or the chapter's 'paper' ordering
+    dx_m: 0.04                              # chainage step of the published profile [m]
+    highpass_wavelength_m: 1000.0           # cut-off wavelength of the drift high-pass; 0: off [m]
+    wheelset_mass_scale: 1.0                # calibrated wheelset mass, a factor on the vehicle file's (tune --calibrate)
+    saturation_mps2: 490.0                  # samples at or beyond this magnitude are treated as missing [m/s^2]
+    max_fill_s: 0.01                        # holes and NaN runs up to this long are interpolated; longer ones restart the filter [s]
+    silent_s: 0.2                           # a channel without a changing finite value this long is reported silent [s]
+    detect: true                            # detect isolated defects on the fused profile
     defect_threshold: 6.0                   # defect detection score (robust sigmas of the matched filter)
     defect_min_mm: 0.1                      # defects shallower than this are not reported [mm]
     defect_alarm_mm: 0.5                    # defects this deep or deeper are ERROR, shallower WARN [mm]
+    defect_separation_m: 1.0                # one defect is reported per this distance [m]
+    quality_segment_m: 200.0                # segment length of the track quality index; 0: off [m]
+    dint_highpass_Hz: 0.5                   # double integration only: its drift high-pass [Hz]

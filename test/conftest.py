@@ -22,3 +22,10 @@ def full_ss(vehicle):
 def reduced(vehicle, full_ss):
     """(reduced StateSpace, ModalModel, kept groups) with 16 modes."""
     return reduced_model(vehicle, full_ss, 16)
+
+
+@pytest.fixture(scope="session")
+def sample_bag():
+    """The shipped 12 s S5 bag (block input, ground truth)."""
+    from pathlib import Path
+    return Path(__file__).resolve().parent.parent / "bags" / "sample_150kmh"

@@ -82,7 +82,8 @@ def test_live_profile_equals_offline_estimate(tmp_path, form, rate):
     with ros_context() as (ctx, ex, nodes):
         # one Python thread runs all three nodes here (16 000 Imu callbacks per second of data):
         # deep queues let it catch up after the run instead of dropping samples
-        est = EstimatorNode(context=ctx, parameter_overrides=params(input=form, imu_qos_depth=20000))
+        est = EstimatorNode(context=ctx, parameter_overrides=params(input=form, imu_qos_depth=20000,
+                                                                    accel_qos_depth=10000))
         probe = Probe(ctx, {m.PROFILE_TOPIC: m.POINTCLOUD2, m.ODOM_TOPIC: m.ODOMETRY,
                             **{t: in_type for t in inputs}}, depth=20000)
         sim = SimulatorNode(context=ctx, parameter_overrides=params(

@@ -117,11 +117,11 @@ def test_detection_thresholds_from_the_params_file(tmp_path):
     cfg = load_params(p)
     d = cfg.detector
     assert (d.threshold, d.alarm_mm, d.min_amplitude_mm) == (9.5, 0.8, 0.2)
-    assert (cfg.saturation_mps2, cfg.max_fill_s) == (300.0, 0.005)
+    assert (cfg.intake.saturation_mps2, cfg.intake.max_fill_s) == (300.0, 0.005)
 
 
 @pytest.mark.parametrize("text, words", [("method: magic", "method"), ("variant: sideways", "variant"),
-                                         ("Qv: -3", "must not be negative")])
+                                         ("Qv: -3", "Qv = -3 is below its minimum")])
 def test_bad_params_are_refused(tmp_path, text, words):
     p = tmp_path / "p.yaml"
     p.write_text(f"estimator:\n  {text}\n")

@@ -90,7 +90,12 @@ def test_recorder_after_sigkill_is_recoverable(tmp_path, capsys):
     sim = start("simulator_node", ["-p", "duration_s:=30.0", "-p", "start_delay_s:=1.5", "-p", "scenario:=S2"],
                 env, tmp_path / "sim.log")
     try:
-        time.sleep(6.0)
+        # kill once a few seconds of data are on disk (not after a fixed time: a busy machine starts slowly)
+        deadline = time.monotonic() + 90.0
+        while time.monotonic() < deadline and sum(
+                f.stat().st_size for f in tmp_path.glob(f".{bag.name}.*.partial/*/*.mcap")) < 60_000:
+            time.sleep(0.2)
+        time.sleep(0.5)
         rec.kill()                                        # SIGKILL: no clean-up at all
         rec.wait(10)
     finally:

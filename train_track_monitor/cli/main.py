@@ -11,6 +11,7 @@ import sys
 from typing import Callable, Sequence
 
 from .. import __version__
+from ..estimation.settings import BY_NAME, MODEL
 from ..pipeline.errors import UsageError
 
 
@@ -117,7 +118,8 @@ def _bag_and_model_args(p: argparse.ArgumentParser, out_help: str) -> None:
     p.add_argument("bag", help="input bag folder (block or Imu axle-box topics, odom)")
     p.add_argument("--out", required=True, help=out_help)
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--modes", type=_positive(int), default=16, help="reduced model with N modes (default 16)")
+    g.add_argument("--modes", type=_positive(int), default=MODEL["modes"].default,
+                   help=f"reduced model with N modes (default {MODEL['modes'].default})")
     g.add_argument("--full", action="store_true", help="the full 35-DOF model instead")
     p.add_argument("--vehicle", help="vehicle YAML (default: the reference ICE3-type car)")
 
@@ -126,7 +128,7 @@ def _add_estimate(sub) -> None:
     p = sub.add_parser("estimate", help="the estimator over a bag: profile.csv, defects.csv, summary.json, a bag")
     _bag_and_model_args(p, "output folder")
     p.add_argument("--params", help="estimator parameters YAML (Qv, Qw, Qr, dx_m, ...; e.g. from tune)")
-    p.add_argument("--method", choices=("dkf", "akf", "dint"), default=None,
+    p.add_argument("--method", choices=BY_NAME["method"].choices, default=None,
                    help="dkf (default), or a rival: akf (augmented KF), dint (double integration, offline)")
     p.add_argument("--overwrite", action="store_true", help="write into a non-empty output folder")
     p.set_defaults(func=_cmd_estimate)

@@ -38,7 +38,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import linalg, signal
+from scipy import linalg
 
 from .filters import ZeroPhase
 
@@ -94,6 +94,7 @@ class DefectDetector:
         self.squat_lengths = [L for L in c.squat_lengths_m if L >= 4 * dx_m]
         if self.squat_lengths:
             hi = max(hi, 1.0 / (0.5 * min(self.squat_lengths)))
+        from scipy import signal               # scipy.signal only when a detector is made (start-up)
         self.sos = signal.butter(4, [lo / nyq, min(hi, 0.9 * nyq) / nyq], btype="bandpass", output="sos")
         self._filtfilt = ZeroPhase(self.sos)
         self.templates: list[_Template] = []

@@ -11,16 +11,24 @@ the last, partial ones (coverage ≥ 50 %), marked incomplete.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from .filters import BANDS_M, bandpass
 
 
+@dataclass
+class QualityConfig:
+    segment_m: float = 200.0   # segment length (EN 13848-6 uses 200 m); 0: no quality index
+    margin_m: float = 100.0    # profile needed beyond each end before a segment is judged (zero-phase band-pass)
+
+
 class QualityIndex:
     """Feed consecutive profile points with ``add``; read finished segments."""
 
-    def __init__(self, dx_m: float, segment_m: float = 200.0, band_m: tuple[float, float] = BANDS_M["D1"],
-                 margin_m: float = 100.0):
+    def __init__(self, dx_m: float, segment_m: float = QualityConfig.segment_m,
+                 band_m: tuple[float, float] = BANDS_M["D1"], margin_m: float = QualityConfig.margin_m):
         if not segment_m > 0:
             raise ValueError(f"segment length must be positive, got {segment_m}")
         self.dx, self.L, self.band, self.margin = dx_m, segment_m, band_m, margin_m

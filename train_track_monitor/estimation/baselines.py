@@ -27,8 +27,10 @@ streaming estimator maps and fuses them exactly as it does the DKF's.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
-from scipy import integrate, linalg, signal
+from scipy import linalg
 
 from ..model.statespace import DiscreteModel
 from .dkf import DKFParams
@@ -89,6 +91,11 @@ class AugmentedKalmanFilter:
         return np.zeros((0, self.nu))
 
 
+@dataclass
+class DintConfig:
+    highpass_Hz: float = 0.5   # zero-phase high-pass of the double integration (drift)
+
+
 class DoubleIntegration:
     """Axle-box acceleration → displacement, zero-phase high-pass; offline (see the module)."""
 
@@ -99,6 +106,7 @@ class DoubleIntegration:
         self.fs = fs_Hz
         self.kH = kH_N_per_m
         self.f_hp = highpass_Hz
+        from scipy import signal               # scipy.signal only for this rival (start-up)
         self.sos = signal.butter(order, highpass_Hz, btype="highpass", fs=fs_Hz, output="sos")
         self.nu = n_channels
         self.sigma_p = np.full(n_channels, np.nan)   # no posterior: fusion weighs the wheels equally
@@ -130,6 +138,7 @@ class DoubleIntegration:
             elif bad.any():
                 Y[bad, j] = np.interp(t[bad], t[~bad], Y[~bad, j])
         pad = min(Y.shape[0] - 1, int(3 * self.fs / self.f_hp))
+        from scipy import integrate, signal
         hp = lambda x: signal.sosfiltfilt(self.sos, x, axis=0, padlen=pad)  # noqa: E731
         # trapezoidal integration, the high-pass after each step keeps the drift out
         v = hp(integrate.cumulative_trapezoid(hp(Y), dx=1.0 / self.fs, axis=0, initial=0.0))

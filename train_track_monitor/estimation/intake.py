@@ -57,11 +57,19 @@ class IntakeCounters:
         return self.duplicated + self.out_of_order + self.nonfinite + self.late
 
 
+@dataclass
+class IntakeConfig:
+    """Input conditioning before the estimator, the same in both drivers."""
+    saturation_mps2: float = 490.0   # |a| at or beyond this is missing (a 50 g sensor's range)
+    max_fill_s: float = 0.01         # holes up to this long are interpolated; longer ones restart the filter
+    silent_s: float = 0.2            # a channel without a changing finite value this long is silent
+
+
 class SampleIntake:
     """Blocks of (stamps ns, L×n m/s²) in, a clean uniformly sampled stream out."""
 
-    def __init__(self, fs_Hz: float, n_channels: int = 8, saturation_mps2: float = 490.0,
-                 max_fill_s: float = 0.01, silent_s: float = 0.2):
+    def __init__(self, fs_Hz: float, n_channels: int = 8, saturation_mps2: float = IntakeConfig.saturation_mps2,
+                 max_fill_s: float = IntakeConfig.max_fill_s, silent_s: float = IntakeConfig.silent_s):
         if not fs_Hz > 0:
             raise ValueError(f"sample rate must be positive, got {fs_Hz}")
         self.dt_ns = 1e9 / fs_Hz
@@ -298,10 +306,14 @@ class InputConditioner:
     (the node and ``estimate``) put between the data and it, so that they treat
     faulty input alike. ``add``/``finish`` give [(restart_before, stamps, accel)]."""
 
-    def __init__(self, fs_Hz: float, n_channels: int = 8, saturation_mps2: float = 490.0,
-                 max_fill_s: float = 0.01, silent_s: float = 0.2):
+    def __init__(self, fs_Hz: float, n_channels: int = 8, saturation_mps2: float = IntakeConfig.saturation_mps2,
+                 max_fill_s: float = IntakeConfig.max_fill_s, silent_s: float = IntakeConfig.silent_s):
         self.intake = SampleIntake(fs_Hz, n_channels, saturation_mps2, max_fill_s, silent_s)
         self.repair = GapRepair(fs_Hz, n_channels, max_fill=max(0, int(round(max_fill_s * fs_Hz))))
+
+    @classmethod
+    def from_config(cls, fs_Hz: float, n_channels: int, cfg: IntakeConfig) -> "InputConditioner":
+        return cls(fs_Hz, n_channels, cfg.saturation_mps2, cfg.max_fill_s, cfg.silent_s)
 
     @property
     def count(self) -> IntakeCounters:

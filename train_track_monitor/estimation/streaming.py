@@ -26,14 +26,16 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import signal
-
-from ..detection.defects import DefectDetector, DetectorConfig
+from ..detection.defects import DefectDetector
 from ..detection.quality import QualityIndex
 from .baselines import AugmentedKalmanFilter, DoubleIntegration
-from .dkf import DKFParams, SteadyStateDKF
+from .config import METHODS, EstimatorConfig
+from .dkf import SteadyStateDKF
+from .fusion import DriftHighpass, fuse_rail, fusion_weights
 from ..model.statespace import DiscreteModel
 from ..model.vehicle import Vehicle
+
+__all__ = ["EstimatorConfig", "METHODS", "ProfileBlock", "StreamingEstimator"]   # the config re-exported
 
 
 @dataclass
@@ -78,27 +80,6 @@ def hermite_chainage(t_ns: np.ndarray, odom_t_ns: np.ndarray, odom_s_m: np.ndarr
     return np.where(t < 0, odom_s_m[0] + odom_v_mps[0] * t, s)
 
 
-@dataclass
-class EstimatorConfig:
-    dx_m: float = 0.04                 # profile grid step
-    highpass_wavelength_m: float = 1000.0  # 0 disables the drift high-pass
-    dkf: DKFParams = field(default_factory=DKFParams)
-    block: int = 20                   # DKF lifted block (samples): node and offline must agree
-    method: str = "dkf"                # "dkf", or the rivals "akf", "dint" (estimation/baselines.py)
-    detect: bool = True                # defect detection on the fused profile (detection/defects.py)
-    detector: DetectorConfig = field(default_factory=DetectorConfig)
-    quality_segment_m: float = 200.0   # track-quality index segments (detection/quality.py); 0: off
-    wheelset_mass_scale: float = 1.0   # model calibration (calibration.py, tune --calibrate)
-    # input conditioning before the estimator (intake.InputConditioner), the same in both drivers
-    saturation_mps2: float = 490.0
-    max_fill_s: float = 0.01
-    silent_s: float = 0.2
-    dint_highpass_Hz: float = 0.5      # double integration only
-
-
-METHODS = ("dkf", "akf", "dint")
-
-
 class StreamingEstimator:
     """Feed ``add_odometry`` and ``add_samples`` in any interleaving; read ``ProfileBlock``s."""
 
@@ -114,12 +95,7 @@ class StreamingEstimator:
         self.model = model
         self.filter = self._make_filter()
         self.sigma_r = self.filter.sigma_p / self.kH
-        # fusion weights 1/σ²; a method without a posterior (dint) weighs the wheels equally
-        self._w = 1.0 / self.sigma_r ** 2 if np.all(np.isfinite(self.sigma_r)) else np.ones(len(rails))
-        self._hp = None
-        if self.cfg.highpass_wavelength_m > 0:
-            fc = 1.0 / self.cfg.highpass_wavelength_m
-            self._hp = signal.butter(2, fc, btype="highpass", fs=1.0 / self.cfg.dx_m, output="sos")
+        self._w = fusion_weights(self.sigma_r)        # 1/σ² (fusion.py)
         self._odom: list[tuple[int, float, float]] = []
         self._reset_stream()
         self.restarts = 0
@@ -134,7 +110,7 @@ class StreamingEstimator:
         if self.cfg.method == "akf":
             return AugmentedKalmanFilter(self.model, self.cfg.dkf)
         if self.cfg.method == "dint":
-            return DoubleIntegration(1.0 / self.model.dt, self.kH, n_wheels, self.cfg.dint_highpass_Hz)
+            return DoubleIntegration(1.0 / self.model.dt, self.kH, n_wheels, self.cfg.dint.highpass_Hz)
         raise ValueError(f"unknown method {self.cfg.method!r} (known: {', '.join(METHODS)})")
 
     def _reset_stream(self) -> None:
@@ -152,9 +128,10 @@ class StreamingEstimator:
         self._wr = np.zeros((0, n_wheels))           # roughness per wheel
         self._wv = np.zeros((0, n_wheels))           # 1 where the wheel's channel was measured
         self._next_i: int | None = None              # next grid index to emit
-        self._zi = None
+        self._drift = DriftHighpass(self.cfg.dx_m, self.cfg.highpass_wavelength_m)
         self.detector = DefectDetector(self.cfg.dx_m, self.cfg.detector) if self.cfg.detect else None
-        self.quality = QualityIndex(self.cfg.dx_m, self.cfg.quality_segment_m) if self.cfg.quality_segment_m else None
+        self.quality = (QualityIndex(self.cfg.dx_m, self.cfg.quality.segment_m, margin_m=self.cfg.quality.margin_m)
+                        if self.cfg.quality.segment_m else None)
 
     def restart(self) -> list[ProfileBlock]:
         """A cold restart (after a hole, or when the set of dead channels changes; see
@@ -252,50 +229,55 @@ class StreamingEstimator:
         return self._emit(final)
 
     def _emit(self, final: bool) -> list[ProfileBlock]:
+        """Profile points that became final: grid, wheels, fusion, high-pass, detection, quality."""
+        x = self._grid(final)
+        if x is None:
+            return []
+        r, measured = self._wheels_at(x)
+        fused = {rail: fuse_rail(r[:, cols], measured[:, cols], self.sigma_r[cols], self._w[cols])
+                 for rail, cols in (("left", self.left), ("right", self.right))}
+        left, right = self._drift.apply(fused["left"][0], fused["right"][0])
+        blk = ProfileBlock(x, left, right, fused["left"][1], fused["right"][1], self._final_stamps(x))
+        if self.detector is not None:
+            blk.defects = self.detector.add(x, blk.left_m, blk.right_m)
+        if self.quality is not None:
+            blk.quality = self.quality.add(x, blk.left_m, blk.right_m)
+        self._next_i = int(round(x[-1] / self.cfg.dx_m)) + 1
+        self._trim(x[-1])
+        return [blk]
+
+    def _grid(self, final: bool) -> np.ndarray | None:
+        """Grid points (m) that every wheel has passed and that were not emitted yet."""
         dx = self.cfg.dx_m
         c = self._wc
         if c.shape[0] < 2:
-            return []
+            return None
         if self._next_i is None:
             self._next_i = int(np.ceil(c[0].max() / dx))    # first point every wheel has seen
         # final where every wheel has passed it (the last sample is ahead of it)
         last_i = int(np.floor(c[-1].min() / dx)) - (0 if final else 1)
         if last_i < self._next_i:
-            return []
-        x = np.arange(self._next_i, last_i + 1) * dx
+            return None
+        return np.arange(self._next_i, last_i + 1) * dx
+
+    def _wheels_at(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Each wheel's roughness at the grid points (linear in chainage), and whether its
+        channel was measured there: a wheel whose channel was missing around a point does
+        not vote (its estimate is the filter's prediction)."""
+        c = self._wc
         r = np.column_stack([np.interp(x, c[:, j], self._wr[:, j]) for j in range(c.shape[1])])
-        # a wheel whose channel was missing around a point does not vote there (its estimate
-        # is the filter's prediction); where no wheel of a rail was measured, all four do
-        valid = np.column_stack([np.interp(x, c[:, j], self._wv[:, j]) for j in range(c.shape[1])]) > 0.999
-        # stamp at which each point became final: when the last wheel passed it
+        measured = np.column_stack([np.interp(x, c[:, j], self._wv[:, j]) for j in range(c.shape[1])]) > 0.999
+        return r, measured
+
+    def _final_stamps(self, x: np.ndarray) -> np.ndarray:
+        """Stamp (ns) at which each point became final: when the last wheel passed it."""
         jl = int(np.argmax(self.delay))
-        final_t = np.interp(x, c[:, jl], self._wt.astype(float)).astype(np.int64)
-        w = self._w
-        out = []
-        fused = {}
-        for name, cols in (("left", self.left), ("right", self.right)):
-            vw = valid[:, cols] * w[cols]
-            vw[vw.sum(axis=1) == 0] = w[cols]
-            fused[name] = (r[:, cols] * vw).sum(axis=1) / vw.sum(axis=1)
-            prec = (valid[:, cols] / self.sigma_r[cols] ** 2).sum(axis=1)
-            fused[name + "_sigma"] = 1.0 / np.sqrt(np.where(prec > 0, prec, (1.0 / self.sigma_r[cols] ** 2).sum()))
-        if self._hp is not None:
-            z = np.column_stack([fused["left"], fused["right"]])
-            if self._zi is None:
-                zi1 = signal.sosfilt_zi(self._hp)
-                self._zi = zi1[:, :, None] * z[0][None, None, :]
-            z, self._zi = signal.sosfilt(self._hp, z, axis=0, zi=self._zi)
-            fused["left"], fused["right"] = z[:, 0], z[:, 1]
-        blk = ProfileBlock(x, fused["left"], fused["right"], fused["left_sigma"], fused["right_sigma"], final_t)
-        if self.detector is not None:
-            blk.defects = self.detector.add(x, blk.left_m, blk.right_m)
-        if self.quality is not None:
-            blk.quality = self.quality.add(x, blk.left_m, blk.right_m)
-        out.append(blk)
-        self._next_i = last_i + 1
-        # keep only what later grid points still need
-        keep_from = max(0, int(np.searchsorted(c[:, 0], x[-1] - 1.0)) - 2)
+        return np.interp(x, self._wc[:, jl], self._wt.astype(float)).astype(np.int64)
+
+    def _trim(self, x_last_m: float) -> None:
+        """Keep only the mapped samples that later grid points still need."""
+        c = self._wc
+        keep_from = max(0, int(np.searchsorted(c[:, 0], x_last_m - 1.0)) - 2)
         keep_from = min(keep_from, max(0, c.shape[0] - 2))
         self._wt, self._wc, self._wr = self._wt[keep_from:], c[keep_from:], self._wr[keep_from:]
         self._wv = self._wv[keep_from:]
-        return out

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
 
-from .messages import typestore
+from .messages import is_latched, typestore
 
 
 class BagError(ValueError):
@@ -265,7 +265,7 @@ def recover_bag(source: str | Path, out: str | Path, overwrite: bool = False) ->
         raise BagError(f"{src}: nothing readable to recover")
     with BagWriter(out, overwrite=overwrite) as bw:
         for topic, msgtype in raw.topics.items():
-            bw.add_topic(topic, msgtype, qos(transient_local=topic.endswith("ground_truth/defects")))
+            bw.add_topic(topic, msgtype, qos(transient_local=is_latched(topic)))
         for msg in raw.messages:
             bw.write(msg.topic, msg.log_time_ns, msg.data)
     return len(raw.messages), raw

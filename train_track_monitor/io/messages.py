@@ -22,6 +22,12 @@ DEFECTS_TOPIC = "roughness/defects"
 DIAGNOSTICS_TOPIC = "/diagnostics"
 TRUTH_PROFILE_TOPIC = "ground_truth/profile"
 TRUTH_DEFECTS_TOPIC = "ground_truth/defects"
+LATCHED_TOPICS = (TRUTH_DEFECTS_TOPIC,)     # transient local: a late subscriber still gets the last message
+
+
+def is_latched(topic: str) -> bool:
+    """Whether a topic (relative or namespaced) is one of the latched ones."""
+    return any(topic == t or topic.endswith("/" + t) for t in LATCHED_TOPICS)
 DEFECT_STATUS_NAME = "train_track_monitor/defect"
 
 POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"

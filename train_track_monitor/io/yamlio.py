@@ -7,6 +7,7 @@ floats. This loader adds the YAML 1.2 float pattern to the safe loader.
 from __future__ import annotations
 
 import re
+from pathlib import Path
 from typing import Any
 
 import yaml
@@ -31,6 +32,29 @@ SafeLoader12.add_implicit_resolver(
 )
 
 
+class YamlSyntaxError(ValueError):
+    """Text that is not YAML; the message is the parser's first line, with the position."""
+
+
 def load_yaml(text: str) -> Any:
-    """Parse YAML text with YAML 1.2 floats."""
-    return yaml.load(text, Loader=SafeLoader12)  # noqa: S506 - a SafeLoader subclass
+    """Parse YAML text with YAML 1.2 floats; YamlSyntaxError if it is not YAML."""
+    try:
+        return yaml.load(text, Loader=SafeLoader12)  # noqa: S506 - a SafeLoader subclass
+    except yaml.YAMLError as exc:
+        where = getattr(exc, "problem_mark", None)
+        at = f" at line {where.line + 1}, column {where.column + 1}" if where is not None else ""
+        raise YamlSyntaxError(f"{getattr(exc, 'problem', None) or str(exc).splitlines()[0]}{at}") from exc
+
+
+def load_yaml_file(path: str | Path, what: str, error: type[Exception] = ValueError) -> Any:
+    """Read and parse a YAML file. Raises ``error`` in one line naming the file:
+    'PATH: cannot read WHAT (reason)' or 'PATH: not valid YAML (parser message)'."""
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise error(f"{p}: cannot read {what} ({exc.strerror or exc})") from exc
+    try:
+        return load_yaml(text)
+    except YamlSyntaxError as exc:
+        raise error(f"{p}: not valid YAML ({exc})") from exc

@@ -27,10 +27,8 @@ from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
-import yaml
-
 from ..io.paths import config_path
-from ..io.yamlio import load_yaml
+from ..io.yamlio import load_yaml_file
 
 DOFS_PER_BODY = 5
 DOF_NAMES = ("y", "z", "phi", "theta", "psi")
@@ -182,15 +180,7 @@ class _Checker:
 def load_vehicle_data(path: str | Path | None = None) -> tuple[dict, str]:
     """Read a vehicle YAML file (default: the reference ICE3-type car)."""
     p = Path(path) if path is not None else config_path(DEFAULT_VEHICLE_FILE)
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise VehicleError(f"{p}: cannot read vehicle file ({exc.strerror or exc})") from exc
-    try:
-        data = load_yaml(text)
-    except yaml.YAMLError as exc:
-        raise VehicleError(f"{p}: not valid YAML ({str(exc).splitlines()[0]})") from exc
-    return data, str(p)
+    return load_yaml_file(p, "vehicle file", VehicleError), str(p)
 
 
 def load_vehicle(path: str | Path | None = None) -> Vehicle:

@@ -20,11 +20,10 @@ from rclpy.node import Node
 from sensor_msgs.msg import Imu, PointCloud2
 
 from ..io import cdr, messages as m
-from ..detection.defects import DetectorConfig
-from ..estimation.dkf import DKFParams
 from ..estimation.intake import ImuAligner, InputConditioner, drive
 from ..estimation.setup import build_estimator
-from ..estimation.streaming import EstimatorConfig, ProfileBlock
+from ..estimation.settings import SETTINGS, config_from_values
+from ..estimation.streaming import ProfileBlock
 from .common import Diagnostics, declare, qos_profile, run
 from .params import ESTIMATOR
 
@@ -55,18 +54,13 @@ class EstimatorNode(Node):
     def __init__(self, **kwargs):
         super().__init__("estimator_node", **kwargs)
         self.p = declare(self, ESTIMATOR, self._on_change)
-        cfg = EstimatorConfig(dx_m=self.p["dx_m"], highpass_wavelength_m=self.p["highpass_wavelength_m"],
-                              dkf=DKFParams(Qw=self.p["Qw"], Qv=self.p["Qv"], Qr=self.p["Qr"]),
-                              detector=DetectorConfig(threshold=self.p["defect_threshold"],
-                                                      min_amplitude_mm=self.p["defect_min_mm"],
-                                                      alarm_mm=self.p["defect_alarm_mm"]))
+        cfg = config_from_values({s.name: self.p[s.name] for s in SETTINGS})
         modes = None if self.p["modes"] == 0 else self.p["modes"]
         self.vehicle, self.est, self.info = build_estimator(self.p["vehicle"] or None, modes, self.p["fs_Hz"], cfg)
         if list(self.vehicle.sensor_names) != list(m.CHANNELS):
             raise ValueError(f"vehicle sensors {self.vehicle.sensor_names} are not the channels {list(m.CHANNELS)}")
         self.half_gauge = self.vehicle.half_gauge_m
-        self.cond = InputConditioner(self.p["fs_Hz"], len(m.CHANNELS), self.p["saturation_mps2"],
-                                     self.p["max_fill_s"], self.p["silent_s"])
+        self.cond = InputConditioner.from_config(self.p["fs_Hz"], len(m.CHANNELS), cfg.intake)
         self.intake = self.cond.intake
         self.aligner = ImuAligner(len(m.CHANNELS), self.p["imu_timeout_s"])
         # counters beyond the intake's

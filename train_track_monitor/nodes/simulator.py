@@ -58,7 +58,7 @@ class SimulatorNode(Node):
 
     # ------------------------------------------------------------ set-up
     def _publisher(self, topic: str, msgtype: str, depth: int = 1000):
-        latched = topic.endswith(m.TRUTH_DEFECTS_TOPIC)
+        latched = m.is_latched(topic)
         self._pubs[topic] = self.create_publisher(m.msg_class(msgtype), topic,
                                                   qos_profile(1 if latched else depth, transient_local=latched))
 

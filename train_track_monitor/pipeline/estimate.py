@@ -20,7 +20,7 @@ from ..estimation.intake import InputConditioner, drive
 from ..estimation.setup import build_estimator, load_params
 from ..estimation.streaming import ProfileBlock, StreamingEstimator
 from .recording import Recording, load_recording
-from ..detection.quality import quality_of
+from ..detection.quality import QualityConfig, quality_of
 from ..evaluation.scoring import match_defects, score_profile
 
 
@@ -29,7 +29,7 @@ def feed_recording(rec: Recording, est: StreamingEstimator, block: int = 500, pr
     blocks in stamp order, as the node receives them, through the same
     ``InputConditioner`` as the node (holes, NaN, saturation, dead channels)."""
     c = est.cfg
-    cond = InputConditioner(rec.fs_Hz, rec.accel.shape[1], c.saturation_mps2, c.max_fill_s, c.silent_s)
+    cond = InputConditioner.from_config(rec.fs_Hz, rec.accel.shape[1], c.intake)
     out: list[ProfileBlock] = []
     oi = 0
     n = rec.stamps_ns.size
@@ -161,7 +161,7 @@ def run_estimate(bag: str, out: str, modes: int | None = 16, vehicle: str | None
         summary["defect_scores"] = score_defects(rec, prof, cfg.detector.margin_m)
         summary["track_quality_truth"] = quality_of(prof.x_m, rec.truth_at("left", prof.x_m),
                                                     rec.truth_at("right", prof.x_m), cfg.dx_m,
-                                                    cfg.quality_segment_m or 200.0)
+                                                    cfg.quality.segment_m or QualityConfig.segment_m)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True, default=_json))
     return summary
 
@@ -193,5 +193,5 @@ def _metadata_duration_s(path: Path) -> float | None:
         from ..io.yamlio import load_yaml
         info = load_yaml((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
         return info["duration"]["nanoseconds"] * 1e-9
-    except Exception:  # noqa: BLE001 - no metadata: the loss is unknown
+    except (OSError, ValueError, KeyError, TypeError):   # no or odd metadata: the loss is unknown
         return None

@@ -6,7 +6,8 @@ import json
 import numpy as np
 
 from .outputs import output_folder
-from ..estimation.setup import build_estimator, load_params
+from ..estimation.settings import load_params, write_params
+from ..estimation.setup import build_estimator
 from ..estimation.tuning import l_curve, plot_l_curve
 from .recording import load_recording
 
@@ -25,7 +26,7 @@ def run_tune(bag: str, out: str, modes: int | None = 16, vehicle: str | None = N
         from ..estimation.calibration import wheelset_mass_scale
         from ..model.vehicle import load_vehicle
         cal = wheelset_mass_scale(load_vehicle(vehicle), rec.accel, rec.fs_Hz)
-        cfg.wheelset_mass_scale = cal["wheelset_mass_scale"]
+        cfg.calibration.wheelset_mass_scale = cal["wheelset_mass_scale"]
     _, est, info = build_estimator(vehicle, modes, rec.fs_Hz, cfg)
     n = min(rec.stamps_ns.size, int(round(seconds * rec.fs_Hz)))
     if n < 2 * rec.fs_Hz:
@@ -35,12 +36,11 @@ def run_tune(bag: str, out: str, modes: int | None = 16, vehicle: str | None = N
     lc = l_curve(est.model, rec.accel[:n], cfg.dkf, sweep, rule=rule, progress=progress)
     out_dir.mkdir(parents=True, exist_ok=True)
     plot_l_curve(lc, out_dir / "l_curve.png")
-    d = cfg.dkf
-    (out_dir / "params.yaml").write_text(
-        f"# written by train-track-monitor tune ({rule} of the L-curve over {n / rec.fs_Hz:.1f} s of {bag})\n"
-        f"estimator:\n  Qv: {lc.Qv_best:.6g}\n  Qw: {d.Qw:.6g}\n  Qr: {d.Qr:.6g}\n  variant: {d.variant}\n"
-        f"  dx_m: {cfg.dx_m:.6g}\n  highpass_wavelength_m: {cfg.highpass_wavelength_m:.6g}\n"
-        f"  wheelset_mass_scale: {cfg.wheelset_mass_scale:.6g}\n")
+    cfg.dkf.Qv = float(lc.Qv_best)
+    # the whole configuration (the --params given, with the tuned and calibrated values), so that
+    # estimate --params OUT/params.yaml runs exactly what was tuned
+    write_params(out_dir / "params.yaml", cfg,
+                 f"written by train-track-monitor tune ({rule} of the L-curve over {n / rec.fs_Hz:.1f} s of {bag})")
     result = {"bag": str(bag), "seconds": n / rec.fs_Hz, "estimator": info, **lc.as_dict(), "calibration": cal}
     (out_dir / "l_curve.json").write_text(json.dumps(result, indent=2))
     return result

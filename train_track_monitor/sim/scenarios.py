@@ -6,12 +6,10 @@ independent left and right rails, the reference vehicle, ≥ 10 s (≥ 400 m).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
-import numpy as np
-
-from ..model.vehicle import build_vehicle, load_vehicle_data, perturbed
-from ..rail.roughness import Defect, Track, random_welds
-from .simulation import KMH, SimResult, SpeedProfile, simulate
+if TYPE_CHECKING:                     # the presets are read by every node's parameters: keep them light
+    from .simulation import SimResult
 
 
 @dataclass(frozen=True)
@@ -46,6 +44,11 @@ def scenario_setup(scn: Scenario, seed: int = 1, duration_s: float | None = None
                    vehicle_path: str | None = None, welds: int | None = None, defects: list[dict] | None = None,
                    spectrum: str = "low", speed_kmh: tuple[float, float] | None = None):
     """(truth vehicle, track with defects, speed profile, start chainage) of a scenario run."""
+    import numpy as np
+
+    from ..model.vehicle import build_vehicle, load_vehicle_data, perturbed
+    from ..rail.roughness import Defect, Track, random_welds
+    from .simulation import KMH, SpeedProfile
     data, src = load_vehicle_data(vehicle_path)
     truth_vehicle = build_vehicle(perturbed(data, **scn.truth_perturbation) if scn.truth_perturbation else data, src)
     duration = duration_s if duration_s is not None else scn.duration_s
@@ -71,6 +74,7 @@ def simulate_scenario(scn: Scenario, seed: int = 1, duration_s: float | None = N
                       welds: int | None = None, defects: list[dict] | None = None,
                       spectrum: str = "low", speed_kmh: tuple[float, float] | None = None) -> SimResult:
     """The simulation behind ``simulate`` (and the tests and benchmarks)."""
+    from .simulation import simulate
     truth_vehicle, track, speed, s0 = scenario_setup(scn, seed, duration_s, vehicle_path, welds, defects,
                                                      spectrum, speed_kmh)
     res = simulate(truth_vehicle, track, speed, fs_Hz=fs_Hz, oversample=oversample,

@@ -1,0 +1,42 @@
+"""The estimator's configuration: one dataclass per part, composed.
+
+Each part lives beside the code it configures (``DKFParams`` in dkf.py,
+``DetectorConfig`` in detection/defects.py, ``QualityConfig`` in
+detection/quality.py, ``IntakeConfig`` in intake.py, ``DintConfig`` in
+baselines.py); ``EstimatorConfig`` composes them with the mapping and fusion
+settings. The defaults written here are the only defaults: the settings
+schema (settings.py) reads them for the params file, the node's parameters
+and the command line.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from ..detection.defects import DetectorConfig
+from ..detection.quality import QualityConfig
+from .baselines import DintConfig
+from .dkf import DKFParams
+from .intake import IntakeConfig
+
+METHODS = ("dkf", "akf", "dint")
+
+
+@dataclass
+class CalibrationConfig:
+    """Model corrections fitted from the data (``tune --calibrate``, calibration.py)."""
+    wheelset_mass_scale: float = 1.0
+
+
+@dataclass
+class EstimatorConfig:
+    method: str = "dkf"                      # "dkf", or the rivals "akf", "dint" (baselines.py)
+    dx_m: float = 0.04                       # profile grid step
+    highpass_wavelength_m: float = 1000.0    # drift high-pass of the fused profile; 0: off
+    block: int = 20                          # DKF lifted block (samples): node and offline must agree
+    detect: bool = True                      # defect detection on the fused profile
+    dkf: DKFParams = field(default_factory=DKFParams)
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+    quality: QualityConfig = field(default_factory=QualityConfig)
+    intake: IntakeConfig = field(default_factory=IntakeConfig)
+    dint: DintConfig = field(default_factory=DintConfig)
+    calibration: CalibrationConfig = field(default_factory=CalibrationConfig)

@@ -1,0 +1,149 @@
+"""The estimator's settings: one schema for the params file, the node's parameters and the CLI.
+
+Each setting names its place in ``EstimatorConfig`` (a dotted path, e.g.
+``dkf.Qv``); its default is read from the dataclasses (config.py), so a
+default is written once. The schema adds what the dataclasses do not say:
+the unit, the range and whether the node may change it live. Used by
+
+* ``load_params`` / ``write_params``: the params file (``estimator:`` mapping),
+  validated with every error reported at once, and written back whole
+  (``tune`` round-trips the file it was given);
+* ``nodes/params.py``: the estimator node's parameters (descriptors, ranges);
+* the node and the CLI, to build an ``EstimatorConfig`` from values.
+
+Why dataclasses and not pydantic: the node needs the ranges as ROS parameter
+descriptors and the core stays free of a validation framework; the checks are
+a dozen lines (io/settings.py), and the dataclasses are what the filters take.
+"""
+from __future__ import annotations
+
+import copy
+from dataclasses import fields, is_dataclass
+from pathlib import Path
+from typing import Any
+
+from ..io.settings import ParamSpec, SettingsError, check_mapping
+from ..io.yamlio import load_yaml_file
+from .config import METHODS, EstimatorConfig
+
+_DEFAULTS = EstimatorConfig()
+
+
+def _get(obj: Any, path: str) -> Any:
+    for part in path.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def _set(obj: Any, path: str, value: Any) -> None:
+    *head, last = path.split(".")
+    for part in head:
+        obj = getattr(obj, part)
+    setattr(obj, last, value)
+
+
+def _s(name: str, path: str, description: str, unit: str = "", low: float | None = None,
+       high: float | None = None, choices: tuple[str, ...] = (), read_only: bool = True) -> ParamSpec:
+    PATHS[name] = path
+    return ParamSpec(name, _get(_DEFAULTS, path), description, unit, low, high, choices, read_only)
+
+
+PATHS: dict[str, str] = {}
+SETTINGS: tuple[ParamSpec, ...] = (
+    _s("method", "method", "estimator: the DKF, or the rivals (augmented KF, double integration)",
+       choices=METHODS),
+    _s("Qv", "dkf.Qv", "DKF random-walk input noise Q^v (L-curve: train-track-monitor tune)", "N^2", 1e-6, 1e30),
+    _s("Qw", "dkf.Qw", "DKF state noise Q^w", "model units^2", 0.0, 1.0),
+    _s("Qr", "dkf.Qr", "DKF measurement noise Q^r", "(m/s^2)^2", 1e-12, 1e6),
+    _s("variant", "dkf.variant", "DKF form: 'consistent' (prediction, then the updates) or the chapter's "
+       "'paper' ordering", choices=("consistent", "paper")),
+    _s("dx_m", "dx_m", "chainage step of the published profile", "m", 0.001, 1.0),
+    _s("highpass_wavelength_m", "highpass_wavelength_m", "cut-off wavelength of the drift high-pass; 0: off",
+       "m", 0.0, 1e5),
+    _s("wheelset_mass_scale", "calibration.wheelset_mass_scale", "calibrated wheelset mass, a factor on the "
+       "vehicle file's (tune --calibrate)", "", 0.5, 2.0),
+    _s("saturation_mps2", "intake.saturation_mps2", "samples at or beyond this magnitude are treated as missing",
+       "m/s^2", 1.0, 1e5, read_only=False),
+    _s("max_fill_s", "intake.max_fill_s", "holes and NaN runs up to this long are interpolated; longer ones "
+       "restart the filter", "s", 0.0, 1.0, read_only=False),
+    _s("silent_s", "intake.silent_s", "a channel without a changing finite value this long is reported silent",
+       "s", 0.01, 60.0, read_only=False),
+    _s("detect", "detect", "detect isolated defects on the fused profile"),
+    _s("defect_threshold", "detector.threshold", "defect detection score (robust sigmas of the matched filter)",
+       "", 3.0, 100.0),
+    _s("defect_min_mm", "detector.min_amplitude_mm", "defects shallower than this are not reported", "mm",
+       0.0, 10.0),
+    _s("defect_alarm_mm", "detector.alarm_mm", "defects this deep or deeper are ERROR, shallower WARN", "mm",
+       0.0, 20.0, read_only=False),
+    _s("defect_separation_m", "detector.separation_m", "one defect is reported per this distance", "m",
+       0.05, 50.0),
+    _s("quality_segment_m", "quality.segment_m", "segment length of the track quality index; 0: off", "m",
+       0.0, 10000.0),
+    _s("dint_highpass_Hz", "dint.highpass_Hz", "double integration only: its drift high-pass", "Hz",
+       0.01, 100.0),
+)
+BY_NAME = {s.name: s for s in SETTINGS}
+
+# the model behind the estimator: command-line options of estimate/tune, and node parameters
+MODEL_SETTINGS: tuple[ParamSpec, ...] = (
+    ParamSpec("vehicle", "", "vehicle YAML file; empty: the reference ICE3-type car"),
+    ParamSpec("modes", 16, "modes of the reduced model; 0: the full 35-DOF model", "", 0, 39),
+    ParamSpec("fs_Hz", 1000.0, "sample rate of the axle-box accelerometers", "Hz", 100.0, 50000.0),
+)
+MODEL = {s.name: s for s in MODEL_SETTINGS}
+
+
+def config_from_values(values: dict[str, Any], base: EstimatorConfig | None = None) -> EstimatorConfig:
+    """An EstimatorConfig with ``values`` (checked names) set over ``base`` (default: the defaults)."""
+    cfg = copy.deepcopy(base) if base is not None else EstimatorConfig()
+    for k, v in values.items():
+        _set(cfg, PATHS[k], v)
+    return cfg
+
+
+def config_values(cfg: EstimatorConfig) -> dict[str, Any]:
+    """Every setting's value in ``cfg``, in schema order (what ``write_params`` writes)."""
+    return {s.name: _get(cfg, PATHS[s.name]) for s in SETTINGS}
+
+
+def set_live(cfg: EstimatorConfig, name: str, value: Any) -> None:
+    """Change one setting of a running estimator's config (the node's on-set path)."""
+    _set(cfg, PATHS[name], value)
+
+
+def load_params(path: str | Path | None) -> EstimatorConfig:
+    """The params file: a mapping of settings, optionally under ``estimator:``; all optional."""
+    if path is None:
+        return EstimatorConfig()
+    p = Path(path)
+    data = load_yaml_file(p, "parameters", SettingsError)
+    data = {} if data is None else data
+    if isinstance(data, dict) and "estimator" in data:
+        data = data["estimator"]
+        if data is None:
+            data = {}
+    return config_from_values(check_mapping(data, SETTINGS, str(p)))
+
+
+def write_params(path: str | Path, cfg: EstimatorConfig, comment: str = "") -> None:
+    """Write every setting of ``cfg`` as a params file that ``load_params`` reads back equal."""
+    lines = [f"# {line}" for line in comment.splitlines()] + ["estimator:"]
+    for s in SETTINGS:
+        v = _get(cfg, PATHS[s.name])
+        text = ("true" if v else "false") if isinstance(v, bool) else repr(v) if isinstance(v, (int, float)) \
+            else f'"{v}"'
+        lines.append(f"  {s.name}: {text:<24} # {s.text}")
+    Path(path).write_text("\n".join(lines) + "\n")
+
+
+def _dataclass_leaves(obj: Any, prefix: str = "") -> list[str]:
+    out = []
+    for f in fields(obj):
+        v = getattr(obj, f.name)
+        out += _dataclass_leaves(v, prefix + f.name + ".") if is_dataclass(v) else [prefix + f.name]
+    return out
+
+
+LEAVES = _dataclass_leaves(_DEFAULTS)   # every field of the config (tests: which are settings, which are not)
+__all__ = ["SETTINGS", "BY_NAME", "MODEL_SETTINGS", "MODEL", "PATHS", "LEAVES", "SettingsError", "config_from_values", "config_values",
+           "set_live", "load_params", "write_params"]
