@@ -51,9 +51,9 @@ def main() -> None:
     est = subprocess.Popen(exe("estimator_node") + ["--ros-args", "-p", f"input:={args.input}"], env=env,
                            stdout=subprocess.DEVNULL, stderr=open(os.path.join(logdir, "est.log"), "w"))
     sim = subprocess.Popen(exe("simulator_node") + ["--ros-args", "-p", "scenario:=S2", "-p",
-                                                     f"duration_s:={args.duration}", "-p", f"input:={args.input}",
-                                                     "-p", "wait_for_subscribers:=1", "-p", "start_delay_s:=1.0",
-                                                     "-p", "shutdown_when_done:=true"],
+                                                    f"duration_s:={args.duration}", "-p", f"input:={args.input}",
+                                                    "-p", "wait_for_subscribers:=1", "-p", "start_delay_s:=1.0",
+                                                    "-p", "shutdown_when_done:=true"],
                            env=env, stdout=subprocess.DEVNULL, stderr=open(os.path.join(logdir, "sim.log"), "w"))
     rclpy.init()
     node = rclpy.create_node("bench_realtime")

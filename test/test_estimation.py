@@ -40,7 +40,7 @@ def _scores(run, prof):
 
 
 @pytest.mark.parametrize("scenario, modes, d1, short", [("S0", None, 0.999, 0.999), ("S1", 16, 0.995, 0.999),
-                                                          ("S2", 16, 0.99, 0.998)])
+                                                        ("S2", 16, 0.99, 0.998)])
 def test_fused_accuracy(runs, scenario, modes, d1, short):
     sc = _scores(runs[scenario], _fused(runs[scenario], modes))
     for rail in ("left", "right"):

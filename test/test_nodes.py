@@ -176,7 +176,7 @@ def _drive(messages, est_params=None, per_spin=20, extra=None):
 
 def _block(stamp, t, accel, frame="base_link"):
     return (m.ACCEL_TOPIC, m.POINTCLOUD2, m.encode_cloud(stamp, frame, {"t": t, **{c: accel[:, i]
-                                                                                 for i, c in enumerate(m.CHANNELS)}}))
+                                                                                   for i, c in enumerate(m.CHANNELS)}}))
 
 
 def _edit_blocks(run, fn):
@@ -338,7 +338,7 @@ def test_simulator_and_recorder_report_on_diagnostics(tmp_path):
     with ros_context() as (ctx, ex, nodes):
         sim = SimulatorNode(context=ctx, parameter_overrides=params(duration_s=2.0, start_delay_s=0.0))
         rec = RecorderNode(context=ctx, parameter_overrides=params(bag=str(tmp_path / "b"),
-                                                                    topics=["odom", "not/there"]))
+                                                                   topics=["odom", "not/there"]))
         probe = Probe(ctx, {m.DIAGNOSTICS_TOPIC: m.DIAGNOSTIC_ARRAY})
         nodes += [sim, rec, probe.node]
         for n in nodes:

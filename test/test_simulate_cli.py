@@ -63,7 +63,7 @@ def test_crash_leaves_no_half_written_bag(tmp_path, monkeypatch, capsys):
     with pytest.raises(RuntimeError):
         main(["simulate", "--out", str(out), "--duration", "2"])
     assert not out.exists()
-    assert [p for p in os.listdir(tmp_path)] == []  # the temporary folder is gone too
+    assert os.listdir(tmp_path) == []  # the temporary folder is gone too
 
 
 def test_scenario_presets(tmp_path, capsys):

@@ -154,7 +154,7 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
     for rail, sc in (summary.get("scores") or {}).items():
         if isinstance(sc, dict) and "D1" in sc:
             print(f"{rail:>5} rail: " + ", ".join(f"{b} corr {sc[b]['corr']:.4f} nrmse {sc[b]['nrmse']:.3f}"
-                                                for b in ("D1", "short", "D2")))
+                                                  for b in ("D1", "short", "D2")))
     defects = summary.get("defects") or []
     n_err = sum(d.get("level") == "ERROR" for d in defects)
     line = f"defects: {len(defects)} ({n_err} ERROR, {len(defects) - n_err} WARN)"

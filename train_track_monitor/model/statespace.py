@@ -134,7 +134,7 @@ def lifted_matrices(Phi: np.ndarray, Gamma: np.ndarray, C: np.ndarray, D: np.nda
     powers = [np.eye(n)]
     for _ in range(L):
         powers.append(Phi @ powers[-1])
-    O = np.vstack([C @ powers[k] for k in range(L)])
+    O = np.vstack([C @ powers[k] for k in range(L)])  # noqa: E741 - the lifted model's observability matrix
     markov = [D] + [C @ powers[k - 1] @ Gamma for k in range(1, L)]  # impulse response h_k
     T = np.zeros((L * p, L * m))
     for i in range(L):

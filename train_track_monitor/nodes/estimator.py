@@ -41,7 +41,8 @@ class LatencyHistogram:
     def add(self, lat_ms: np.ndarray) -> None:
         if lat_ms.size:
             np.add.at(self.counts, np.clip(np.round(lat_ms), 0, self.counts.size - 1).astype(np.int64), 1)
-            self.max_ms = float(np.nanmax([self.max_ms, lat_ms.max()])) if np.isfinite(self.max_ms) else float(lat_ms.max())
+            top = float(lat_ms.max())
+            self.max_ms = max(self.max_ms, top) if np.isfinite(self.max_ms) else top
 
     def percentile(self, q: float) -> float:
         n = int(self.counts.sum())
@@ -244,7 +245,8 @@ class EstimatorNode(Node):
         return {
             "input": self.p["input"], "input_rate_Hz": self._period_samples / period,
             "samples_received": c.received, "samples_accepted": c.accepted, "samples_missing": c.missing,
-            "samples_rejected": c.rejected, "samples_nonfinite": c.nonfinite, "values_saturated": c.saturated, "values_silenced": c.silenced,
+            "samples_rejected": c.rejected, "samples_nonfinite": c.nonfinite, "values_saturated": c.saturated,
+            "values_silenced": c.silenced,
             "samples_duplicated": c.duplicated, "samples_out_of_order": c.out_of_order, "samples_late": c.late,
             "instants_incomplete": c.incomplete, "gaps": c.gaps, "long_gaps": c.long_gaps,
             "samples_interpolated": self.cond.repair.interpolated, "filter_restarts": self.est.restarts,

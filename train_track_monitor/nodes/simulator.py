@@ -132,8 +132,8 @@ class SimulatorNode(Node):
             if self.p["mode"] == "synthesise":
                 veh, track, sp, s0 = self._scenario
                 self._start_ns = time.time_ns()
-                self._chunks = simulate_chunks(veh, track, sp, self.p["fs_Hz"], self._noise_rel, None, self.p["seed"], s0,
-                                               self._chunk_samples, self._model)
+                self._chunks = simulate_chunks(veh, track, sp, self.p["fs_Hz"], self._noise_rel, None,
+                                               self.p["seed"], s0, self._chunk_samples, self._model)
         now_s = (time.monotonic() - self._t_start) * self.p["rate"]    # stream time reached
         if self.p["mode"] == "synthesise":
             self._tick_synthesise(now_s)

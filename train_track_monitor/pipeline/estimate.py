@@ -92,7 +92,7 @@ def write_estimate_bag(path: Path, blocks: list[ProfileBlock], half_gauge_m: flo
             if b.x_m.size:
                 last = st = int(b.final_stamp_ns.max())
                 bw.write(m.PROFILE_TOPIC, st, m.encode_rails(st, b.x_m, b.left_m, b.right_m, half_gauge_m,
-                                                            b.left_sigma_m, b.right_sigma_m))
+                                                             b.left_sigma_m, b.right_sigma_m))
             if b.defects:
                 bw.write(m.DEFECTS_TOPIC, last, m.encode_defects(last, b.defects))
 

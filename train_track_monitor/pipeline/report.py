@@ -289,7 +289,8 @@ def _markdown(r: dict, out: Path, files: list[Path], n_def: int) -> Path:
     if d is None or d.size == 0:
         lines += ["None detected.", ""]
     else:
-        lines += ["| chainage (m) | rail | kind | depth (mm) | length (m) | score | action |", "|---|---|---|---|---|---|---|"]
+        lines += ["| chainage (m) | rail | kind | depth (mm) | length (m) | score | action |",
+                  "|---|---|---|---|---|---|---|"]
         for row in np.sort(d, order="chainage_m"):
             act = "inspect (ERROR)" if _is_error(r, row) else "monitor (WARN)"
             lines.append(f"| {row['chainage_m']:.2f} | {row['rail']} | {row['kind']} | {row['amplitude_mm']:.2f} | "
@@ -297,8 +298,8 @@ def _markdown(r: dict, out: Path, files: list[Path], n_def: int) -> Path:
         lines.append("")
     q = r["quality"]
     if q is not None and q.size:
-        lines += ["## Track quality (σ of the D1 band per 200 m)", "", "| segment (m) | left (mm) | right (mm) | complete |",
-                  "|---|---|---|---|"]
+        lines += ["## Track quality (σ of the D1 band per 200 m)", "",
+                  "| segment (m) | left (mm) | right (mm) | complete |", "|---|---|---|---|"]
         lines += [f"| {a:.0f}–{b:.0f} | {lft:.3f} | {rgt:.3f} | {'yes' if c else 'no'} |"
                   for a, b, lft, rgt, c in zip(q["start_m"], q["end_m"], q["left_sd_mm"], q["right_sd_mm"],
                                                q["complete"])]
