@@ -11,6 +11,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from .params import ParamSpec
+from .usage import wants_help
 
 
 def qos_profile(depth: int, reliable: bool = True, transient_local: bool = False) -> QoSProfile:
@@ -89,9 +90,17 @@ class Diagnostics:
         self._pub.publish(self._m.encode_diagnostics(time.time_ns(), self._statuses()))
 
 
-def run(node_factory: Callable[..., Node], args: list[str] | None = None) -> int:
-    """``main`` of a node executable: init, spin, clean Ctrl-C (no traceback), try_shutdown."""
-    rclpy.init(args=args if args is not None else sys.argv)
+def run(node_factory: Callable[..., Node], args: list[str] | None = None,
+        usage_text: Callable[[], str] | None = None) -> int:
+    """``main`` of a node executable: init, spin, clean Ctrl-C (no traceback), try_shutdown.
+
+    ``-h``/``--help`` before any ``--ros-args`` prints ``usage_text()`` and returns 0 without starting ROS.
+    """
+    argv = args if args is not None else sys.argv
+    if usage_text is not None and wants_help(argv):
+        print(usage_text(), end="")
+        return 0
+    rclpy.init(args=argv)
     node = None
     code = 0
     try:

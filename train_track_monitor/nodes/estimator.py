@@ -26,6 +26,7 @@ from ..estimation.settings import SETTINGS, config_from_values
 from ..estimation.streaming import ProfileBlock
 from .common import Diagnostics, declare, qos_profile, run
 from .params import ESTIMATOR
+from .usage import usage
 
 STATUS_NAME = "train_track_monitor/estimator"
 QUALITY_NAME = "train_track_monitor/track_quality"   # the latest 200 m segment (detection/quality.py)
@@ -314,7 +315,9 @@ class EstimatorNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return run(EstimatorNode, args)
+    """``estimator_node``; ``--help`` lists the parameters."""
+    return run(EstimatorNode, args, lambda: usage("estimator_node", ESTIMATOR, __doc__, "estimator.yaml",
+                                                  "estimator_node"))
 
 
 if __name__ == "__main__":  # pragma: no cover

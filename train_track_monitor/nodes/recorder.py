@@ -22,6 +22,7 @@ from ..io import messages as m
 from ..io.bags import BagWriter, qos
 from .common import Diagnostics, declare, qos_profile, run
 from .params import RECORDER
+from .usage import usage
 
 
 class RecorderNode(Node):
@@ -87,7 +88,9 @@ class RecorderNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return run(RecorderNode, args)
+    """``recorder_node``; ``--help`` lists the parameters."""
+    return run(RecorderNode, args, lambda: usage("recorder_node", RECORDER, __doc__, "recorder.yaml",
+                                                 "recorder_node"))
 
 
 if __name__ == "__main__":  # pragma: no cover

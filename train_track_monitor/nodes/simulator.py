@@ -27,6 +27,7 @@ from ..sim.simulation import KMH, simulate_chunks
 from ..model.statespace import continuous_model, discretise
 from .common import Diagnostics, declare, qos_profile, run
 from .params import SIMULATOR
+from .usage import usage
 
 
 class SimulatorNode(Node):
@@ -176,7 +177,9 @@ class SimulatorNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return run(SimulatorNode, args)
+    """``simulator_node``; ``--help`` lists the parameters."""
+    return run(SimulatorNode, args, lambda: usage("simulator_node", SIMULATOR, __doc__, "simulator.yaml",
+                                                  "simulator_node"))
 
 
 if __name__ == "__main__":  # pragma: no cover
