@@ -31,3 +31,4 @@ estimator_node:
     defect_separation_m: 1.0                # one defect is reported per this distance [m]
     quality_segment_m: 200.0                # segment length of the track quality index; 0: off [m]
     dint_highpass_Hz: 0.5                   # double integration only: its drift high-pass [Hz]
+    calibration_file: estimator_params.yaml # ~/save_calibration writes the settings in use here

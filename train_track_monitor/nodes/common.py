@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import sys
+import time
 from typing import Any, Callable
 
 import rclpy
@@ -83,11 +84,16 @@ class Diagnostics:
         self._m = m
         self._statuses = statuses
         self._pub = node.create_publisher(DiagnosticArray, m.DIAGNOSTICS_TOPIC, qos_profile(10))
-        node.create_timer(period_s, self.publish)
+        self._node = node
+        self._timer = node.create_timer(period_s, self.publish)
 
     def publish(self) -> None:
-        import time
         self._pub.publish(self._m.encode_diagnostics(time.time_ns(), self._statuses()))
+
+    def close(self) -> None:
+        """Stop publishing (the lifecycle node's cleanup)."""
+        self._node.destroy_timer(self._timer)
+        self._node.destroy_publisher(self._pub)
 
 
 def run(node_factory: Callable[..., Node], args: list[str] | None = None,

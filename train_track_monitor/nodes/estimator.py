@@ -10,21 +10,27 @@ the input and of the filter goes out on ``/diagnostics`` every second.
 """
 from __future__ import annotations
 
+import os
 import time
 from collections import deque
+from pathlib import Path
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
+from rclpy.timer import Timer
 from sensor_msgs.msg import Imu, PointCloud2
+from std_srvs.srv import Trigger
+from visualization_msgs.msg import MarkerArray
 
 from ..io import cdr, messages as m
 from ..estimation.intake import ImuAligner, InputConditioner, drive
 from ..estimation.setup import build_estimator
-from ..estimation.settings import SETTINGS, config_from_values
+from ..estimation.settings import SETTINGS, config_from_values, write_params
 from ..estimation.streaming import ProfileBlock
 from .common import Diagnostics, declare, qos_profile, run
+from .markers import MARKERS_TOPIC, DefectMarkers, level_name
 from .params import ESTIMATOR
 from .usage import usage
 
@@ -53,9 +59,23 @@ class LatencyHistogram:
 
 
 class EstimatorNode(Node):
+    """The estimator as a plain node: model, publishers and subscriptions at construction.
+
+    ``configure_estimator`` and ``open_inputs`` are the two halves that the managed
+    variant (``estimator_lifecycle.py``) calls on configure and on activate.
+    """
+
+    managed = False                # the lifecycle variant configures and activates on request
+
     def __init__(self, **kwargs):
         super().__init__("estimator_node", **kwargs)
         self.p = declare(self, ESTIMATOR, self._on_change)
+        if not self.managed:
+            self.configure_estimator()
+            self.open_inputs()
+
+    def configure_estimator(self) -> None:
+        """Build the model and the filter; open the publishers, the services and /diagnostics."""
         cfg = config_from_values({s.name: self.p[s.name] for s in SETTINGS})
         modes = None if self.p["modes"] == 0 else self.p["modes"]
         self.vehicle, self.est, self.info = build_estimator(self.p["vehicle"] or None, modes, self.p["fs_Hz"], cfg)
@@ -85,23 +105,72 @@ class EstimatorNode(Node):
         self._last_counts = None
         self._nis_prev = (0.0, 0)
         # topics
-        self.pub_profile = self.create_publisher(PointCloud2, m.PROFILE_TOPIC, qos_profile(100))
-        self.pub_defects = self.create_publisher(DiagnosticArray, m.DEFECTS_TOPIC, qos_profile(100))
+        self.pub_profile = self.make_publisher(PointCloud2, m.PROFILE_TOPIC, qos_profile(100))
+        self.pub_defects = self.make_publisher(DiagnosticArray, m.DEFECTS_TOPIC, qos_profile(100))
+        self.pub_markers = self.make_publisher(MarkerArray, MARKERS_TOPIC, qos_profile(100))
+        self.markers = DefectMarkers(self.half_gauge)
         self.defects_published = 0
         self.quality_segments: list[dict] = []
+        self.triggers = [self.create_service(Trigger, "~/reset", self._on_reset),
+                         self.create_service(Trigger, "~/save_calibration", self._on_save_calibration)]
+        self.diagnostics = Diagnostics(self, self._statuses, self.p["diagnostics_period_s"])
+
+    def make_publisher(self, msg_type, topic: str, qos):
+        """A publisher (the lifecycle variant makes lifecycle publishers)."""
+        return self.create_publisher(msg_type, topic, qos)
+
+    def open_inputs(self) -> None:
+        """Subscribe to the axle-box input and the odometry (``self.inputs``: what ``close_inputs`` ends)."""
+        self.inputs: list = []
         if self.p["input"] == "block":
-            self.create_subscription(PointCloud2, m.ACCEL_TOPIC, self._on_block,
-                                     qos_profile(self.p["accel_qos_depth"]), raw=True)
+            self.inputs.append(self.create_subscription(PointCloud2, m.ACCEL_TOPIC, self._on_block,
+                                                        qos_profile(self.p["accel_qos_depth"]), raw=True))
         else:
             q = qos_profile(self.p["imu_qos_depth"], reliable=not self.p["imu_best_effort"])
             self._imu_layout = [cdr.ImuLayout(m.imu_frame(c)) for c in m.CHANNELS]
             for j, c in enumerate(m.CHANNELS):
-                self.create_subscription(Imu, m.imu_topic(c), lambda d, j=j: self._on_imu(j, d), q, raw=True)
-            self.create_timer(0.02, self._drain_imu)
-        self.create_subscription(Odometry, m.ODOM_TOPIC, self._on_odom, qos_profile(100), raw=True)
-        self.diagnostics = Diagnostics(self, self._statuses, self.p["diagnostics_period_s"])
+                self.inputs.append(self.create_subscription(Imu, m.imu_topic(c), lambda d, j=j: self._on_imu(j, d),
+                                                            q, raw=True))
+            self.inputs.append(self.create_timer(0.02, self._drain_imu))
+        self.inputs.append(self.create_subscription(Odometry, m.ODOM_TOPIC, self._on_odom, qos_profile(100), raw=True))
         self.get_logger().info(f"estimating from {self.p['input']} input at {self.p['fs_Hz']:g} Hz, "
                                f"{self.info['model']} ({self.info['states']} states)")
+
+    def close_inputs(self) -> None:
+        """End the subscriptions (and the Imu timer); the filter, its state and the counters stay."""
+        for h in getattr(self, "inputs", []):
+            (self.destroy_timer if isinstance(h, Timer) else self.destroy_subscription)(h)
+        self.inputs = []
+
+    # ------------------------------------------------------------ services
+    def _on_reset(self, request, response):
+        """``~/reset``: finish the current stretch (published), then restart the filter cold."""
+        self._publish(self.est.restart())
+        response.success = True
+        response.message = (f"filter restarted (restart {self.est.restarts}); the profile resumes once every "
+                            "wheel has passed the restart point")
+        self.get_logger().info(f"~/reset: {response.message}")
+        return response
+
+    def _on_save_calibration(self, request, response):
+        """``~/save_calibration``: the model and filter settings in use, as an ``estimate --params`` file."""
+        path = Path(self.p["calibration_file"]).expanduser().resolve()
+        tmp = path.with_name(f".{path.name}.tmp")       # whole or not at all: written aside, then renamed
+        cfg = config_from_values({s.name: self.p[s.name] for s in SETTINGS})   # the live values included
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_params(tmp, cfg, f"written by estimator_node {self.get_fully_qualified_name()} at "
+                         f"{time.strftime('%Y-%m-%d %H:%M:%S')} ({self.info['model']}, vehicle "
+                         f"{self.info['vehicle']}, fs {self.p['fs_Hz']:g} Hz)")
+            os.replace(tmp, path)
+        except OSError as exc:
+            tmp.unlink(missing_ok=True)
+            response.success, response.message = False, f"cannot write {path}: {exc.strerror or exc}"
+            self.get_logger().error(f"~/save_calibration: {response.message}")
+            return response
+        response.success, response.message = True, f"wrote {path}"
+        self.get_logger().info(f"~/save_calibration: {response.message}")
+        return response
 
     # -------------------------------------------------------------- inputs
     def _reject(self, reason: str) -> None:
@@ -196,10 +265,16 @@ class EstimatorNode(Node):
             if b.defects:
                 stamp = int(b.final_stamp_ns.max()) if b.final_stamp_ns.size else time.time_ns()
                 self.pub_defects.publish(m.encode_defects(stamp, b.defects))
+                self.pub_markers.publish(self.markers.array(stamp, b.defects))
                 self.defects_published += len(b.defects)
-                for d in b.defects:
-                    self.get_logger().warning(f"defect: {d['kind']} on the {d['rail']} rail at "
-                                              f"{d['chainage_m']:.2f} m, {d['amplitude_mm']:.2f} mm")
+                for d in b.defects:             # at the level the report gives it: WARN monitor, ERROR inspect
+                    level = level_name(d.get("level", "WARN"))
+                    text = (f"defect ({level}): {d['kind']} on the {d['rail']} rail at {d['chainage_m']:.2f} m, "
+                            f"{d['amplitude_mm']:.2f} mm")
+                    if level == "ERROR":        # one call site per severity (rclpy requires it)
+                        self.get_logger().error(text)
+                    else:
+                        self.get_logger().warning(text)
             self.quality_segments += b.quality
             n = b.x_m.size
             if not n:

@@ -25,6 +25,8 @@ ESTIMATOR = (
     ParamSpec("imu_qos_depth", 1000, "keep-last depth of each Imu subscription", "messages", 1, 100000),
     ParamSpec("imu_best_effort", False, "Imu subscriptions best effort instead of reliable"),
     ParamSpec("diagnostics_period_s", 1.0, "period of /diagnostics", "s", 0.05, 60.0),
+    ParamSpec("calibration_file", "estimator_params.yaml", "~/save_calibration writes the settings in use here "
+              "(an estimate --params file; relative to the working folder)", read_only=False),
 ) + SETTINGS   # the estimator's settings: the same schema as the params file (estimation/settings.py)
 
 SIMULATOR = (
