@@ -10,7 +10,9 @@ import pytest
 from train_track_monitor.nodes.params import SPECS
 from train_track_monitor.nodes.usage import usage, wants_help
 
-MODULES = {"estimator_node": "estimator", "simulator_node": "simulator", "recorder_node": "recorder"}
+MODULES = {"estimator_node": "estimator", "estimator_lifecycle_node": "estimator_lifecycle",
+           "simulator_node": "simulator", "recorder_node": "recorder"}
+SPECS = {**SPECS, "estimator_lifecycle_node": SPECS["estimator_node"]}
 
 
 @pytest.mark.parametrize("node", sorted(MODULES))

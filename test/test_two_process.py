@@ -114,17 +114,17 @@ def test_recorder_after_sigkill_is_recoverable(tmp_path, capsys):
 
 @pytest.mark.skipif(shutil.which("colcon") is None, reason="colcon is not installed (the README set-up installs it)")
 def test_colcon_build_installs_the_executables(tmp_path):
+    # the README's recipe: the checkout linked into a workspace (a copy would take .venv along)
     ws = tmp_path / "ws"
     (ws / "src").mkdir(parents=True)
     root = Path(__file__).resolve().parent.parent
-    shutil.copytree(root, ws / "src" / "train_track_monitor",
-                    ignore=shutil.ignore_patterns(".venv", ".git", "out", "build", "install", "log", "*.egg-info",
-                                                  "__pycache__"))
-    r = subprocess.run(["colcon", "build", "--base-paths", "src", "--packages-select", "train_track_monitor"],
+    (ws / "src" / "train_track_monitor").symlink_to(root)
+    r = subprocess.run(["colcon", "build", "--packages-select", "train_track_monitor"],
                        cwd=ws, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout + r.stderr
     lib = ws / "install" / "train_track_monitor" / "lib" / "train_track_monitor"
-    for exe in ("estimator_node", "simulator_node", "recorder_node", "train-track-monitor"):
+    for exe in ("estimator_node", "estimator_lifecycle_node", "simulator_node", "recorder_node",
+                "train-track-monitor"):
         assert (lib / exe).is_file() and os.access(lib / exe, os.X_OK), exe
     share = ws / "install" / "train_track_monitor" / "share" / "train_track_monitor"
     for f in ("package.xml", "config/estimator.yaml", "config/simulator.yaml", "config/recorder.yaml"):
