@@ -44,7 +44,7 @@ def main() -> None:
             print(f"estimate, {form} bag, {args.duration:.0f} s of 8 x 1 kHz on {os.cpu_count()} cores: "
                   f"whole command {wall:.2f} s = {args.duration / wall:.0f}x faster than real time; "
                   f"filter, fusion, detection, quality alone {s['timing']['estimate_s']:.2f} s = "
-                  f"{1 / s['timing']['real_time_factor']:.0f}x")
+                  f"{s['timing']['real_time_factor']:.0f}x")
             if form == "block":
                 # a field recording: no ground truth, so no scoring and no truth files
                 field = Path(tmp) / "field"

@@ -89,7 +89,8 @@ def main() -> None:
     print(f"  estimator CPU {100 * cpu:.1f} % of one core (user + system, /proc)")
     lat = {k: float(last.get(f"latency_{k}_ms_all", "nan")) for k in ("p50", "p95", "max")}
     print(f"  profile latency over the run: p50 {lat['p50']:.1f} ms, p95 {lat['p95']:.1f} ms, max {lat['max']:.1f} ms")
-    print(f"  estimator processing RTF {float(last.get('processing_rtf', 'nan')):.4f} (callbacks only), "
+    print(f"  estimator real-time factor {float(last.get('real_time_factor', 'nan')):.1f} "
+          "(data s / callback s; > 1 keeps up), "
           f"mean NIS {last.get('nis_mean')}, profile points {last.get('profile_points')}")
 
 

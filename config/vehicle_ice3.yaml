@@ -1,4 +1,4 @@
-# Reference vehicle: ICE3-type power car (../shared/design/vehicle.md).
+# Reference vehicle: ICE3-type power car (docs/vehicle.md).
 #
 # A vehicle is data. Coordinates are REP 103 in the vehicle frame: x forward
 # from the car body centre, y to the left, z up from the rail top. Each body

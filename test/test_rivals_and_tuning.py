@@ -9,6 +9,7 @@ import pytest
 from train_track_monitor.cli import main
 from train_track_monitor.pipeline.estimate import feed_recording
 from train_track_monitor.estimation.baselines import DoubleIntegration
+from train_track_monitor.estimation.dkf import DKFParams
 from train_track_monitor.estimation.setup import build_estimator, load_params
 from train_track_monitor.estimation.streaming import EstimatorConfig, ProfileBlock
 from train_track_monitor.estimation.tuning import curvature
@@ -62,8 +63,9 @@ def test_tune_writes_params_that_estimate_reads(s2, tmp_path, capsys):
     bag = tmp_path / "s2"
     write_run_bag(s2, bag)
     out = tmp_path / "tune"
-    assert main(["tune", str(bag), "--out", str(out), "--seconds", "4", "--per-decade", "2"]) == 0
-    assert "corner at Q^v" in capsys.readouterr().out
+    assert main(["tune", str(bag), "--out", str(out), "--seconds", "4", "--per-decade", "2", "--rule", "corner"]) == 0
+    said = capsys.readouterr().out
+    assert "corner at Q^v" in said and "note: the corner is the chapter's rule" in said
     png = (out / "l_curve.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
     lc = json.loads((out / "l_curve.json").read_text())
@@ -78,7 +80,18 @@ def test_tune_writes_params_that_estimate_reads(s2, tmp_path, capsys):
     # the plateau rule picks a larger Q^v than the corner
     assert main(["tune", str(bag), "--out", str(tmp_path / "t2"), "--seconds", "4", "--per-decade", "2",
                  "--rule", "plateau"]) == 0
-    assert json.loads((tmp_path / "t2" / "l_curve.json").read_text())["Qv_best"] > qv
+    t2 = json.loads((tmp_path / "t2" / "l_curve.json").read_text())
+    assert t2["Qv_best"] > qv
+    # the default (plateau) never writes a Q^v below the starting one, so it cannot make the estimate worse
+    assert main(["tune", str(bag), "--out", str(tmp_path / "t4"), "--seconds", "4", "--per-decade", "2"]) == 0
+    t4 = json.loads((tmp_path / "t4" / "l_curve.json").read_text())
+    assert t4["rule"] == "plateau" and t4["Qv_best"] == t2["Qv_best"] < DKFParams().Qv
+    assert load_params(tmp_path / "t4" / "params.yaml").dkf.Qv == pytest.approx(DKFParams().Qv, rel=1e-5)
+    assert "(the starting value, above the plateau)" in capsys.readouterr().out
+    (tmp_path / "start.yaml").write_text("Qv: 1.0e6\n")       # a start below the plateau: raised to it
+    assert main(["tune", str(bag), "--out", str(tmp_path / "t5"), "--seconds", "4", "--per-decade", "2",
+                 "--params", str(tmp_path / "start.yaml")]) == 0
+    assert load_params(tmp_path / "t5" / "params.yaml").dkf.Qv == pytest.approx(t2["Qv_best"], rel=1e-5)
     capsys.readouterr()
     assert main(["tune", str(bag), "--out", str(tmp_path / "t3"), "--qv-range", "5:1"]) == 2
     assert "MIN < MAX" in capsys.readouterr().err

@@ -1,7 +1,7 @@
-"""``train-track-monitor``: the offline commands (model, simulate, estimate, tune, report).
+"""``train-track-monitor``: the offline commands (model, simulate, estimate, tune, report, recover).
 
 Every sub-command exits 0 on success and 2 on bad usage or bad input, with a
-one-line reason on stderr (interfaces.md). The work itself lives in the
+one-line reason on stderr (docs/interfaces.md). The work itself lives in the
 core modules; this file only parses, checks and prints.
 """
 from __future__ import annotations
@@ -79,15 +79,16 @@ def _add_simulate(sub) -> None:
     from ..sim.scenarios import SCENARIOS
     p = sub.add_parser("simulate", help="full-model run over random rails, written as a bag with ground truth")
     p.add_argument("--out", required=True, help="output bag folder (must not exist unless --overwrite)")
-    p.add_argument("--scenario", choices=sorted(SCENARIOS), help="preset of evaluation.md (S0-S6); "
+    p.add_argument("--scenario", choices=sorted(SCENARIOS), help="preset of docs/evaluation.md (S0-S6); "
                    "options given explicitly override it")
     p.add_argument("--duration", type=_positive(), help="seconds (default 10)")
     sp = p.add_mutually_exclusive_group()
     sp.add_argument("--speed", type=_positive(), help="constant speed, km/h (default 150)")
     sp.add_argument("--speed-profile", type=_speed_profile, metavar="A:B", help="linear ramp from A to B km/h")
     p.add_argument("--seed", type=int, default=1, help="seed of the rails and the noise (default 1)")
-    p.add_argument("--noise-rel", type=_non_negative, help="noise std / channel RMS (default 0)")
-    p.add_argument("--noise-sigma", type=_non_negative, help="absolute noise std, m/s^2 (instead of --noise-rel)")
+    noise = p.add_mutually_exclusive_group()
+    noise.add_argument("--noise-rel", type=_non_negative, help="noise std / channel RMS (default 0)")
+    noise.add_argument("--noise-sigma", type=_non_negative, help="absolute noise std, m/s^2 (instead of --noise-rel)")
     p.add_argument("--welds", type=int, help="number of random weld dips (a 0.2-0.8 mm, 0.5-1.2 m long)")
     p.add_argument("--defect", type=_defect, action="append", default=[],
                    metavar="KIND:RAIL:X:A:L", help="add a defect: kind weld|dipped_joint|squat, rail left|right, "
@@ -124,6 +125,12 @@ def _bag_and_model_args(p: argparse.ArgumentParser, out_help: str) -> None:
     p.add_argument("--vehicle", help="vehicle YAML (default: the reference ICE3-type car)")
 
 
+METHOD_NAMES = {"dkf": "dual Kalman filter", "akf": "augmented Kalman filter", "dint": "double integration"}
+AKF_NOTE = ("the augmented Kalman filter is a rival shown for comparison: on this model its random-walk input is "
+            "unobservable at DC from accelerations, so it has no steady state and drifts (correlation near 0 on "
+            "the scenarios; docs/evaluation.md); use the default dkf")
+
+
 def _add_estimate(sub) -> None:
     p = sub.add_parser("estimate", help="the estimator over a bag: profile.csv, defects.csv, summary.json, a bag")
     _bag_and_model_args(p, "output folder")
@@ -144,11 +151,15 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
     except (ValueError, BagError) as exc:
         raise UsageError(str(exc)) from exc
     t = summary["timing"]
-    print(f"estimated {summary['duration_s']:.1f} s ({summary['input']} input, {summary['estimator']['model']}) "
-          f"in {t['estimate_s']:.2f} s: {1 / max(t['real_time_factor'], 1e-9):.0f}x faster than real time; "
+    method = summary["estimator"]["method"]
+    print(f"estimated {summary['duration_s']:.1f} s ({summary['input']} input, {METHOD_NAMES.get(method, method)}, "
+          f"{summary['estimator']['model']}) "
+          f"in {t['estimate_s']:.2f} s: real-time factor {t['real_time_factor']:.0f} (data s / wall s); "
           f"{summary['profile_points']} profile points -> {args.out}")
     for note in summary["notes"]:
         print(f"note: {note}")
+    if method == "akf":
+        print(f"note: {AKF_NOTE}")
     if summary.get("seconds_lost") is not None:
         print(f"note: {summary['seconds_lost']:.2f} s of the recording were lost to truncation")
     for rail, sc in (summary.get("scores") or {}).items():
@@ -185,8 +196,10 @@ def _add_tune(sub) -> None:
     _bag_and_model_args(p, "output folder (params.yaml, l_curve.png, l_curve.json)")
     p.add_argument("--params", help="starting parameters YAML (Qw, Qr, ... kept; Qv is swept)")
     p.add_argument("--seconds", type=_positive(), default=20.0, help="data used from the bag's start, s (default 20)")
-    p.add_argument("--rule", choices=("corner", "plateau"), default="corner",
-                   help="corner: maximum curvature (the chapter); plateau: smallest Q^v at full input norm")
+    p.add_argument("--rule", choices=("plateau", "corner"), default="plateau",
+                   help="plateau (default): the smallest Q^v at full input norm, but never below the starting "
+                        "Q^v (a larger Q^v never scored worse); corner: the chapter's maximum curvature, "
+                        "2-3 decades lower, which costs accuracy on this model (docs/evaluation.md)")
     p.add_argument("--qv-range", type=_qv_range, default=(1e4, 1e14), help="sweep MIN:MAX, N² (default 1e4:1e14)")
     p.add_argument("--per-decade", type=_positive(int), default=3, help="sweep points per decade (default 3)")
     p.add_argument("--calibrate", action="store_true",
@@ -210,8 +223,15 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         print(f"calibration: wheelset lateral mode at {c['lateral_mode_measured_Hz']:.3f} Hz in the data, "
               f"{c['lateral_mode_model_Hz']:.3f} Hz in the model: wheelset mass fits x {c['fitted_scale']:.4f}, "
               f"applied x {c['wheelset_mass_scale']:.4f} (1 % dead band)")
+    kept = res["rule"] == "plateau" and res["Qv_written"] > res["Qv_best"]
     print(f"L-curve over {res['seconds']:.1f} s, {len(res['Qv'])} values of Q^v: {res['rule']} at "
-          f"Q^v = {res['Qv_best']:.3g} N^2 -> {args.out}/params.yaml (use: estimate --params)")
+          f"Q^v = {res['Qv_best']:.3g} N^2; params.yaml: Q^v = {res['Qv_written']:.3g} N^2"
+          f"{' (the starting value, above the plateau)' if kept else ''} -> {args.out}/params.yaml "
+          "(use: estimate --params)")
+    if res["rule"] == "corner":
+        print("note: the corner is the chapter's rule; on this model it lies 2-3 decades below the Q^v that "
+              "scores best and smooths the profile (bags/sample_150kmh: D1 0.9996 -> 0.944, D2 0.998 -> 0.72); "
+              "the default rule is plateau (docs/evaluation.md)")
     return 0
 
 
@@ -224,13 +244,23 @@ def _add_recover(sub) -> None:
     p.set_defaults(func=_cmd_recover)
 
 
+def _cut_reason(reason: str) -> str:
+    """The reader's reason for a cut, readable when the exception carried no detail ('EndOfFile: ')."""
+    kind, _, detail = reason.partition(":")
+    if detail.strip():
+        return reason
+    if kind.strip() == "EndOfFile":
+        return "the file ends in the middle of a record"
+    return kind.strip() or "reason unknown"
+
+
 def _cmd_recover(args: argparse.Namespace) -> int:
     from ..io.bags import BagError, recover_bag
     try:
         n, raw = recover_bag(args.source, args.out, args.overwrite)
     except BagError as exc:
         raise UsageError(str(exc)) from exc
-    note = f" (the tail was cut: {raw.truncation_reason})" if raw.truncated else ""
+    note = f" (the tail was cut: {_cut_reason(raw.truncation_reason)})" if raw.truncated else ""
     print(f"recovered {n} messages on {len(raw.topics)} topics from {raw.path} -> {args.out}{note}")
     return 0
 
@@ -253,7 +283,10 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="train-track-monitor", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="train-track-monitor", description=__doc__.splitlines()[0].replace("``", ""),
+                     epilog="The contract (topics, frames, units, scenarios, metrics) and how to connect real "
+                            "sensors: docs/ in the repository (interfaces.md, evaluation.md, vehicle.md, "
+                            "architecture.md, connecting_sensors.md, demo.md).")
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for add in (_add_model, _add_simulate, _add_estimate, _add_tune, _add_recover, _add_report):

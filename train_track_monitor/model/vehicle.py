@@ -1,6 +1,6 @@
 """A vehicle as data: bodies, points and spring-dampers → M, C, K, W^v, W^a.
 
-The multibody model of ``shared/design/vehicle.md``: rigid bodies with five
+The multibody model of ``docs/vehicle.md``: rigid bodies with five
 DOFs each (lateral ``y``, vertical ``z``, roll ``phi``, pitch ``theta``, yaw
 ``psi``), small rotations, linear spring-dampers between body points, and a
 rigid track under linearised Hertz contact springs. A point at offset r from

@@ -125,6 +125,7 @@ def run(node_factory: Callable[..., Node], args: list[str] | None = None,
             close = getattr(node, "close", None)
             if close is not None:
                 close()
+            code = getattr(node, "exit_code", code)     # a node that could not finish its work says so
             node.destroy_node()
         rclpy.try_shutdown()
     return code

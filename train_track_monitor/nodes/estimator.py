@@ -331,7 +331,8 @@ class EstimatorNode(Node):
             "silent_channels": ",".join(silent), "odom_received": self.odom_received,
             "odom_rejected": self.odom_rejected, "odom_absent": self.odom_absent(),
             "nis": self._period_nis(), "nis_mean": getattr(self.est.filter, "nis", float("nan")),
-            "processing_rtf": self.proc_s / data_s if data_s else float("nan"),
+            # data seconds per second spent in the callbacks: > 1 keeps up (the convention of summary.json)
+            "real_time_factor": data_s / self.proc_s if data_s and self.proc_s else float("nan"),
             "latency_p50_ms": float(np.percentile(lat, 50)) if lat.size else float("nan"),
             "latency_p95_ms": float(np.percentile(lat, 95)) if lat.size else float("nan"),
             "latency_max_ms": float(lat.max()) if lat.size else float("nan"),

@@ -79,7 +79,15 @@ class RecorderNode(Node):
         if self._closed:
             return
         self._closed = True
-        self.bag.close()
+        try:
+            self.bag.close()
+        except OSError as exc:     # the partial folder was removed (or its disk went away) while recording
+            self.bag.abort()
+            self.exit_code = 1
+            print(f"[recorder_node] error: cannot finish {self.path}: {exc.strerror or exc} "
+                  f"({getattr(exc, 'filename', None) or self.bag.partial_path}); the recording is lost",
+                  file=sys.stderr)
+            return
         msg = f"wrote {self.path}: " + ", ".join(f"{t} {n}" for t, n in self.count.items())
         if self.context.ok():
             self.get_logger().info(msg)

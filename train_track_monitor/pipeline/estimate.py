@@ -149,7 +149,8 @@ def run_estimate(bag: str, out: str, modes: int | None = 16, vehicle: str | None
         "profile_points": int(prof.x_m.size),
         "chainage_m": [float(prof.x_m[0]), float(prof.x_m[-1])] if prof.x_m.size else None,
         "timing": {"build_s": t_build, "estimate_s": t_run, "cores": _cores(),
-                   "real_time_factor": t_run / rec.duration_s},
+                   # data seconds per wall second: > 1 is faster than real time (docs/interfaces.md)
+                   "real_time_factor": rec.duration_s / max(t_run, 1e-9)},
         "defects": defects,
         "track_quality": prof.quality,
     }

@@ -193,6 +193,16 @@ def plot_defects(r: dict, path: Path, max_panels: int = 24) -> int:
     return n
 
 
+def segment_note(coverage: float, complete: bool) -> str:
+    """'' for a complete segment; 'partial (73 %)' where data covered only part of it; 'edge' where the
+    segment was covered but not the 100 m beyond an end that the zero-phase D1 band-pass needs."""
+    if complete:
+        return ""
+    if coverage < 0.995:
+        return f"partial ({100 * coverage:.0f} %)"
+    return "edge (< 100 m margin)"
+
+
 def plot_quality(r: dict, path: Path) -> None:
     plt = _plt()
     q = r["quality"]
@@ -209,8 +219,9 @@ def plot_quality(r: dict, path: Path) -> None:
             if truth_q:
                 ax.plot(centre + (k - 0.5) * wdt, [t[f"{rail}_sd_mm"] for t in truth_q][:q.size], "k_", ms=14,
                         label="truth" if k == 0 else None)
-        ax.set_xticks(centre, [f"{a:.0f}–{b:.0f}" + ("" if c else "\n(partial)")
-                               for a, b, c in zip(q["start_m"], q["end_m"], q["complete"])], fontsize=7)
+        ax.set_xticks(centre, [f"{a:.0f}–{b:.0f}" + (f"\n{segment_note(v, c)}" if not c else "")
+                               for a, b, v, c in zip(q["start_m"], q["end_m"], q["coverage"], q["complete"])],
+                      fontsize=7)
     ax.set(title="track quality: standard deviation of the longitudinal level, D1 (3–25 m), per 200 m",
            xlabel="segment (m)", ylabel="σ (mm)")
     ax.legend(fontsize=8)
@@ -300,10 +311,13 @@ def _markdown(r: dict, out: Path, files: list[Path], n_def: int) -> Path:
     if q is not None and q.size:
         lines += ["## Track quality (σ of the D1 band per 200 m)", "",
                   "| segment (m) | left (mm) | right (mm) | complete |", "|---|---|---|---|"]
-        lines += [f"| {a:.0f}–{b:.0f} | {lft:.3f} | {rgt:.3f} | {'yes' if c else 'no'} |"
-                  for a, b, lft, rgt, c in zip(q["start_m"], q["end_m"], q["left_sd_mm"], q["right_sd_mm"],
-                                               q["complete"])]
-        lines.append("")
+        lines += [f"| {a:.0f}–{b:.0f} | {lft:.3f} | {rgt:.3f} | {'yes' if c else 'no: ' + segment_note(v, c)} |"
+                  for a, b, lft, rgt, v, c in zip(q["start_m"], q["end_m"], q["left_sd_mm"], q["right_sd_mm"],
+                                                  q["coverage"], q["complete"])]
+        lines += ["", "A segment is complete when the data cover it and 100 m beyond each end (the zero-phase "
+                  "D1 band-pass needs them); 'edge' segments are covered but lack a margin, 'partial' ones are "
+                  "only partly covered; the estimate's worst-segment line counts complete ones only "
+                  "(docs/evaluation.md).", ""]
     lines += ["## Figures", ""] + [f"![{f.stem}]({f.name})" for f in files]
     path = out / "report.md"
     path.write_text("\n".join(lines) + "\n")

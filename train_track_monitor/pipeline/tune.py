@@ -13,9 +13,15 @@ from .recording import load_recording
 
 
 def run_tune(bag: str, out: str, modes: int | None = 16, vehicle: str | None = None, params: str | None = None,
-             seconds: float = 20.0, rule: str = "corner", qv_range: tuple[float, float] = (1e4, 1e14),
+             seconds: float = 20.0, rule: str = "plateau", qv_range: tuple[float, float] = (1e4, 1e14),
              per_decade: int = 3, overwrite: bool = False, progress=None, calibrate: bool = False) -> dict:
-    """Sweep Q^v over the first ``seconds`` of the bag; the chosen value goes to OUT/params.yaml."""
+    """Sweep Q^v over the first ``seconds`` of the bag; the chosen value goes to OUT/params.yaml.
+
+    ``plateau`` (the default) writes the larger of the plateau and the starting Q^v (``params`` or the
+    default 1e10 N²): on this model accuracy never falls with a larger Q^v, so the default can only keep or
+    raise it, never make the estimate worse. ``corner`` writes the chapter's L-curve corner as it is; it lies
+    2-3 decades below the Q^v that scores best (docs/evaluation.md).
+    """
     out_dir = output_folder(out, overwrite)
     if not (0 < qv_range[0] < qv_range[1]):
         raise ValueError(f"the Q^v range must be 0 < min < max, got {qv_range[0]:g}:{qv_range[1]:g}")
@@ -36,11 +42,14 @@ def run_tune(bag: str, out: str, modes: int | None = 16, vehicle: str | None = N
     lc = l_curve(est.model, rec.accel[:n], cfg.dkf, sweep, rule=rule, progress=progress)
     out_dir.mkdir(parents=True, exist_ok=True)
     plot_l_curve(lc, out_dir / "l_curve.png")
-    cfg.dkf.Qv = float(lc.Qv_best)
+    qv_start = cfg.dkf.Qv
+    qv = float(lc.Qv_best) if rule == "corner" else max(float(lc.Qv_best), qv_start)   # plateau: never lower
+    cfg.dkf.Qv = qv
     # the whole configuration (the --params given, with the tuned and calibrated values), so that
     # estimate --params OUT/params.yaml runs exactly what was tuned
     write_params(out_dir / "params.yaml", cfg,
                  f"written by train-track-monitor tune ({rule} of the L-curve over {n / rec.fs_Hz:.1f} s of {bag})")
-    result = {"bag": str(bag), "seconds": n / rec.fs_Hz, "estimator": info, **lc.as_dict(), "calibration": cal}
+    result = {"bag": str(bag), "seconds": n / rec.fs_Hz, "estimator": info, **lc.as_dict(), "calibration": cal,
+              "Qv_start": qv_start, "Qv_written": qv}
     (out_dir / "l_curve.json").write_text(json.dumps(result, indent=2))
     return result
