@@ -156,6 +156,9 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
           f"{summary['estimator']['model']}) "
           f"in {t['estimate_s']:.2f} s: real-time factor {t['real_time_factor']:.0f} (data s / wall s); "
           f"{summary['profile_points']} profile points -> {args.out}")
+    if summary.get("nis_mean") is not None:
+        print(f"filter consistency: NIS {summary['nis_mean']:.3g} per channel (0.1-0.3 on healthy data with the "
+              "default Q^v; far above 1: gravity or an offset in the data; docs/evaluation.md)")
     for note in summary["notes"]:
         print(f"note: {note}")
     if method == "akf":

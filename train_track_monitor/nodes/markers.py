@@ -5,7 +5,7 @@ One message per batch of defects the estimator finalises, in frame ``track``
 docs/interfaces.md). Each defect gives two markers that stay until deleted
 (lifetime 0): a cylinder on its rail at its chainage, as long as the defect
 (at least 0.3 m so that a 50 mm squat can be seen), coloured by level
-(WARN orange, ERROR red), and a text above it ("weld -0.62 mm ERROR").
+(WARN orange, ERROR red), and a text above it ("weld +0.62 mm ERROR": the depth, + a dip).
 Namespaces ``defects/left``, ``defects/right`` and ``defects/labels``; ids
 count up per node, so markers accumulate as the train runs.
 """

@@ -153,6 +153,7 @@ def run_estimate(bag: str, out: str, modes: int | None = 16, vehicle: str | None
                    "real_time_factor": rec.duration_s / max(t_run, 1e-9)},
         "defects": defects,
         "track_quality": prof.quality,
+        "nis_mean": _nis(est),
     }
     if rec.has_truth and prof.x_m.size > 100:
         try:
@@ -165,6 +166,12 @@ def run_estimate(bag: str, out: str, modes: int | None = 16, vehicle: str | None
                                                     cfg.quality.segment_m or QualityConfig.segment_m)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True, default=_json))
     return summary
+
+
+def _nis(est: StreamingEstimator) -> float | None:
+    """The filter's mean normalised innovation squared per channel (docs/evaluation.md); None without one."""
+    nis = getattr(est.filter, "nis", None)
+    return float(nis) if nis is not None and np.isfinite(nis) else None
 
 
 def _faults(est: StreamingEstimator) -> dict:
