@@ -152,6 +152,9 @@ def test_reset_restarts_the_filter_and_the_profile_resumes(run_messages_s1):
         assert flushed > before
         feed(ex, probe, msgs[len(msgs) // 2:])
         assert est.points_published > flushed + 500    # publication resumes after the restart
+        v = est.status_values()                        # data s per callback s, the convention of summary.json
+        assert v["real_time_factor"] == pytest.approx(v["samples_accepted"] / 1000.0 / est.proc_s)
+        assert "processing_rtf" not in v
         x = profile_of(probe.got[m.PROFILE_TOPIC])["x"]
         assert np.all(np.diff(x) > 0)                  # one increasing chainage, no point twice
 
