@@ -118,7 +118,7 @@ def s2_bag(runs, tmp_path_factory):
 def test_estimate_command_outputs_and_scores(s2_bag, tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["estimate", str(s2_bag), "--out", str(out)]) == 0
-    assert "faster than real time" in capsys.readouterr().out
+    assert "real-time factor" in capsys.readouterr().out           # data s / wall s (docs/interfaces.md)
     summary = json.loads((out / "summary.json").read_text())
     for rail in ("left", "right"):
         assert summary["scores"][rail]["D1"]["corr"] >= 0.99
