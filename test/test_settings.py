@@ -7,7 +7,7 @@ import pytest
 
 from train_track_monitor.estimation.config import EstimatorConfig
 from train_track_monitor.estimation.settings import (LEAVES, PATHS, SETTINGS, SettingsError, config_from_values,
-                                                      config_values, load_params, write_params)
+                                                     config_values, load_params, write_params)
 from train_track_monitor.nodes.params import ESTIMATOR
 
 

@@ -24,6 +24,7 @@ METHODS = ("dkf", "akf", "dint")
 @dataclass
 class CalibrationConfig:
     """Model corrections fitted from the data (``tune --calibrate``, calibration.py)."""
+
     wheelset_mass_scale: float = 1.0
 
 

@@ -60,6 +60,7 @@ class IntakeCounters:
 @dataclass
 class IntakeConfig:
     """Input conditioning before the estimator, the same in both drivers."""
+
     saturation_mps2: float = 490.0   # |a| at or beyond this is missing (a 50 g sensor's range)
     max_fill_s: float = 0.01         # holes up to this long are interpolated; longer ones restart the filter
     silent_s: float = 0.2            # a channel without a changing finite value this long is silent

@@ -145,5 +145,5 @@ def _dataclass_leaves(obj: Any, prefix: str = "") -> list[str]:
 
 
 LEAVES = _dataclass_leaves(_DEFAULTS)   # every field of the config (tests: which are settings, which are not)
-__all__ = ["SETTINGS", "BY_NAME", "MODEL_SETTINGS", "MODEL", "PATHS", "LEAVES", "SettingsError", "config_from_values", "config_values",
-           "set_live", "load_params", "write_params"]
+__all__ = ["SETTINGS", "BY_NAME", "MODEL_SETTINGS", "MODEL", "PATHS", "LEAVES", "SettingsError", "config_from_values",
+           "config_values", "set_live", "load_params", "write_params"]

@@ -28,6 +28,8 @@ LATCHED_TOPICS = (TRUTH_DEFECTS_TOPIC,)     # transient local: a late subscriber
 def is_latched(topic: str) -> bool:
     """Whether a topic (relative or namespaced) is one of the latched ones."""
     return any(topic == t or topic.endswith("/" + t) for t in LATCHED_TOPICS)
+
+
 DEFECT_STATUS_NAME = "train_track_monitor/defect"
 
 POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
