@@ -22,6 +22,10 @@ setup(
         "rosbags>=0.11,<0.12",
         "mcap>=1.1",
         "matplotlib>=3.7",
+        # fleet layer (fleet/): tasks on a cluster, the Parquet store, SQL over it
+        "dask[distributed]>=2024.1",
+        "pyarrow>=14",
+        "duckdb>=1.0",
     ],
     extras_require={
         # rclpy and the message packages from PyPI, for machines without a ROS install
