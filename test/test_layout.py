@@ -28,7 +28,7 @@ MAY_IMPORT: dict[str, set[str]] = {
     "estimation": {"model", "detection", "io"},
     "evaluation": {"detection", "rail", "sim", "io"},
     "pipeline": CORE,
-    "cli": CORE | {"pipeline"},
+    "cli": CORE | {"pipeline", "fleet"},              # fleet: its sub-commands (fleet/commands.py)
     "nodes": CORE | {"pipeline"},
     "fleet": CORE | {"pipeline"},
 }

@@ -258,6 +258,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for add in (_add_model, _add_simulate, _add_estimate, _add_tune, _add_recover, _add_report):
         add(sub)
+    from ..fleet.commands import add_fleet_commands    # fleet, map, simulate-fleet (fleet/)
+    add_fleet_commands(sub, _positive)
     return parser
 
 

@@ -21,6 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import signal
 
+from ..detection.filters import bandpass
+
 COARSE_BAND_M = (3.0, 25.0)
 FINE_BAND_M = (1.0, 25.0)
 
@@ -56,7 +58,6 @@ class Reference:
     @classmethod
     def from_profile(cls, run_id: str, x_m: np.ndarray, left_m: np.ndarray, right_m: np.ndarray,
                      dx_m: float) -> "Reference":
-        from .run import bandpass, line_grid_profile
         g, (left, right), _ = line_grid_profile(np.asarray(x_m, float), [left_m, right_m], dx_m)
         return cls(run_id, float(g[0]), dx_m, left, right,
                    (bandpass(left, dx_m, COARSE_BAND_M), bandpass(right, dx_m, COARSE_BAND_M)),
@@ -79,7 +80,6 @@ class Alignment:
 def align_profile(x_m: np.ndarray, left_m: np.ndarray, right_m: np.ndarray, ref: Reference,
                   cfg: AlignConfig = AlignConfig()) -> Alignment:
     """The run's (offset, scale) against the reference; raises AlignError when it does not match."""
-    from .run import bandpass, line_grid_profile
     dx = ref.dx_m
     g, (left, right), _ = line_grid_profile(np.asarray(x_m, float), [left_m, right_m], dx)
     run_coarse = (bandpass(left, dx, COARSE_BAND_M), bandpass(right, dx, COARSE_BAND_M))
@@ -161,3 +161,14 @@ def _windows(g: np.ndarray, run: tuple[np.ndarray, np.ndarray], ref: Reference,
         lag_m = (j - n_lag + frac) * dx                   # the run's content sits this far along the line
         out.append((c, pc + lag_m))
     return np.array(out).reshape(-1, 2)
+
+
+def line_grid_profile(x_m: np.ndarray, values: list[np.ndarray], dx_m: float
+                      ) -> tuple[np.ndarray, list[np.ndarray], np.ndarray]:
+    """Resample profiles given at (non-uniform, increasing) chainages onto the line's grid k·dx;
+    grid points inside a hole of the profile (a step > 1.5 median steps) are marked invalid."""
+    step = float(np.median(np.diff(x_m)))
+    g = np.arange(np.ceil(x_m[0] / dx_m), np.floor(x_m[-1] / dx_m) + 1) * dx_m
+    i = np.clip(np.searchsorted(x_m, g), 1, x_m.size - 1)
+    valid = (x_m[i] - x_m[i - 1]) <= 1.5 * step
+    return g, [np.interp(g, x_m, v) for v in values], valid

@@ -24,25 +24,22 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.csv as pacsv
 
-# --- the project's modules (the one place to fix when the layout moves them) -------------------------
-from .. import __version__  # noqa: F401  (re-exported)
-from ..bags import BagError
-from ..cli import UsageError  # noqa: F401  (re-exported)
-from ..estimate_command import feed_recording, write_defects_csv, write_quality_csv
+# --- the pipeline's modules: the one place to fix when they move ---------------------------------------
+from ..pipeline.errors import UsageError  # noqa: F401  (re-exported)
+from ..pipeline.estimate import feed_recording, write_defects_csv, write_quality_csv
+from ..pipeline.progress import Progress  # noqa: F401  (re-exported)
+from ..pipeline.recording import DEFAULT_START_NS, load_recording, write_run_bag  # noqa: F401  (re-exported)
+# --- core modules
+from ..detection.quality import quality_of
 from ..estimation.setup import build_estimator, load_params
 from ..estimation.streaming import ProfileBlock
-from ..progress import Progress  # noqa: F401  (re-exported)
-from ..quality import quality_of
-from ..recording import DEFAULT_START_NS, load_recording, write_run_bag  # noqa: F401  (re-exported)
-from ..roughness import Defect, Track  # noqa: F401  (re-exported)
-from ..scoring import BANDS_M, bandpass, score_profile  # noqa: F401  (re-exported)
-from ..simulation import KMH, SimResult, SpeedProfile, simulate  # noqa: F401  (re-exported)
-from ..vehicle import build_vehicle, load_vehicle_data, perturbed  # noqa: F401  (re-exported)
-from ..yamlio import load_yaml
+from ..io.bags import BagError
+from ..io.yamlio import load_yaml
+from ..sim.simulation import KMH
 # -------------------------------------------------------------------------------------------------------
 
 from . import store as st
-from .align import AlignError, Reference, align_profile
+from .align import AlignError, Reference, align_profile, line_grid_profile
 
 MIN_PROFILE_M = 150.0          # a shorter profile cannot be aligned (three 100 m windows at 50 m hop)
 SIM_CUSTOM_KEY = "train_track_monitor/simulation"
@@ -105,17 +102,6 @@ def _read_csv(path: Path) -> pa.Table:
     if text.count("\n") <= 1:  # header only: an empty table with the header's columns
         return pa.table({c: pa.array([], strings.get(c, pa.float64())) for c in header})
     return pacsv.read_csv(path, convert_options=pacsv.ConvertOptions(column_types=strings))
-
-
-def line_grid_profile(x_m: np.ndarray, values: list[np.ndarray], dx_m: float
-                      ) -> tuple[np.ndarray, list[np.ndarray], np.ndarray]:
-    """Resample profiles given at (non-uniform, increasing) chainages onto the line's grid k·dx;
-    grid points inside a hole of the profile (a step > 1.5 median steps) are marked invalid."""
-    step = float(np.median(np.diff(x_m)))
-    g = np.arange(np.ceil(x_m[0] / dx_m), np.floor(x_m[-1] / dx_m) + 1) * dx_m
-    i = np.clip(np.searchsorted(x_m, g), 1, x_m.size - 1)
-    valid = (x_m[i] - x_m[i - 1]) <= 1.5 * step
-    return g, [np.interp(g, x_m, v) for v in values], valid
 
 
 def process_bag(bag: str, run_id: str, line: str, store: str, reference: Reference | None,

@@ -25,8 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .run import (DEFAULT_START_NS, KMH, Defect, SimResult, SpeedProfile, Track, build_vehicle,
-                  load_vehicle_data, perturbed, simulate, write_run_bag)
+from ..model.vehicle import build_vehicle, load_vehicle_data, perturbed
+from ..rail.roughness import Defect, Track
+from ..sim.simulation import KMH, SimResult, SpeedProfile, simulate
+from .run import DEFAULT_START_NS, write_run_bag
 
 DAY_NS = 86_400 * 10 ** 9
 TRUTH_FILE = "fleet_truth.json"

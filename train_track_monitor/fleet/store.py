@@ -40,7 +40,7 @@ LINE_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 # runs.parquet: column → Arrow type (the interface; docs/fleet_store.md)
 RUN_SCHEMA = pa.schema([
     ("run_id", pa.string()), ("bag", pa.string()), ("line", pa.string()), ("status", pa.string()),
-    ("reason", pa.string()), ("start_time", pa.timestamp("ns", tz="UTC")), ("duration_s", pa.float64()),
+    ("reason", pa.string()), ("start_time", pa.timestamp("us", tz="UTC")), ("duration_s", pa.float64()),
     ("chainage_from_m", pa.float64()), ("chainage_to_m", pa.float64()), ("offset_m", pa.float64()),
     ("scale", pa.float64()), ("align_residual_m", pa.float64()), ("align_windows", pa.int64()),
     ("odom_chainage_from_m", pa.float64()), ("odom_chainage_to_m", pa.float64()), ("train", pa.string()),
@@ -48,7 +48,7 @@ RUN_SCHEMA = pa.schema([
     ("fs_Hz", pa.float64()), ("input", pa.string()), ("truncated", pa.bool_()), ("profile_points", pa.int64()),
     ("defects", pa.int64()), ("is_reference", pa.bool_()),
     # run metadata of the processing itself (differs between two runs of the same job)
-    ("worker", pa.string()), ("task_s", pa.float64()), ("processed_at", pa.timestamp("ns", tz="UTC")),
+    ("worker", pa.string()), ("task_s", pa.float64()), ("processed_at", pa.timestamp("us", tz="UTC")),
 ])
 PROCESSING_COLUMNS = ("worker", "task_s", "processed_at")
 WRITE_OPTIONS = {"compression": "zstd", "write_statistics": True}
@@ -115,8 +115,9 @@ def normalise_run_row(row: dict) -> dict:
 
 
 def row_table(rows: list[dict]) -> pa.Table:
-    """Run rows (times as int ns since the epoch) as a table of RUN_SCHEMA."""
-    cols = {f.name: pa.array([r.get(f.name) for r in rows], pa.int64()).cast(f.type)
+    """Run rows (times as int ns since the epoch) as a table of RUN_SCHEMA (times in µs)."""
+    cols = {f.name: pa.array([None if r.get(f.name) is None else int(r[f.name]) // 1000 for r in rows],
+                             pa.int64()).cast(f.type)
             if pa.types.is_timestamp(f.type) else pa.array([r.get(f.name) for r in rows], f.type)
             for f in RUN_SCHEMA}
     return pa.table(cols, schema=RUN_SCHEMA)
@@ -192,7 +193,7 @@ def query(store: str | Path, sql: str, params: list | None = None) -> pa.Table:
     fused and reference exist where the store has files for them (hive columns line, run)."""
     con = connect(store)
     try:
-        return con.execute(sql, params or []).fetch_arrow_table()
+        return con.sql(sql, params=params or None).to_arrow_table()
     finally:
         con.close()
 
