@@ -87,12 +87,12 @@ def run_fleet(bags: list[str], store: str | Path, line: str, scheduler: str | No
               overwrite: bool = False, params: str | None = None, progress=None, client=None) -> JobResult:
     """The whole ``fleet`` command; ``progress(done, total)`` is called as runs finish."""
     st.check_line(line)
-    store = st.open_store(store, create=True)
-    st.clean(store)
     missing = [b for b in bags if not Path(b).exists()]
     if missing:
         raise st.StoreError(f"no such bag: {missing[0]}" + (f" (and {len(missing) - 1} more)" if len(missing) > 1
                                                               else ""))
+    store = st.open_store(store, create=True)
+    st.clean(store)
     done = st.committed_runs(store)
     out = JobResult()
     pending: list[tuple[str, str]] = []
