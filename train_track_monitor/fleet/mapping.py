@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
+from ..detection.filters import BANDS_M, bandpass
 from . import store as st
 from .trend import TrendConfig, defect_trends, segment_trends
 
@@ -218,10 +219,14 @@ def _fused_profile(store: Path, line: str, path: Path, lo: float, hi: float) -> 
     fig, (ax, ax2) = plt.subplots(2, 1, figsize=(10, 5), sharex=True, gridspec_kw={"height_ratios": [3, 1]})
     if t is not None and t.num_rows:
         x = t.column("chainage_m").to_numpy()
+        dx = float(np.median(np.diff(x))) if x.size > 1 else 1.0
         for rail, c in (("left", "C0"), ("right", "C3")):
-            ax.plot(x, 1e3 * t.column(f"{rail}_m").to_numpy(), c, lw=0.5, label=f"{rail} rail")
+            z = t.column(f"{rail}_m").to_numpy()
+            if x.size > 200:                                  # longitudinal level: the D1 band (EN 13848)
+                z = bandpass(z, dx, BANDS_M["D1"])
+            ax.plot(x, 1e3 * z, c, lw=0.5, label=f"{rail} rail")
         ax2.plot(x, t.column("n_runs").to_numpy(), "k", lw=0.8)
-    ax.set_ylabel("fused profile (mm)")
+    ax.set_ylabel("fused profile, D1 band (mm)")
     ax.legend(loc="upper right")
     ax2.set_ylabel("runs")
     ax2.set_xlabel("chainage (m)")
@@ -253,7 +258,7 @@ def _defect_growth(tr: dict, path: Path, line: str, lo: float, hi: float, alarm_
             ax.plot(tt, a[-1] + rate * (tt - t[-1]), "--", color=f"C{k}", lw=1)   # the refit rate
     ax.axhline(alarm_mm, color="r", lw=0.8, ls="--", label="alarm depth")
     ax.set_xlabel(f"days since {date_of(tr['t0_us'], 0)}")
-    ax.set_ylabel("estimated depth (mm)")
+    ax.set_ylabel("detected depth (mm); dashed: rate of the refit")
     ax.set_title(f"line {line}: defects over time")
     ax.legend(fontsize=7, loc="upper left")
     fig.tight_layout()

@@ -46,7 +46,7 @@ class FleetSpec:
     duration_s: float | None = None                   # default: the whole line
     offset_m: float = 5.0                             # odometry offset, ±
     scale_error: float = 0.005                        # odometry scale error, ±
-    trains: int = 4
+    trains: int = 16                                  # distinct trains; runs take them in turn
     weld_mm: tuple[float, float] = (0.3, 0.9)         # the growing weld, start → end of the period
     roughening: float = 1.2                           # the worsening segment's roughness factor at the end
     repaired_mm: float = 0.8                          # the defect repaired at half the period
