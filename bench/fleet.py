@@ -143,7 +143,7 @@ def throughput_part(work: Path, n_bags: int, seconds: float, distinct: int) -> N
         rates[workers] = (n_bags - n_bags // 2) / dt_all
         print(f"  {workers} worker(s): second half ({n_bags - n_bags // 2} bags) in {dt_all:.1f} s = "
               f"{rates[workers]:.2f} bags/s; {sum(r['status'] == 'ok' for r in runs)} ok, {len(failed)} failed "
-              f"({', '.join(sorted({r['reason'][:40] for r in failed}))}); peak RSS per worker after "
+              f"({', '.join(sorted({r['reason'].split(': ')[-1][:50] for r in failed}))}); peak RSS per worker after "
               f"{n_bags // 2} bags {rss[0] / 1024:.0f} MB, after {n_bags} {rss[1] / 1024:.0f} MB")
         assert {r["bag"] for r in failed} == set(bad)
     print(f"throughput ratio 2 workers / 1 worker: {rates[2] / rates[1]:.2f} (bar 1.6)")

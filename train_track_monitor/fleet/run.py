@@ -26,6 +26,7 @@ import pyarrow.csv as pacsv
 
 # --- the pipeline's modules: the one place to fix when they move ---------------------------------------
 from ..pipeline.errors import UsageError  # noqa: F401  (re-exported)
+from ..pipeline.estimate import _faults as input_faults  # the counters estimate's summary.json reports
 from ..pipeline.estimate import feed_recording, write_defects_csv, write_quality_csv
 from ..pipeline.progress import Progress  # noqa: F401  (re-exported)
 from ..pipeline.recording import DEFAULT_START_NS, load_recording, write_run_bag  # noqa: F401  (re-exported)
@@ -90,6 +91,7 @@ def estimate_tables(bag: Path, params: str | None = None, modes: int | None = 16
             "speed_min_kmh": float(speed.min() / KMH) if speed.size else float("nan"),
             "speed_max_kmh": float(speed.max() / KMH) if speed.size else float("nan"),
             "vehicle": veh.name, "estimator": info["model"], "dx_m": cfg.dx_m,
+            "input_faults": json.dumps(input_faults(est), sort_keys=True),
             "quality_segment_m": cfg.quality_segment_m or 200.0}
     return prof, meta, defects, quality
 
@@ -135,6 +137,7 @@ def process_bag(bag: str, run_id: str, line: str, store: str, reference: Referen
                "train": str(declared.get("train", "")), "vehicle": meta["vehicle"],
                "speed_min_kmh": meta["speed_min_kmh"], "speed_max_kmh": meta["speed_max_kmh"],
                "fs_Hz": meta["fs_Hz"], "input": meta["input"], "truncated": meta["truncated"],
+               "input_faults": meta["input_faults"],
                "profile_points": int(prof.x_m.size), "defects": int(defects.num_rows),
                "is_reference": reference is None}
     except (BagError, ValueError, AlignError, OSError) as exc:

@@ -44,7 +44,8 @@ RUN_SCHEMA = pa.schema([
     ("scale", pa.float64()), ("align_residual_m", pa.float64()), ("align_windows", pa.int64()),
     ("odom_chainage_from_m", pa.float64()), ("odom_chainage_to_m", pa.float64()), ("train", pa.string()),
     ("vehicle", pa.string()), ("speed_min_kmh", pa.float64()), ("speed_max_kmh", pa.float64()),
-    ("fs_Hz", pa.float64()), ("input", pa.string()), ("truncated", pa.bool_()), ("profile_points", pa.int64()),
+    ("fs_Hz", pa.float64()), ("input", pa.string()), ("truncated", pa.bool_()), ("input_faults", pa.string()),
+    ("profile_points", pa.int64()),
     ("defects", pa.int64()), ("is_reference", pa.bool_()),
     # run metadata of the processing itself (differs between two runs of the same job)
     ("worker", pa.string()), ("task_s", pa.float64()), ("processed_at", pa.timestamp("us", tz="UTC")),
