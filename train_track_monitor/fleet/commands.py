@@ -55,9 +55,10 @@ def _cmd_fleet(args: argparse.Namespace) -> int:
                         args.params, progress=Progress("fleet"))
     except StoreError as exc:
         raise UsageError(str(exc)) from exc
-    print(f"fleet: {len(res.ok)} runs processed, {len(res.failed)} failed, {len(res.skipped)} already in the store "
-          f"({res.workers} workers); line {args.line}: reference run {res.reference}, fused profile "
-          f"{res.fused_points} points -> {args.store}")
+    on = f" on {res.workers} workers" if res.workers else " (nothing to do)"
+    print(f"fleet: {len(res.ok)} runs processed, {len(res.failed)} failed, {len(res.skipped)} already in the store"
+          f"{on}; line {args.line}: reference run {res.reference}, fused profile {res.fused_points} points "
+          f"-> {args.store}")
     for row in res.failed:
         print(f"failed: {row['bag']}: {row['reason']}")
     return 0

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -45,6 +46,9 @@ def dask_client(scheduler: str | None = None, workers: int = 2):
     """A ``distributed.Client``: to ``scheduler`` if given, else to an embedded LocalCluster of
     ``workers`` processes with one thread each. Worker processes are spawned: a script that calls
     this needs the ``if __name__ == "__main__":`` guard (the console script has it)."""
+    # quiet workers: spawned processes read their log level from the environment when they import
+    # distributed (a worker's last heartbeat after the scheduler closed is logged as an error)
+    os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "critical")
     from distributed import Client, LocalCluster
     for name in ("distributed", "distributed.nanny", "distributed.scheduler", "distributed.worker"):
         logging.getLogger(name).setLevel(logging.ERROR)
@@ -119,6 +123,8 @@ def run_fleet(bags: list[str], store: str | Path, line: str, scheduler: str | No
     if not pending:                                       # all done already: no cluster needed
         out.reference = ref.run_id if ref is not None else None
         st.write_runs(store)
+        fused = st.partition(store, "fused", line) / st.PART
+        out.fused_points = pq.read_metadata(fused).num_rows if fused.is_file() else 0
         return out
     with (contextlib.nullcontext(client) if client is not None else dask_client(scheduler, workers)) as cl:
         out.workers = len(cl.scheduler_info().get("workers", {}))
