@@ -31,7 +31,7 @@ from ..pipeline.estimate import feed_recording, write_defects_csv, write_quality
 from ..pipeline.progress import Progress  # noqa: F401  (re-exported)
 from ..pipeline.recording import DEFAULT_START_NS, load_recording, write_run_bag  # noqa: F401  (re-exported)
 # --- core modules
-from ..detection.quality import quality_of
+from ..detection.quality import QualityConfig, quality_of
 from ..estimation.setup import build_estimator, load_params
 from ..estimation.streaming import ProfileBlock
 from ..io.bags import BagError
@@ -92,7 +92,7 @@ def estimate_tables(bag: Path, params: str | None = None, modes: int | None = 16
             "speed_max_kmh": float(speed.max() / KMH) if speed.size else float("nan"),
             "vehicle": veh.name, "estimator": info["model"], "dx_m": cfg.dx_m,
             "input_faults": json.dumps(input_faults(est), sort_keys=True),
-            "quality_segment_m": cfg.quality_segment_m or 200.0}
+            "quality_segment_m": cfg.quality.segment_m or QualityConfig.segment_m}
     return prof, meta, defects, quality
 
 
