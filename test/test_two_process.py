@@ -54,7 +54,10 @@ def test_simulator_estimator_recorder_processes(tmp_path):
     logs = {n: tmp_path / f"{n}.log" for n in ("recorder", "estimator", "simulator")}
     rec = start("recorder_node", ["--params-file", str(CONFIG / "recorder.yaml"), "-p", f"bag:={bag}",
                                   "-p", "discovery_period_s:=0.2"], env, logs["recorder"])
-    est = start("estimator_node", ["--params-file", str(CONFIG / "estimator.yaml")], env, logs["estimator"])
+    # a deep input queue: on a busy machine the estimator may fall behind for a while, and a dropped block
+    # would restart the filter (that case has its own tests); here the three processes' chain is the subject
+    est = start("estimator_node", ["--params-file", str(CONFIG / "estimator.yaml"), "-p", "accel_qos_depth:=10000"],
+                env, logs["estimator"])
     sim = start("simulator_node", ["--params-file", str(CONFIG / "simulator.yaml"), "-p", "scenario:=S1",
                                    "-p", "duration_s:=12.0", "-p", "rate:=2.0", "-p", "start_delay_s:=3.0",
                                    "-p", "wait_for_subscribers:=1", "-p", "shutdown_when_done:=true"],
