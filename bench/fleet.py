@@ -45,8 +45,8 @@ def fleet_part(work: Path, runs: int, length_m: float, workers: int, trains: int
     t0 = time.perf_counter()
     res = run_fleet(sorted(str(p) for p in bags.glob("run_*")), store, spec.line, workers=workers)
     t_job = time.perf_counter() - t0
-    print(f"fleet: {runs} runs ({trains} trains) x {length_m:.0f} m simulated in {t_sim:.0f} s, fleet job {t_job:.0f} s "
-          f"({len(res.ok)} ok, {len(res.failed)} failed)")
+    print(f"fleet: {runs} runs ({trains} trains) x {length_m:.0f} m simulated in {t_sim:.0f} s, "
+          f"fleet job {t_job:.0f} s ({len(res.ok)} ok, {len(res.failed)} failed)")
     truth = {r["bag"]: r for r in recs}
     rows = [r for r in pq.read_table(store / "runs.parquet").to_pylist() if r["status"] == "ok"]
     errs, single = [], {"short": [], "D1": []}
@@ -66,7 +66,8 @@ def fleet_part(work: Path, runs: int, length_m: float, workers: int, trains: int
     errs = np.concatenate(errs)
     print(f"alignment: chainage error median {np.median(errs) * 100:.2f} cm, max {errs.max() * 100:.2f} cm "
           f"(bars 5 cm, 20 cm); offsets {min(r['offset_m'] for r in rows):.2f}..{max(r['offset_m'] for r in rows):.2f}"
-          f" m, scale errors {1e2 * (min(r['scale'] for r in rows) - 1):.3f}..{1e2 * (max(r['scale'] for r in rows) - 1):.3f} %")
+          f" m, scale errors {1e2 * (min(r['scale'] for r in rows) - 1):.3f}.."
+          f"{1e2 * (max(r['scale'] for r in rows) - 1):.3f} %")
     fused = pq.read_table(st.partition(store, "fused", spec.line) / st.PART)
     xf, zf, n = (fused.column(c).to_numpy() for c in ("chainage_m", "left_m", "n_runs"))
     full = n == len(rows)
@@ -75,7 +76,8 @@ def fleet_part(work: Path, runs: int, length_m: float, workers: int, trains: int
     sc = score_profile(xf, zf, xf, truth_mean)
     one = {b: float(np.mean(v)) for b, v in single.items()}
     print(f"fusion of {len(rows)} runs (left rail, where all runs overlap, {xf[-1] - xf[0]:.0f} m): short nrmse "
-          f"{sc['short']['nrmse']:.4f} vs one run's {one['short']:.4f} (ratio {sc['short']['nrmse'] / one['short']:.3f}, "
+          f"{sc['short']['nrmse']:.4f} vs one run's {one['short']:.4f} "
+          f"(ratio {sc['short']['nrmse'] / one['short']:.3f}, "
           f"bar 0.4); D1 corr {sc['D1']['corr']:.5f} (bar 0.998), nrmse {sc['D1']['nrmse']:.4f} vs one run's "
           f"{one['D1']:.4f}")
     t0 = time.perf_counter()
@@ -133,7 +135,7 @@ def throughput_part(work: Path, n_bags: int, seconds: float, distinct: int) -> N
         with dask_client(None, workers) as client:
             for part in (bags[: n_bags // 2], bags):
                 t0 = time.perf_counter()
-                res = run_fleet(part, store, spec.line, client=client)
+                run_fleet(part, store, spec.line, client=client)
                 dt = time.perf_counter() - t0
                 rss.append(max(client.run(lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss).values()))
                 if part is bags:

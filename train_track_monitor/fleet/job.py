@@ -93,8 +93,8 @@ def run_fleet(bags: list[str], store: str | Path, line: str, scheduler: str | No
     st.check_line(line)
     missing = [b for b in bags if not Path(b).exists()]
     if missing:
-        raise st.StoreError(f"no such bag: {missing[0]}" + (f" (and {len(missing) - 1} more)" if len(missing) > 1
-                                                              else ""))
+        more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
+        raise st.StoreError(f"no such bag: {missing[0]}{more}")
     store = st.open_store(store, create=True)
     st.clean(store)
     done = st.committed_runs(store)

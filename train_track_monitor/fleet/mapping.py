@@ -131,7 +131,8 @@ def worklist(tr: dict, line: str, cfg: TrendConfig, x_from: float, x_to: float) 
                      "due": date_of(t0, s["last_day"] if over else s["alert_day_earliest"]),
                      "item": f"track quality {s['status']}", "action": "plan tamping / geometry correction",
                      "why": f"D1 SD {s['sd_mm_fit_now']:.2f} mm (alert {cfg.alert_sd_mm:.2f} mm), worsening "
-                            f"{100 * s['rel_rate_per_year']:.0f} %/year (95 % CI {100 * s['rel_rate_ci_lo_per_year']:.0f}"
+                            f"{100 * s['rel_rate_per_year']:.0f} %/year "
+                            f"(95 % CI {100 * s['rel_rate_ci_lo_per_year']:.0f}"
                             f"-{100 * s['rel_rate_ci_hi_per_year']:.0f}; limit {100 * cfg.worsening_rate_per_year:.0f}"
                             f" %/year) over {s['runs']} runs; alert limit expected {date_of(t0, s['alert_day'])} "
                             f"(between {date_of(t0, s['alert_day_earliest'])} and "
