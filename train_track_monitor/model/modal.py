@@ -39,11 +39,21 @@ import numpy as np
 from scipy import linalg
 
 from .statespace import StateSpace, freqresp
-from .vehicle import DOFS_PER_BODY, MOTION_NAMES, Vehicle
+from .vehicle import Vehicle
 
-VERTICAL_DOFS = (1, 2, 3)  # z, phi, theta within a body's five DOFs
 DEFAULT_BAND_HZ = (0.3, 50.0)
 DEFAULT_MODES = 16
+# On a flexible track (model/track.py) the same rule ranks the eight track
+# modes on the contact springs (~400 Hz, kept for their quasi-static share)
+# and the eight P2 modes (~40 Hz) first; 32 modes keep everything the rigid
+# 16 keep besides: FRF error 0.64 % max / 0.22 % RMS over 0.3-50 Hz on the
+# ballasted track (30 modes: 0.9 %; 28: 33 % at the wheelset yaw mode).
+DEFAULT_MODES_ON_TRACK = 32
+
+
+def default_modes(track: object | None) -> int:
+    """The number of modes kept by default: 16 on a rigid track, 32 on a flexible one."""
+    return DEFAULT_MODES if track is None else DEFAULT_MODES_ON_TRACK
 
 
 @dataclass
@@ -103,6 +113,7 @@ def real_modal_form(ss: StateSpace, vehicle: Vehicle, band_Hz: tuple[float, floa
     blocks: list[np.ndarray] = []
     groups: list[ModeGroup] = []
     mass = np.diag(vehicle.M)
+    vertical_mask = vehicle.vertical_dof_mask()
     for i in order:
         li = lam[i]
         if li.imag < -tol[i]:
@@ -113,7 +124,7 @@ def real_modal_form(ss: StateSpace, vehicle: Vehicle, band_Hz: tuple[float, floa
         v = v / disp[k]                       # unit largest displacement, real there
         energy = mass * np.abs(li * v[:n_dof]) ** 2
         dom = int(np.argmax(energy))
-        vertical = energy.reshape(-1, DOFS_PER_BODY)[:, VERTICAL_DOFS].sum() / energy.sum()
+        vertical = energy[vertical_mask].sum() / energy.sum()
         start = sum(c.shape[1] for c in cols)
         if li.imag > tol[i]:
             cols.append(np.column_stack([v.real, v.imag]))
@@ -124,8 +135,7 @@ def real_modal_form(ss: StateSpace, vehicle: Vehicle, band_Hz: tuple[float, floa
             blocks.append(np.array([[li.real]]))
             width = 1
         groups.append(ModeGroup(len(groups), complex(li.real, abs(li.imag) if width == 2 else 0.0),
-                                slice(start, start + width), vehicle.body_names[dom // DOFS_PER_BODY],
-                                MOTION_NAMES[dom % DOFS_PER_BODY], float(vertical)))
+                                slice(start, start + width), *vehicle.dof_owner(dom), float(vertical)))
     T = np.hstack(cols)
     if T.shape[1] != ss.n_states:
         raise RuntimeError(f"real modal basis has {T.shape[1]} columns for {ss.n_states} states")

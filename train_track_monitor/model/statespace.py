@@ -8,11 +8,15 @@ forces p = kH r (N), outputs the axle-box accelerations (m/s²).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy import linalg
 
 from .vehicle import Vehicle
+
+if TYPE_CHECKING:
+    from .track import TrackModel
 
 
 @dataclass
@@ -52,12 +56,19 @@ class DiscreteModel:
         return self.Phi.shape[0]
 
 
-def continuous_model(vehicle: Vehicle) -> StateSpace:
+def continuous_model(vehicle: Vehicle, track: "TrackModel | None" = None) -> StateSpace:
     """A_c, B_c, C_c, D_c of Eq. 11.5 and 11.7 for x = [u; u̇], input p = kH r.
 
         A_c = [[0, I], [−M⁻¹K, −M⁻¹C]],    B_c = [[0], [M⁻¹ W^v]]
         C_c = W^a [−M⁻¹K, −M⁻¹C],          D_c = W^a M⁻¹ W^v
+
+    With a ``track`` (model/track.py) the DOFs are those of the vehicle on a
+    track mass under each wheel (``coupled_vehicle``); None is the rigid track.
+    An already coupled vehicle is taken as it is.
     """
+    if track is not None:
+        from .track import coupled_vehicle
+        vehicle = coupled_vehicle(vehicle, track)
     n = vehicle.n_dof
     minv_k = linalg.solve(vehicle.M, vehicle.K, assume_a="pos")
     minv_c = linalg.solve(vehicle.M, vehicle.C, assume_a="pos")
@@ -66,7 +77,10 @@ def continuous_model(vehicle: Vehicle) -> StateSpace:
     B = np.vstack([np.zeros((n, vehicle.Wv.shape[1])), minv_w])
     C = vehicle.Wa @ np.hstack([-minv_k, -minv_c])
     D = vehicle.Wa @ minv_w
-    return StateSpace(A, B, C, D, info={"model": "full", "n_dof": n})
+    info = {"model": "full", "n_dof": n}
+    if vehicle.track_dofs:
+        info["track"] = track.describe() if track is not None else "coupled"
+    return StateSpace(A, B, C, D, info=info)
 
 
 def discretise(ss: StateSpace, dt: float, method: str = "foh") -> DiscreteModel:
