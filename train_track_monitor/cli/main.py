@@ -79,7 +79,8 @@ def _add_simulate(sub) -> None:
     from ..sim.scenarios import SCENARIOS
     p = sub.add_parser("simulate", help="full-model run over random rails, written as a bag with ground truth")
     p.add_argument("--out", required=True, help="output bag folder (must not exist unless --overwrite)")
-    p.add_argument("--scenario", choices=sorted(SCENARIOS), help="preset of docs/evaluation.md (S0-S6); "
+    p.add_argument("--scenario", choices=sorted(SCENARIOS), help="preset: S0-S6 of docs/evaluation.md, F1-F6 "
+                   "field runs (README); "
                    "options given explicitly override it")
     p.add_argument("--duration", type=_positive(), help="seconds (default 10)")
     sp = p.add_mutually_exclusive_group()
@@ -98,8 +99,27 @@ def _add_simulate(sub) -> None:
     p.add_argument("--input", choices=["block", "imu"], default="block", help="axle-box topic form")
     p.add_argument("--fs", type=_positive(), default=1000.0, help="sampling rate, Hz (default 1000)")
     p.add_argument("--oversample", type=_positive(int), default=1, help="simulate at fs x N, then decimate")
+    f = p.add_argument_group("field simulator (the F scenarios; any of these selects it)")
+    f.add_argument("--track", help="flexible track YAML under each wheel (e.g. config/track_ballasted.yaml)")
+    f.add_argument("--contact", choices=("linear", "hertz"), help="wheel-rail contact (default linear)")
+    f.add_argument("--accel-lowpass", type=_lowpass, metavar="ORDER:HZ",
+                   help="accelerometer anti-alias Butterworth low-pass (e.g. 4:400)")
+    f.add_argument("--sensitivity-error", type=_non_negative, help="per-channel sensitivity error, +-fraction")
+    f.add_argument("--accel-bias", type=_non_negative, help="per-channel bias, +-m/s^2")
+    f.add_argument("--internal-rate", type=_positive(), help="internal rate of the truth, Hz (default 16000)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing bag")
     p.set_defaults(func=_cmd_simulate)
+
+
+def _lowpass(text: str) -> tuple[int, float]:
+    parts = text.split(":")
+    try:
+        order, hz = int(parts[0]), float(parts[1])
+    except (ValueError, IndexError) as exc:
+        raise argparse.ArgumentTypeError(f"expected ORDER:HZ, got {text!r}") from exc
+    if order < 0 or hz <= 0 or len(parts) != 2:
+        raise argparse.ArgumentTypeError(f"expected ORDER >= 0 and HZ > 0, got {text!r}")
+    return order, hz
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
@@ -301,6 +321,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the exit code."""
+    from ..model.track import TrackError
     from ..model.vehicle import VehicleError
     parser = build_parser()
     try:
@@ -309,7 +330,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(exc.code or 0)
     try:
         return int(args.func(args) or 0)
-    except (UsageError, VehicleError) as exc:
+    except (UsageError, VehicleError, TrackError) as exc:
         print(f"train-track-monitor {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

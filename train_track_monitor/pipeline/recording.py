@@ -103,7 +103,7 @@ def write_run_bag(result: SimResult, path: str | Path, input_form: str = "block"
     with BagWriter(path, overwrite=overwrite) as bag:
         for topic, msgtype, q in topics:
             bag.add_topic(topic, msgtype, q)
-        bag.set_custom_data("train_track_monitor/simulation", json.dumps(result.config, sort_keys=True))
+        bag.set_custom_data(SIMULATION_KEY, json.dumps(result.config, sort_keys=True))
         bag.set_custom_data("train_track_monitor/input", input_form)
         n = result.t_s.size
         for done, msgs in run_messages(result, input_form, block_len, start_ns, half_gauge_m):
@@ -159,6 +159,20 @@ class Recording:
     def truth_at(self, rail: str, x_m: np.ndarray) -> np.ndarray:
         """Ground truth of a rail (m) at chainages x, linearly interpolated (evaluation.md)."""
         return np.interp(x_m, self.truth_x_m, getattr(self, f"truth_{rail}_m"))
+
+
+SIMULATION_KEY = "train_track_monitor/simulation"
+
+
+def simulation_config(path: str | Path) -> dict:
+    """The simulator's settings a bag was written with (``write_run_bag``; ``estimator_given``
+    says what a field scenario gives the estimator), or {} for a bag without them."""
+    from ..io.yamlio import load_yaml
+    try:
+        info = load_yaml((Path(path) / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        return json.loads(info["custom_data"][SIMULATION_KEY])
+    except Exception:  # noqa: BLE001 - a recorded (not simulated) or damaged bag: nothing known
+        return {}
 
 
 def load_recording(path: str | Path) -> Recording:

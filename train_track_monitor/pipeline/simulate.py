@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -25,11 +26,14 @@ def run_simulate(args: argparse.Namespace) -> int:
     if args.welds is not None and args.welds < 0:
         raise UsageError(f"--welds must not be negative, got {args.welds}")
     speed = (args.speed, args.speed) if args.speed else args.speed_profile
+    scn = field_options(scn, args)
+    if scn.simulator == "field" and args.oversample != 1:
+        raise UsageError("--oversample is for the model simulator; the field simulator runs at --internal-rate")
     try:
         res = simulate_scenario(scn, seed=args.seed, duration_s=args.duration, vehicle_path=args.vehicle,
                                 fs_Hz=args.fs, oversample=args.oversample, noise_rel=args.noise_rel,
                                 noise_sigma=args.noise_sigma, welds=args.welds, defects=args.defect,
-                                spectrum=args.spectrum, speed_kmh=speed)
+                                spectrum=args.spectrum, speed_kmh=speed, internal_Hz=args.internal_rate)
         write_run_bag(res, out, args.input, block_len=max(1, int(round(args.fs / 20))),
                       overwrite=args.overwrite, progress=Progress("writing bag"))
     except (ValueError, BagError) as exc:
@@ -38,4 +42,30 @@ def run_simulate(args: argparse.Namespace) -> int:
     print(f"wrote {out}: {res.duration_s:.1f} s at {res.fs_Hz:g} Hz, {args.input} input, "
           f"{res.speed_mps[0] / KMH:.0f}->{res.speed_mps[-1] / KMH:.0f} km/h, chainage {lo:.1f}-{hi:.1f} m, "
           f"{len(res.track.defects)} defects, noise sigma {np.mean(res.noise_sigma):.3g} m/s^2", file=sys.stdout)
+    if res.config.get("simulator") == "field":
+        losses = res.config["loss_of_contact"]
+        given = res.config.get("estimator_given") or {}
+        print(f"field simulator at {res.config['internal_Hz']:g} Hz, {res.config['contact']} contact, track "
+              f"{(res.config['track'] or {}).get('name', 'rigid')}; wheel force {res.config['wheel_force_min_over_P0']:.2f}-"
+              f"{res.config['wheel_force_max_over_P0']:.2f} x static; {len(losses)} losses of contact"
+              + "".join(f"\n  {e['wheel']} at {e['start_chainage_m']:.2f}-{e['end_chainage_m']:.2f} m, "
+                        f"{e['duration_s'] * 1e3:.2f} ms" for e in losses)
+              + (f"\nthe estimator is given: {given}" if given else ""), file=sys.stdout)
     return 0
+
+
+def field_options(scn: Scenario, args: argparse.Namespace) -> Scenario:
+    """The scenario with the field simulator's command-line options; any of them selects that simulator."""
+    sensor = dict(scn.sensor)
+    if args.accel_lowpass is not None:
+        sensor["lowpass_order"], sensor["lowpass_Hz"] = args.accel_lowpass
+    if args.sensitivity_error is not None:
+        sensor["sensitivity_error"] = args.sensitivity_error
+    if args.accel_bias is not None:
+        sensor["bias_mps2"] = args.accel_bias
+    changes = {k: v for k, v in (("track", args.track), ("contact", args.contact)) if v is not None}
+    if sensor != scn.sensor:
+        changes["sensor"] = sensor
+    if changes or args.internal_rate is not None:
+        changes["simulator"] = "field"
+    return replace(scn, **changes) if changes else scn

@@ -1,7 +1,21 @@
-"""The public scenarios S0–S6 of evaluation.md, as presets.
+"""The public scenarios S0–S6 of evaluation.md and the field scenarios F1–F6, as presets.
 
 All at fs = 1 kHz, the low-disturbance German spectrum over 1–120 m,
 independent left and right rails, the reference vehicle, ≥ 10 s (≥ 400 m).
+
+S0–S6 are made by the estimator's own structure (``simulation.simulate``:
+FOH at 1 kHz, rigid track, ideal sensors). F1–F6 are made by the field
+simulator (``field.simulate_field``: the full model at 16 kHz on a continuous
+rail, sampled), each departing from the estimator's model in one more way;
+``estimator_track`` / ``estimator_sensor`` say what the estimator is given
+(also written to the bag's metadata as ``estimator_given``):
+
+| F1 | continuous rail, 1 % noise | rigid |
+| F2 | F1 + 4th-order Butterworth anti-alias at 0.4 fs, ±3 % sensitivity, 2 % noise | filter known |
+| F3 | F1 on the ballasted track | that track |
+| F4 | F1 on a track 40 % off the nominal (k ×1.4, c ×0.6) | the nominal track |
+| F5 | F1 on the ballasted track with a soft spot and a stiff stretch | the nominal track |
+| F6 | Hertz contact, 10 welds, 200 km/h (rigid track) | rigid |
 """
 from __future__ import annotations
 
@@ -22,6 +36,17 @@ class Scenario:
     truth_perturbation: dict = field(default_factory=dict)
     duration_s: float = 10.0
     note: str = ""
+    simulator: str = "model"                        # "model" (the estimator's structure) or "field"
+    track: str = ""                                 # truth track YAML (config name or path); "" = rigid
+    truth_track_scale: tuple[float, float] = (1.0, 1.0)   # (stiffness, damping) of the truth track
+    contact: str = "linear"                         # "linear" or "hertz" (field simulator)
+    sensor: dict = field(default_factory=dict)      # AccelerometerModel keys besides noise (field simulator)
+    estimator_track: str = ""                       # the track YAML the estimator is given
+    estimator_sensor: dict = field(default_factory=dict)  # estimator params-file keys of the sensor model
+
+    def estimator_given(self) -> dict:
+        """What the estimator is told about this run (bag metadata ``estimator_given``)."""
+        return {"track": self.estimator_track, "model": self.estimator_model, **self.estimator_sensor}
 
 
 S6_PERTURBATION = {"mass_scale": {"car": 1.2, "ws": 1.1}, "stiffness_scale": {"primary_z": 0.9}, "kH_scale": 0.8}
@@ -35,6 +60,23 @@ SCENARIOS: dict[str, Scenario] = {
     "S5": Scenario("S5", noise_rel=0.01, welds=10, note="10 welds, a = 0.2-0.8 mm, lambda = 0.5-1.2 m"),
     "S6": Scenario("S6", noise_rel=0.01, truth_perturbation=S6_PERTURBATION, note="model error"),
 }
+
+F2_SENSOR = {"lowpass_order": 4, "lowpass_Hz": 400.0, "sensitivity_error": 0.03}
+_F = {"simulator": "field", "noise_rel": 0.01}
+SCENARIOS.update({
+    "F1": Scenario("F1", **_F, note="continuous rail (16 kHz truth, sampled)"),
+    "F2": Scenario("F2", **{**_F, "noise_rel": 0.02}, sensor=F2_SENSOR,
+                   estimator_sensor={"accel_lowpass_order": 4, "accel_lowpass_Hz": 400.0},
+                   note="F1 + anti-alias 4th order at 0.4 fs, +-3 % sensitivity, 2 % noise"),
+    "F3": Scenario("F3", **_F, track="track_ballasted", estimator_track="track_ballasted",
+                   note="flexible ballasted track, the estimator given it"),
+    "F4": Scenario("F4", **_F, track="track_ballasted", truth_track_scale=(1.4, 0.6),
+                   estimator_track="track_ballasted", note="track 40 % off the estimator's nominal"),
+    "F5": Scenario("F5", **_F, track="track_ballasted_sections", estimator_track="track_ballasted",
+                   note="track stiffness x0.6 at 120-170 m, x1.5 at 260-330 m"),
+    "F6": Scenario("F6", **_F, speed_kmh=(200.0, 200.0), welds=10, contact="hertz",
+                   note="Hertz contact, 10 welds, 200 km/h, loss of contact listed"),
+})
 
 
 EDGE_M = 55.0  # random defects stay clear of the 50 m the scoring drops at each end
@@ -72,14 +114,37 @@ def simulate_scenario(scn: Scenario, seed: int = 1, duration_s: float | None = N
                       vehicle_path: str | None = None, fs_Hz: float = 1000.0, oversample: int = 1,
                       noise_rel: float | None = None, noise_sigma: float | None = None,
                       welds: int | None = None, defects: list[dict] | None = None,
-                      spectrum: str = "low", speed_kmh: tuple[float, float] | None = None) -> SimResult:
+                      spectrum: str = "low", speed_kmh: tuple[float, float] | None = None,
+                      internal_Hz: float | None = None) -> SimResult:
     """The simulation behind ``simulate`` (and the tests and benchmarks)."""
     from .simulation import simulate
     truth_vehicle, track, speed, s0 = scenario_setup(scn, seed, duration_s, vehicle_path, welds, defects,
                                                      spectrum, speed_kmh)
+    if scn.simulator == "field":
+        from .field import INTERNAL_HZ
+        return _simulate_field_scenario(scn, truth_vehicle, track, speed, s0, seed, fs_Hz,
+                                        scn.noise_rel if noise_rel is None else noise_rel, noise_sigma,
+                                        INTERNAL_HZ if internal_Hz is None else internal_Hz)
     res = simulate(truth_vehicle, track, speed, fs_Hz=fs_Hz, oversample=oversample,
                    noise_rel=scn.noise_rel if noise_rel is None else noise_rel,
                    noise_sigma_mps2=noise_sigma, seed=seed, start_chainage_m=s0)
     res.config.update({"scenario": scn.name, "estimator_model": scn.estimator_model,
                        "truth_perturbation": scn.truth_perturbation})
+    return res
+
+
+def _simulate_field_scenario(scn: Scenario, vehicle, rails: "Track", speed: "SpeedProfile", s0: float, seed: int,
+                             fs_Hz: float, noise_rel: float, noise_sigma: float | None,
+                             internal_Hz: float) -> SimResult:
+    """A field scenario (or a custom field run): the truth track, contact and sensor of ``scn``."""
+    from ..model.track import load_track
+    from .field import simulate_field
+    from .sensor_model import AccelerometerModel
+    track = load_track(scn.track).scaled(*scn.truth_track_scale) if scn.track else None
+    sensor = AccelerometerModel(**scn.sensor, noise_rel=noise_rel, noise_sigma_mps2=noise_sigma)
+    res = simulate_field(vehicle, rails, speed, fs_Hz, track=track, contact=scn.contact, sensor=sensor,
+                         internal_Hz=internal_Hz, seed=seed, start_chainage_m=s0)
+    res.config.update({"scenario": scn.name, "estimator_model": scn.estimator_model, "noise_rel": noise_rel,
+                       "noise_sigma_mps2": noise_sigma, "truth_perturbation": scn.truth_perturbation,
+                       "truth_track_scale": list(scn.truth_track_scale), "estimator_given": scn.estimator_given()})
     return res
