@@ -12,6 +12,7 @@ from typing import Callable, Sequence
 
 from .. import __version__
 from ..estimation.settings import BY_NAME, MODEL
+from ..model.modal import DEFAULT_MODES_ON_TRACK
 from ..pipeline.errors import UsageError
 
 
@@ -135,14 +136,23 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _bag_and_model_args(p: argparse.ArgumentParser, out_help: str) -> None:
-    """BAG, --out, --modes | --full, --vehicle: shared by estimate and tune."""
+    """BAG, --out, --modes | --full, --vehicle, --track: shared by estimate and tune."""
     p.add_argument("bag", help="input bag folder (block or Imu axle-box topics, odom)")
     p.add_argument("--out", required=True, help=out_help)
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--modes", type=_positive(int), default=MODEL["modes"].default,
-                   help=f"reduced model with N modes (default {MODEL['modes'].default})")
+    g.add_argument("--modes", type=_positive(int),
+                   help=f"reduced model with N modes (default {MODEL['modes'].default}; "
+                        f"{DEFAULT_MODES_ON_TRACK} with --track)")
     g.add_argument("--full", action="store_true", help="the full 35-DOF model instead")
     p.add_argument("--vehicle", help="vehicle YAML (default: the reference ICE3-type car)")
+    p.add_argument("--track", help="the track under each wheel, YAML (e.g. config/track_ballasted.yaml); "
+                   "default: rigid")
+
+
+def _modes(args: argparse.Namespace) -> int | None:
+    """--full: None; else --modes or the default for the track (16 rigid, 32 on a track)."""
+    from ..model.modal import default_modes
+    return None if args.full else (args.modes or default_modes(args.track or None))
 
 
 METHOD_NAMES = {"dkf": "dual Kalman filter", "akf": "augmented Kalman filter", "dint": "double integration"}
@@ -166,8 +176,8 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
     from ..pipeline.estimate import run_estimate
     from ..pipeline.progress import Progress
     try:
-        summary = run_estimate(args.bag, args.out, None if args.full else args.modes, args.vehicle,
-                               args.params, args.overwrite, progress=Progress("estimating"), method=args.method)
+        summary = run_estimate(args.bag, args.out, _modes(args), args.vehicle, args.params, args.overwrite,
+                               progress=Progress("estimating"), method=args.method, track=args.track)
     except (ValueError, BagError) as exc:
         raise UsageError(str(exc)) from exc
     t = summary["timing"]
@@ -226,7 +236,8 @@ def _add_tune(sub) -> None:
     p.add_argument("--qv-range", type=_qv_range, default=(1e4, 1e14), help="sweep MIN:MAX, N² (default 1e4:1e14)")
     p.add_argument("--per-decade", type=_positive(int), default=3, help="sweep points per decade (default 3)")
     p.add_argument("--calibrate", action="store_true",
-                   help="also fit the wheelset mass scale to the lateral mode seen in the data (>= 8 s)")
+                   help="also fit the wheelset mass scale to the lateral mode seen in the data (>= 8 s) and, "
+                        "with --track, the track's stiffness and damping scales (>= 10 s at constant speed)")
     p.add_argument("--overwrite", action="store_true", help="write into a non-empty output folder")
     p.set_defaults(func=_cmd_tune)
 
@@ -236,9 +247,9 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     from ..pipeline.progress import Progress
     from ..pipeline.tune import run_tune
     try:
-        res = run_tune(args.bag, args.out, None if args.full else args.modes, args.vehicle, args.params,
+        res = run_tune(args.bag, args.out, _modes(args), args.vehicle, args.params,
                        args.seconds, args.rule, args.qv_range, args.per_decade, args.overwrite,
-                       progress=Progress("L-curve"), calibrate=args.calibrate)
+                       progress=Progress("L-curve"), calibrate=args.calibrate, track=args.track)
     except (ValueError, BagError) as exc:
         raise UsageError(str(exc)) from exc
     if res.get("calibration"):
@@ -246,6 +257,12 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         print(f"calibration: wheelset lateral mode at {c['lateral_mode_measured_Hz']:.3f} Hz in the data, "
               f"{c['lateral_mode_model_Hz']:.3f} Hz in the model: wheelset mass fits x {c['fitted_scale']:.4f}, "
               f"applied x {c['wheelset_mass_scale']:.4f} (1 % dead band)")
+        t = c.get("track")
+        if t:
+            print(f"calibration: track stiffness x {t['track_stiffness_scale']:.3f}, damping x "
+                  f"{t['track_damping_scale']:.3f} of {args.track} (two-rail subspace residual "
+                  f"{t['residual']:.3g}, nominal {t['residual_nominal']:.3g}, {t['seconds']:.0f} s at "
+                  f"{t['speed_mps'] * 3.6:.0f} km/h)")
     kept = res["rule"] == "plateau" and res["Qv_written"] > res["Qv_best"]
     print(f"L-curve over {res['seconds']:.1f} s, {len(res['Qv'])} values of Q^v: {res['rule']} at "
           f"Q^v = {res['Qv_best']:.3g} N^2; params.yaml: Q^v = {res['Qv_written']:.3g} N^2"

@@ -21,10 +21,11 @@ beyond a 1 % dead band. It needs ≥ 8 s of data (16 s for full resolution);
 from __future__ import annotations
 
 import numpy as np
-from scipy import signal
+from scipy import linalg, signal
 
 from ..model.modal import real_modal_form
 from ..model.statespace import continuous_model, freqresp
+from ..model.track import TrackModel
 from ..model.vehicle import Vehicle
 
 
@@ -89,3 +90,103 @@ def wheelset_mass_scale(vehicle: Vehicle, accel: np.ndarray, fs_Hz: float, deadb
     fitted = (f_model / f_meas) ** 2
     return {"wheelset_mass_scale": fitted if abs(fitted - 1) > deadband else 1.0, "fitted_scale": fitted,
             "lateral_mode_model_Hz": f_model, "lateral_mode_measured_Hz": f_meas, "peak_prominence": prominence}
+
+
+# ------------------------------------------------------------------ the track
+TRACK_BAND_HZ = (2.0, 40.0)
+TRACK_SCALE_BOUNDS = (0.3, 3.0)
+
+
+def rail_subspace(vehicle: Vehicle, track: TrackModel, f_Hz: np.ndarray, speed_mps: float) -> np.ndarray:
+    """G(f) (nf, 8, 2): the axle-box response to the left and the right rail profile.
+
+    The four wheels of a rail run over the same profile, wheel j delayed by
+    τ_j = d_j / v, so Y(f) = H(f) P(f) = G(f) R(f) with
+    G[:, rail] = Σ_{j on rail} H[:, j](f) e^{−jωτ_j}: eight channels driven by two signals.
+    """
+    ss = continuous_model(vehicle, track)
+    lam, V = linalg.eig(ss.A)                          # H = C V (jω − Λ)⁻¹ V⁻¹ B + D: one eig for all f
+    CV, ViB = ss.C @ V, linalg.solve(V, ss.B)
+    H = np.einsum("in,fn,nj->fij", CV, 1.0 / (2j * np.pi * f_Hz[:, None] - lam[None, :]), ViB) + ss.D[None]
+    ph = np.exp(-2j * np.pi * f_Hz[:, None] * vehicle.wheel_delay_m[None, :] / speed_mps)
+    rails = np.array(vehicle.rail_of_wheel())
+    return np.stack([np.einsum("fij,fj->fi", H[:, :, rails == r], ph[:, rails == r]) for r in ("left", "right")],
+                    axis=2)
+
+
+def _cross_spectra(accel: np.ndarray, fs_Hz: float, smooth_Hz: float, band_Hz: tuple[float, float],
+                   max_bins: int = 300) -> tuple[np.ndarray, np.ndarray]:
+    """(f, S_yy (nf, 8, 8)): the cross-spectral matrix of the channels in the band.
+
+    One FFT of the whole (tapered) record, each bin on its own (``smooth_Hz``
+    = 0: no averaging of adjacent bins, whose delay phases e^{−jωτ} differ):
+    unlike Welch segments, the record is long against the wheels' delays (up
+    to 0.5 s), so the delayed copies stay coherent. A single bin's matrix is
+    rank one, y yᴴ: the residual asks whether y lies in span G.
+    """
+    a = accel[np.all(np.isfinite(accel), axis=1)]
+    a = (a - a.mean(axis=0)) * signal.windows.tukey(a.shape[0], 0.1)[:, None]
+    X = np.fft.rfft(a, axis=0)                                                        # (nf, 8)
+    f = np.fft.rfftfreq(a.shape[0], 1 / fs_Hz)
+    width = max(1, int(round(smooth_Hz / (f[1] - f[0]))))
+    sel = np.flatnonzero((f >= band_Hz[0]) & (f <= band_Hz[1]))
+    sel = sel[: sel.size // width * width]
+    if width == 1 and sel.size > max_bins:              # independent bins: a subset is as good, and faster
+        sel = sel[np.linspace(0, sel.size - 1, max_bins).round().astype(int)]
+    P = np.einsum("fi,fj->fij", X[sel], np.conj(X[sel]))
+    return f[sel].reshape(-1, width).mean(axis=1), P.reshape(-1, width, 8, 8).mean(axis=1)
+
+
+def subspace_residual(G: np.ndarray, S: np.ndarray) -> float:
+    """Σ_f tr((I − P_G) S) / Σ_f tr S: the share of the data's power that two rails cannot explain."""
+    q, _ = np.linalg.qr(G)
+    explained = np.einsum("fia,fij,fja->f", np.conj(q), S, q).real
+    total = np.trace(S, axis1=1, axis2=2).real
+    return float(1.0 - explained.sum() / total.sum())
+
+
+def track_scales(vehicle: Vehicle, track: TrackModel, accel: np.ndarray, fs_Hz: float, speed_mps: float,
+                 band_Hz: tuple[float, float] = TRACK_BAND_HZ, smooth_Hz: float = 0.0) -> dict:
+    """Fit the track's stiffness and damping scales to the data (``tune --calibrate --track``).
+
+    What the data can tell. Eight accelerations, but only two rail profiles
+    behind them: each rail's four wheels see the same profile at known delays
+    (``rail_subspace``). So at each frequency the data's cross-spectral matrix
+    S_yy (8×8) must lie in the two-dimensional column space of G(f; k_t, c_t);
+    a wrong track tilts that space (the P2 bounce and roll modes, the bogie
+    pitch that links a bogie's two wheelsets, shift differently), and the
+    share of S_yy outside it grows. ``track_scales`` minimises that share
+    over (k_t, c_t) scales in [0.3, 3]: a grid in log scale, then Nelder–Mead.
+    No assumption on the rail's spectrum is needed.
+
+    What it cannot tell. A change common to every wheel's transfer function
+    (the same gain at a frequency on all channels) is indistinguishable from
+    the rail's own spectrum: the subspace sees only the *differences* between
+    the wheels' responses. The stiffness is well identified (the residual
+    doubles for ±10 % at 1 % noise); the damping much less (a P2 damping
+    error of ±30 % moves the residual by a few per cent), and a damping error
+    matters less for the estimate too. It needs a run at near-constant speed
+    (the delays τ_j are fixed per segment; ±2 %), roughness with content over
+    the band (2–40 Hz: 1–20 m at 150 km/h), and ≥ 10 s of data (≥ 20 Welch
+    segments of 1 s); per-channel sensitivity errors bias it (they tilt the
+    subspace as well). It fits one (k, c) for the whole run: sections of
+    different stiffness give their mean.
+    """
+    from scipy import optimize
+    n = accel.shape[0]
+    if n < 10 * fs_Hz:
+        raise ValueError(f"{n / fs_Hz:.1f} s of data: the track calibration needs at least 10 s")
+    f, S = _cross_spectra(accel, fs_Hz, smooth_Hz, band_Hz)
+
+    def cost(logs: np.ndarray) -> float:
+        ks, cs = np.exp(np.clip(logs, *np.log(TRACK_SCALE_BOUNDS)))
+        return subspace_residual(rail_subspace(vehicle, track.scaled(ks, cs), f, speed_mps), S)
+
+    grid = np.log(np.geomspace(*TRACK_SCALE_BOUNDS, 9))
+    best = min(((cost(np.array([a, b])), a, b) for a in grid for b in grid[::2]), key=lambda t: t[0])
+    res = optimize.minimize(cost, np.array(best[1:]), method="Nelder-Mead",
+                            options={"xatol": 5e-3, "fatol": 1e-7, "maxiter": 80})
+    ks, cs = np.exp(np.clip(res.x, *np.log(TRACK_SCALE_BOUNDS)))
+    return {"track_stiffness_scale": float(ks), "track_damping_scale": float(cs), "residual": float(res.fun),
+            "residual_nominal": cost(np.zeros(2)), "band_Hz": list(band_Hz), "seconds": n / fs_Hz,
+            "speed_mps": float(speed_mps)}

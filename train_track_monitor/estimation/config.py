@@ -26,6 +26,8 @@ class CalibrationConfig:
     """Model corrections fitted from the data (``tune --calibrate``, calibration.py)."""
 
     wheelset_mass_scale: float = 1.0
+    track_stiffness_scale: float = 1.0       # of the given track file's k_t (tune --calibrate --track)
+    track_damping_scale: float = 1.0         # of its c_t
 
 
 @dataclass

@@ -62,6 +62,10 @@ SETTINGS: tuple[ParamSpec, ...] = (
        "m", 0.0, 1e5),
     _s("wheelset_mass_scale", "calibration.wheelset_mass_scale", "calibrated wheelset mass, a factor on the "
        "vehicle file's (tune --calibrate)", "", 0.5, 2.0),
+    _s("track_stiffness_scale", "calibration.track_stiffness_scale", "calibrated track stiffness, a factor on "
+       "the track file's (tune --calibrate --track)", "", 0.2, 5.0),
+    _s("track_damping_scale", "calibration.track_damping_scale", "calibrated track damping, a factor on the "
+       "track file's (tune --calibrate --track)", "", 0.2, 5.0),
     _s("saturation_mps2", "intake.saturation_mps2", "samples at or beyond this magnitude are treated as missing",
        "m/s^2", 1.0, 1e5, read_only=False),
     _s("max_fill_s", "intake.max_fill_s", "holes and NaN runs up to this long are interpolated; longer ones "
@@ -88,6 +92,8 @@ BY_NAME = {s.name: s for s in SETTINGS}
 MODEL_SETTINGS: tuple[ParamSpec, ...] = (
     ParamSpec("vehicle", "", "vehicle YAML file; empty: the reference ICE3-type car"),
     ParamSpec("modes", 16, "modes of the reduced model; 0: the full 35-DOF model", "", 0, 39),
+    ParamSpec("track", "", "track YAML under each wheel (e.g. config/track_ballasted.yaml); empty: a rigid "
+              "track (on a track use 32 modes)"),
     ParamSpec("fs_Hz", 1000.0, "sample rate of the axle-box accelerometers", "Hz", 100.0, 50000.0),
 )
 MODEL = {s.name: s for s in MODEL_SETTINGS}

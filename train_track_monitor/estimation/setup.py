@@ -4,7 +4,8 @@ from __future__ import annotations
 from dataclasses import asdict
 from pathlib import Path
 
-from ..model.modal import reduced_model
+from ..model.modal import fidelity, reduced_model
+from ..model.track import TrackModel, coupled_vehicle, load_track
 from ..model.statespace import continuous_model, discretise
 from ..model.vehicle import Vehicle, build_vehicle, load_vehicle, load_vehicle_data, perturbed
 from .config import EstimatorConfig
@@ -14,9 +15,24 @@ from .streaming import StreamingEstimator
 __all__ = ["build_estimator", "load_params"]   # load_params re-exported from settings.py
 
 
+def estimator_track(track: TrackModel | str | Path | None, cfg: EstimatorConfig) -> TrackModel | None:
+    """The track the estimator models: the file's nominal track (no sections) with the
+    calibrated scales of ``cfg``; None (rigid) when no track is given."""
+    scales = (cfg.calibration.track_stiffness_scale, cfg.calibration.track_damping_scale)
+    if not track:
+        if scales != (1.0, 1.0):
+            raise ValueError("the parameters hold a track calibration (track_stiffness_scale, "
+                             "track_damping_scale) but no track was given (--track / track)")
+        return None
+    tm = track if isinstance(track, TrackModel) else load_track(track)
+    return tm.nominal().scaled(*scales)
+
+
 def build_estimator(vehicle: Vehicle | str | Path | None = None, modes: int | None = 16, fs_Hz: float = 1000.0,
-                    config: EstimatorConfig | None = None) -> tuple[Vehicle, StreamingEstimator, dict]:
-    """The streaming estimator on the reduced (``modes``) or full (``modes=None``) FOH model."""
+                    config: EstimatorConfig | None = None, track: TrackModel | str | Path | None = None
+                    ) -> tuple[Vehicle, StreamingEstimator, dict]:
+    """The streaming estimator on the reduced (``modes``) or full (``modes=None``) FOH model of the
+    vehicle on ``track`` (model/track.py; None: the rigid track)."""
     cfg = config or EstimatorConfig()
     if isinstance(vehicle, Vehicle):
         veh = vehicle
@@ -27,11 +43,18 @@ def build_estimator(vehicle: Vehicle | str | Path | None = None, modes: int | No
         veh = build_vehicle(perturbed(data, mass_scale={"ws": cfg.calibration.wheelset_mass_scale}), src)
     else:
         veh = load_vehicle(vehicle)
-    full = continuous_model(veh)
-    ss = full if modes is None else reduced_model(veh, full, modes)[0]
+    tm = estimator_track(track, cfg)
+    on_track = coupled_vehicle(veh, tm)
+    full = continuous_model(on_track)
+    ss = full if modes is None else reduced_model(on_track, full, modes)[0]
     model = discretise(ss, 1.0 / fs_Hz, "foh")
     info = {"model": "full" if modes is None else f"reduced, {modes} modes", "states": ss.n_states,
             "fs_Hz": fs_Hz, "method": cfg.method, "dkf": asdict(cfg.dkf), "dx_m": cfg.dx_m,
             "highpass_wavelength_m": cfg.highpass_wavelength_m, "vehicle": veh.name,
-            "wheelset_mass_scale": cfg.calibration.wheelset_mass_scale}
+            "wheelset_mass_scale": cfg.calibration.wheelset_mass_scale,
+            "track": tm.describe() if tm is not None else None}
+    if tm is not None:
+        info.update(track_stiffness_scale=cfg.calibration.track_stiffness_scale, track_damping_scale=cfg.calibration.track_damping_scale)
+        if modes is not None:
+            info["fidelity"] = fidelity(full, ss)
     return veh, StreamingEstimator(veh, model, cfg), info

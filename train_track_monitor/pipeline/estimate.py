@@ -19,7 +19,7 @@ from .outputs import output_folder
 from ..estimation.intake import InputConditioner, drive
 from ..estimation.setup import build_estimator, load_params
 from ..estimation.streaming import ProfileBlock, StreamingEstimator
-from .recording import Recording, load_recording
+from .recording import Recording, load_recording, simulation_config
 from ..detection.quality import QualityConfig, quality_of
 from ..evaluation.scoring import match_defects, score_profile
 
@@ -113,7 +113,7 @@ def score_recording(rec: Recording, prof: ProfileBlock) -> dict:
 
 def run_estimate(bag: str, out: str, modes: int | None = 16, vehicle: str | None = None,
                  params: str | None = None, overwrite: bool = False, progress=None,
-                 method: str | None = None) -> dict:
+                 method: str | None = None, track: str | None = None) -> dict:
     """The whole command; returns the summary (also written to summary.json)."""
     out_dir = output_folder(out, overwrite)
     rec = load_recording(bag)
@@ -121,7 +121,11 @@ def run_estimate(bag: str, out: str, modes: int | None = 16, vehicle: str | None
     if method is not None:
         cfg.method = method
     t0 = time.perf_counter()
-    veh, est, info = build_estimator(vehicle, modes, rec.fs_Hz, cfg)
+    veh, est, info = build_estimator(vehicle, modes, rec.fs_Hz, cfg, track=track)
+    given = simulation_config(bag).get("estimator_given") or {}
+    if given.get("track") and not track:
+        rec.notes.append(f"the bag's scenario gives the estimator the track {given['track']!r}; none was given "
+                         f"(--track): estimated on a rigid track")
     if len(veh.sensor_names) != rec.accel.shape[1] or veh.sensor_names != list(m.CHANNELS):
         raise ValueError(f"vehicle {veh.source} has channels {veh.sensor_names}, the bag {list(m.CHANNELS)}")
     t_build = time.perf_counter() - t0

@@ -1,0 +1,105 @@
+"""Benchmark: the field scenarios F1-F6 (issue 12), the estimator given what each scenario says.
+
+    python bench/field.py [--scenarios F1,F3,F4,F5,F6] [--duration 20] [--seed 1] [--no-calibrate]
+
+For each scenario: simulate (sim/field.py), estimate with the DKF on the
+track the scenario gives the estimator (``estimator_given``; 32 modes on a
+track, 16 rigid), and score each rail per band: correlation and gain (std
+of the band-passed estimate / std of the band-passed truth, 50 m dropped at
+each end). F4 and F5 again after ``tune --calibrate``'s fit of the track
+(estimation/calibration.py: track_scales). F6: defect recall and precision
+at a >= 0.3 mm, and the losses of contact. Prints one line per run and rail.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from train_track_monitor.detection.filters import BANDS_M, bandpass
+from train_track_monitor.estimation.calibration import track_scales
+from train_track_monitor.estimation.setup import build_estimator, estimator_track
+from train_track_monitor.estimation.streaming import EstimatorConfig, ProfileBlock
+from train_track_monitor.evaluation.scoring import EDGE_M, match_defects, score_profile
+from train_track_monitor.model.modal import default_modes
+from train_track_monitor.model.vehicle import load_vehicle
+from train_track_monitor.pipeline.estimate import feed_recording
+from train_track_monitor.pipeline.recording import Recording
+from train_track_monitor.sim.scenarios import SCENARIOS, simulate_scenario
+
+BANDS = ("D1", "short")
+
+
+def gain(x_m, est_m, truth_m, band) -> float:
+    """std of the band-passed estimate over std of the band-passed truth, edges dropped."""
+    dx = float(np.median(np.diff(x_m)))
+    keep = (x_m >= x_m[0] + EDGE_M) & (x_m <= x_m[-1] - EDGE_M)
+    e, t = est_m[keep], truth_m[keep]
+    return float(np.std(bandpass(e - e.mean(), dx, band)) / np.std(bandpass(t - t.mean(), dx, band)))
+
+
+def estimate(run, track: str, cfg: EstimatorConfig) -> tuple[ProfileBlock, float]:
+    _, est, _ = build_estimator(None, default_modes(track or None), run.fs_Hz, cfg, track=track or None)
+    t0 = time.perf_counter()
+    prof = ProfileBlock.concat(feed_recording(Recording.from_run(run), est))
+    return prof, run.duration_s / (time.perf_counter() - t0)
+
+
+def report(name: str, label: str, run, prof: ProfileBlock, rtf: float) -> None:
+    for rail in ("left", "right"):
+        truth = run.track(rail, prof.x_m)
+        est = getattr(prof, f"{rail}_m")
+        sc = score_profile(prof.x_m, est, prof.x_m, truth)
+        print(f"{name:<4}{label:<16}{rail:<6}" + "".join(
+            f"{sc[b]['corr']:10.4f}{gain(prof.x_m, est, truth, BANDS_M[b]):8.3f}" for b in BANDS) + f"{rtf:8.0f}x")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--scenarios", default="F1,F3,F4,F5,F6")
+    ap.add_argument("--duration", type=float, default=20.0)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--no-calibrate", action="store_true")
+    args = ap.parse_args()
+    print(f"{'scn':<4}{'estimator':<16}{'rail':<6}" + "".join(f"{b + ' corr':>10}{'gain':>8}" for b in BANDS)
+          + f"{'speed':>9}")
+    for name in args.scenarios.split(","):
+        scn = SCENARIOS[name]
+        t0 = time.perf_counter()
+        run = simulate_scenario(scn, seed=args.seed, duration_s=args.duration)
+        sim_s = time.perf_counter() - t0
+        given = scn.estimator_given()
+        cfg = EstimatorConfig()
+        prof, rtf = estimate(run, given["track"], cfg)
+        report(name, "given " + (given["track"].replace("track_", "") or "rigid"), run, prof, rtf)
+        if name in ("F4", "F5") and not args.no_calibrate:
+            t0 = time.perf_counter()
+            cal = track_scales(load_vehicle(), estimator_track(given["track"], cfg), run.accel, run.fs_Hz,
+                               float(np.mean(run.speed_mps)))
+            cal_s = time.perf_counter() - t0
+            cfg = EstimatorConfig(track_stiffness_scale=cal["track_stiffness_scale"],
+                                  track_damping_scale=cal["track_damping_scale"])
+            prof, rtf = estimate(run, given["track"], cfg)
+            report(name, f"calibrated", run, prof, rtf)
+            print(f"     calibration: stiffness x{cal['track_stiffness_scale']:.3f}, damping "
+                  f"x{cal['track_damping_scale']:.3f} (truth {scn.truth_track_scale}) in {cal_s:.1f} s; "
+                  f"subspace residual {cal['residual']:.3g} (nominal {cal['residual_nominal']:.3g})")
+        if run.track.defects:
+            truth = [d.record() for d in run.track.defects]
+            lo, hi = prof.x_m[0] + 8.0, prof.x_m[-1] - 8.0
+            big = [t for t in truth if lo <= t["chainage_m"] <= hi and t["amplitude_mm"] >= 0.3]
+            m = match_defects(prof.defects, big)
+            mall = match_defects(prof.defects, [t for t in truth if lo <= t["chainage_m"] <= hi])
+            print(f"     defects a >= 0.3 mm: {m['n_matched']}/{len(big)} found (recall {m['recall']}), "
+                  f"precision over all welds {mall['precision']} ({len(prof.defects)} detections)")
+        losses = run.config.get("loss_of_contact", [])
+        if losses:
+            spots = sorted({round(e["start_chainage_m"]) for e in losses})
+            print(f"     {len(losses)} losses of contact near {spots} m (min wheel force "
+                  f"{run.config['wheel_force_min_over_P0']:.2f} P0, max {run.config['wheel_force_max_over_P0']:.2f} P0)")
+        print(f"     simulated {run.duration_s:.0f} s in {sim_s:.1f} s")
+
+
+if __name__ == "__main__":
+    main()
