@@ -6,6 +6,7 @@ estimator_node:
     input: "block"                          # axle-box input form: axle_box/accel blocks or the eight Imu topics
     vehicle: ""                             # vehicle YAML file; empty: the reference ICE3-type car
     modes: 16                               # modes of the reduced model; 0: the full 35-DOF model
+    track: ""                               # track YAML under each wheel (e.g. config/track_ballasted.yaml); empty: a rigid track (on a track use 32 modes)
     fs_Hz: 1000.0                           # sample rate of the axle-box accelerometers [Hz]
     imu_timeout_s: 0.05                     # Imu form: an instant is released this long after newer stamps, complete or not [s]
     odom_timeout_s: 0.5                     # odometry older than this (stream time) is absent: ERROR, no profile [s]
@@ -21,6 +22,8 @@ estimator_node:
     dx_m: 0.04                              # chainage step of the published profile [m]
     highpass_wavelength_m: 1000.0           # cut-off wavelength of the drift high-pass; 0: off [m]
     wheelset_mass_scale: 1.0                # calibrated wheelset mass, a factor on the vehicle file's (tune --calibrate)
+    track_stiffness_scale: 1.0              # calibrated track stiffness, a factor on the track file's (tune --calibrate --track)
+    track_damping_scale: 1.0                # calibrated track damping, a factor on the track file's (tune --calibrate --track)
     saturation_mps2: 490.0                  # samples at or beyond this magnitude are treated as missing [m/s^2]
     max_fill_s: 0.01                        # holes and NaN runs up to this long are interpolated; longer ones restart the filter [s]
     silent_s: 0.2                           # a channel without a changing finite value this long is reported silent [s]

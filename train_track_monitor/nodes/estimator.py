@@ -29,6 +29,7 @@ from ..estimation.intake import ImuAligner, InputConditioner, drive
 from ..estimation.setup import build_estimator
 from ..estimation.settings import SETTINGS, config_from_values, write_params
 from ..estimation.streaming import ProfileBlock
+from ..model.modal import DEFAULT_MODES_ON_TRACK
 from .common import Diagnostics, declare, qos_profile, run
 from .markers import MARKERS_TOPIC, DefectMarkers, level_name
 from .params import ESTIMATOR
@@ -78,7 +79,12 @@ class EstimatorNode(Node):
         """Build the model and the filter; open the publishers, the services and /diagnostics."""
         cfg = config_from_values({s.name: self.p[s.name] for s in SETTINGS})
         modes = None if self.p["modes"] == 0 else self.p["modes"]
-        self.vehicle, self.est, self.info = build_estimator(self.p["vehicle"] or None, modes, self.p["fs_Hz"], cfg)
+        self.vehicle, self.est, self.info = build_estimator(self.p["vehicle"] or None, modes, self.p["fs_Hz"], cfg,
+                                                            track=self.p["track"] or None)
+        if self.p["track"] and modes is not None and modes < DEFAULT_MODES_ON_TRACK:
+            self.get_logger().warning(f"{modes} modes on a flexible track: the reduced model's FRF error is "
+                                      f"{100 * self.info['fidelity']['max_rel_error']:.0f} % (set modes to "
+                                      f"{DEFAULT_MODES_ON_TRACK})")
         if list(self.vehicle.sensor_names) != list(m.CHANNELS):
             raise ValueError(f"vehicle sensors {self.vehicle.sensor_names} are not the channels {list(m.CHANNELS)}")
         self.half_gauge = self.vehicle.half_gauge_m
