@@ -138,3 +138,11 @@ def test_bad_track_file_exits_2_naming_the_key(tmp_path, capsys):
     assert main(["simulate", "--out", str(tmp_path / "bag"), "--duration", "1", "--track", str(bad)]) == 2
     err = capsys.readouterr().err
     assert f"{bad}: under_each_wheel: missing key 'damping_Ns_per_m'" in err and err.count("\n") == 1
+
+
+def test_a_precomputed_run_in_chunks_is_the_run(vehicle, rails):
+    run = simulate_field(vehicle, rails, SPEED, internal_Hz=2000.0)
+    pieces = list(run.chunks(700))
+    assert [p.config["chunk"] for p in pieces] == list(range(3))
+    np.testing.assert_array_equal(np.concatenate([p.accel for p in pieces]), run.accel)
+    np.testing.assert_array_equal(np.concatenate([p.t_s for p in pieces]), run.t_s)

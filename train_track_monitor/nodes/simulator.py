@@ -22,7 +22,7 @@ from rclpy.node import Node
 from ..io import messages as m
 from ..io.bags import read_bag
 from ..pipeline.recording import run_messages, run_topics
-from ..sim.scenarios import SCENARIOS, scenario_setup
+from ..sim.scenarios import SCENARIOS, scenario_setup, simulate_scenario
 from ..sim.simulation import KMH, simulate_chunks
 from ..model.statespace import continuous_model, discretise
 from .common import Diagnostics, declare, qos_profile, run
@@ -70,6 +70,10 @@ class SimulatorNode(Node):
                                         vehicle_path=self.p["vehicle"] or None, speed_kmh=speed)
         self._noise_rel = scn.noise_rel
         fs = self.p["fs_Hz"]
+        # a field scenario (F1-F6) is not chunk-wise: the whole run now, published as time passes
+        self._field_run = (simulate_scenario(scn, seed=self.p["seed"], duration_s=self.p["duration_s"],
+                                             vehicle_path=self.p["vehicle"] or None, fs_Hz=fs, speed_kmh=speed)
+                           if scn.simulator == "field" else None)
         self._model = discretise(continuous_model(self._scenario[0]), 1.0 / fs, "foh")  # before the clock runs
         for topic, msgtype, _ in run_topics(self.p["input"]):
             self._publisher(topic, msgtype)
@@ -133,8 +137,9 @@ class SimulatorNode(Node):
             if self.p["mode"] == "synthesise":
                 veh, track, sp, s0 = self._scenario
                 self._start_ns = time.time_ns()
-                self._chunks = simulate_chunks(veh, track, sp, self.p["fs_Hz"], self._noise_rel, None,
-                                               self.p["seed"], s0, self._chunk_samples, self._model)
+                self._chunks = (self._field_run.chunks(self._chunk_samples) if self._field_run is not None else
+                                simulate_chunks(veh, track, sp, self.p["fs_Hz"], self._noise_rel, None,
+                                                self.p["seed"], s0, self._chunk_samples, self._model))
         now_s = (time.monotonic() - self._t_start) * self.p["rate"]    # stream time reached
         if self.p["mode"] == "synthesise":
             self._tick_synthesise(now_s)

@@ -76,6 +76,15 @@ class SimResult:
         """(N, 8) chainage under each wheel, m."""
         return self.chainage_m[:, None] - self.wheel_delay_m[None, :]
 
+    def chunks(self, chunk_samples: int):
+        """The run in consecutive pieces of ``chunk_samples`` (a live source of a precomputed run:
+        ``simulator_node`` with a field scenario); each piece's config has its ``chunk`` index."""
+        for k, i0 in enumerate(range(0, self.t_s.size, chunk_samples)):
+            sl = slice(i0, i0 + chunk_samples)
+            yield SimResult(self.t_s[sl], self.accel[sl], self.accel_clean[sl], self.chainage_m[sl],
+                            self.speed_mps[sl], self.fs_Hz, self.track, self.wheel_delay_m, self.wheel_rail,
+                            self.noise_sigma, {**self.config, "chunk": k})
+
     def truth_range_m(self) -> tuple[float, float]:
         """Chainage run over by some wheel."""
         return float(self.chainage_m[0] - self.wheel_delay_m.max()), float(self.chainage_m[-1])
