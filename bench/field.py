@@ -71,6 +71,9 @@ def main() -> None:
         sim_s = time.perf_counter() - t0
         given = scn.estimator_given()
         cfg = EstimatorConfig()
+        for key in ("accel_lowpass_order", "accel_lowpass_Hz"):     # the estimator's sensor model (F2), where known
+            if key in given and hasattr(cfg, key):
+                setattr(cfg, key, given[key])
         prof, rtf = estimate(run, given["track"], cfg)
         report(name, "given " + (given["track"].replace("track_", "") or "rigid"), run, prof, rtf)
         if name in ("F4", "F5") and not args.no_calibrate:
@@ -78,10 +81,10 @@ def main() -> None:
             cal = track_scales(load_vehicle(), estimator_track(given["track"], cfg), run.accel, run.fs_Hz,
                                float(np.mean(run.speed_mps)))
             cal_s = time.perf_counter() - t0
-            cfg = EstimatorConfig(track_stiffness_scale=cal["track_stiffness_scale"],
-                                  track_damping_scale=cal["track_damping_scale"])
+            cfg.track_stiffness_scale = cal["track_stiffness_scale"]
+            cfg.track_damping_scale = cal["track_damping_scale"]
             prof, rtf = estimate(run, given["track"], cfg)
-            report(name, f"calibrated", run, prof, rtf)
+            report(name, "calibrated", run, prof, rtf)
             print(f"     calibration: stiffness x{cal['track_stiffness_scale']:.3f}, damping "
                   f"x{cal['track_damping_scale']:.3f} (truth {scn.truth_track_scale}) in {cal_s:.1f} s; "
                   f"subspace residual {cal['residual']:.3g} (nominal {cal['residual_nominal']:.3g})")

@@ -15,7 +15,13 @@ rail, sampled), each departing from the estimator's model in one more way;
 | F3 | F1 on the ballasted track | that track |
 | F4 | F1 on a track 40 % off the nominal (k ×1.4, c ×0.6) | the nominal track |
 | F5 | F1 on the ballasted track with a soft spot and a stiff stretch | the nominal track |
-| F6 | Hertz contact, 10 welds, 200 km/h (rigid track) | rigid |
+| F6 | Hertz contact on the ballasted track, 10 welds, 200 km/h | that track |
+
+F6 runs on the ballasted track: on a rigid track (``--track ""``) the
+wheel's only spring is the undamped contact, so a 0.7 mm weld at 200 km/h
+sets it bouncing (8× the static load, ~10 losses of contact per wheel),
+which no real track does; the track mass and damping keep the same welds at
+0.4–1.6× the static load. Deeper defects lose contact on either.
 """
 from __future__ import annotations
 
@@ -74,8 +80,9 @@ SCENARIOS.update({
                    estimator_track="track_ballasted", note="track 40 % off the estimator's nominal"),
     "F5": Scenario("F5", **_F, track="track_ballasted_sections", estimator_track="track_ballasted",
                    note="track stiffness x0.6 at 120-170 m, x1.5 at 260-330 m"),
-    "F6": Scenario("F6", **_F, speed_kmh=(200.0, 200.0), welds=10, contact="hertz",
-                   note="Hertz contact, 10 welds, 200 km/h, loss of contact listed"),
+    "F6": Scenario("F6", **_F, speed_kmh=(200.0, 200.0), welds=10, contact="hertz", track="track_ballasted",
+                   estimator_track="track_ballasted",
+                   note="Hertz contact on the ballasted track, 10 welds, 200 km/h, losses of contact listed"),
 })
 
 
