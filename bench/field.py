@@ -81,8 +81,8 @@ def main() -> None:
             cal = track_scales(load_vehicle(), estimator_track(given["track"], cfg), run.accel, run.fs_Hz,
                                float(np.mean(run.speed_mps)))
             cal_s = time.perf_counter() - t0
-            cfg.track_stiffness_scale = cal["track_stiffness_scale"]
-            cfg.track_damping_scale = cal["track_damping_scale"]
+            cfg.calibration.track_stiffness_scale = cal["track_stiffness_scale"]
+            cfg.calibration.track_damping_scale = cal["track_damping_scale"]
             prof, rtf = estimate(run, given["track"], cfg)
             report(name, "calibrated", run, prof, rtf)
             print(f"     calibration: stiffness x{cal['track_stiffness_scale']:.3f}, damping "

@@ -59,11 +59,11 @@ def test_params_scales_need_a_track_and_a_range(tmp_path):
     p = tmp_path / "p.yaml"
     p.write_text("estimator:\n  track_stiffness_scale: 1.3\n")
     cfg = load_params(p)
-    assert cfg.track_stiffness_scale == 1.3
+    assert cfg.calibration.track_stiffness_scale == 1.3
     with pytest.raises(ValueError, match="no track was given"):
         build_estimator(None, 16, 1000.0, cfg)
     p.write_text("estimator:\n  track_damping_scale: 9\n")
-    with pytest.raises(ValueError, match="outside"):
+    with pytest.raises(ValueError, match="above its maximum"):
         load_params(p)
 
 
@@ -80,7 +80,7 @@ def test_tune_calibrate_track_writes_the_scales_and_estimate_uses_them(f4_bag, t
                  "--seconds", "3", "--per-decade", "1", "--qv-range", "1e2:1e10"]) == 0
     assert "track stiffness x" in capsys.readouterr().out
     cfg = load_params(tune / "params.yaml")
-    assert abs(cfg.track_stiffness_scale - 1.4) < 0.15
+    assert abs(cfg.calibration.track_stiffness_scale - 1.4) < 0.15
     est = tmp_path / "est"
     assert main(["estimate", str(f4_bag), "--out", str(est), "--params", str(tune / "params.yaml"),
                  "--track", "track_ballasted"]) == 0

@@ -88,6 +88,7 @@ class Vehicle:
     wheel_radius_m: float
     elements: list[Element] = field(default_factory=list)
     data: dict = field(default_factory=dict)
+    track_dofs: list[str] = field(default_factory=list)   # vertical DOFs of track masses after the bodies'
 
     @property
     def n_dof(self) -> int:
@@ -95,7 +96,20 @@ class Vehicle:
 
     @property
     def dof_labels(self) -> list[str]:
-        return [f"{b}.{d}" for b in self.body_names for d in DOF_NAMES]
+        return [f"{b}.{d}" for b in self.body_names for d in DOF_NAMES] + [f"{t}.z" for t in self.track_dofs]
+
+    def dof_owner(self, i: int) -> tuple[str, str]:
+        """(body or track mass, motion name) of DOF i."""
+        nb = len(self.body_names) * DOFS_PER_BODY
+        if i >= nb:
+            return self.track_dofs[i - nb], "bounce"
+        return self.body_names[i // DOFS_PER_BODY], MOTION_NAMES[i % DOFS_PER_BODY]
+
+    def vertical_dof_mask(self) -> np.ndarray:
+        """True for z, roll and pitch of each body and for every track mass (vertical)."""
+        body = np.zeros((len(self.body_names), DOFS_PER_BODY), dtype=bool)
+        body[:, [DOF_NAMES.index(d) for d in ("z", "phi", "theta")]] = True
+        return np.concatenate([body.ravel(), np.ones(len(self.track_dofs), dtype=bool)])
 
     @property
     def half_gauge_m(self) -> float:
