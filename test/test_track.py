@@ -94,3 +94,13 @@ def test_reduction_keeps_the_track_modes(vehicle):
     fd = fidelity(full, red)
     assert fd["max_rel_error"] < 0.01 and fd["rms_rel_error"] < 0.005
     assert np.max(np.linalg.eigvals(red.A).real) < 0
+
+
+def test_model_command_on_a_track(capsys):
+    from train_track_monitor.cli import main
+    assert main(["model", "--track", "track_ballasted"]) == 0
+    out = capsys.readouterr().out
+    assert "P2 resonance 39.7 Hz" in out and "43 DOFs" in out and "reduced model: 32 modes" in out
+    assert main(["model", "--track", "no_such_track.yaml"]) == 2
+    err = capsys.readouterr().err
+    assert "cannot read track file" in err and err.count("\n") == 1

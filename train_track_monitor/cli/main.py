@@ -32,14 +32,15 @@ def _positive(kind: type = float) -> Callable[[str], float]:
 def _add_model(sub) -> None:
     p = sub.add_parser("model", help="build a vehicle, print its modal table and the reduced model's fidelity")
     p.add_argument("--vehicle", help="vehicle YAML (default: the reference ICE3-type car)")
-    p.add_argument("--modes", type=_positive(int), default=16, help="modes kept by the reduction (default 16)")
+    p.add_argument("--modes", type=_positive(int), help="modes kept by the reduction (default 16; 32 with --track)")
+    p.add_argument("--track", help="the vehicle on this track (YAML under each wheel); default: a rigid track")
     p.set_defaults(func=_cmd_model)
 
 
 def _cmd_model(args: argparse.Namespace) -> int:
     from ..pipeline.model_report import model_report
     try:
-        print(model_report(args.vehicle, args.modes))
+        print(model_report(args.vehicle, args.modes, args.track))
     except ValueError as exc:  # e.g. more modes than the vehicle has
         raise UsageError(str(exc)) from exc
     return 0

@@ -1,14 +1,17 @@
 """Plain-text reports printed by the commands (modal table, fidelity)."""
 from __future__ import annotations
 
-from ..model.modal import DEFAULT_BAND_HZ, fidelity, reduce, real_modal_form, select_modes
+from ..model.modal import DEFAULT_BAND_HZ, default_modes, fidelity, reduce, real_modal_form, select_modes
+from ..model.track import coupled_vehicle, load_track
 from ..model.statespace import continuous_model
 from ..model.vehicle import load_vehicle
 
 
-def model_report(vehicle_path: str | None = None, n_modes: int = 16) -> str:
-    """The modal table of a vehicle, the kept modes and the reduced model's fidelity."""
-    veh = load_vehicle(vehicle_path)
+def model_report(vehicle_path: str | None = None, n_modes: int | None = None, track_path: str | None = None) -> str:
+    """The modal table of a vehicle (on a track), the kept modes and the reduced model's fidelity."""
+    track = load_track(track_path) if track_path else None
+    n_modes = n_modes or default_modes(track)
+    veh = coupled_vehicle(load_vehicle(vehicle_path), track)
     full = continuous_model(veh)
     modal = real_modal_form(full, veh)
     keep = select_modes(modal, n_modes)
@@ -16,7 +19,8 @@ def model_report(vehicle_path: str | None = None, n_modes: int = 16) -> str:
     red = reduce(modal, keep)
     fid = fidelity(full, red)
     lines = [
-        f"vehicle: {veh.name} ({veh.source})",
+        f"vehicle: {veh.name} ({veh.source})" + (f", track {track.source}: P2 resonance "
+                                                  f"{track.p2_frequency_Hz(_unsprung_kg(veh)):.1f} Hz" if track else ""),
         f"{veh.n_dof} DOFs, {full.n_states} states, {len(modal.groups)} modes "
         f"({sum(g.kind == 'pair' for g in modal.groups)} complex pairs, "
         f"{sum(g.kind == 'real' for g in modal.groups)} real)",
@@ -36,3 +40,9 @@ def model_report(vehicle_path: str | None = None, n_modes: int = 16) -> str:
         f"at {fid['f_at_max_Hz']:.2f} Hz",
     ]
     return "\n".join(lines)
+
+
+def _unsprung_kg(veh) -> float:
+    """Mass per wheel of the wheelsets (the P2 model's unsprung mass)."""
+    ws = [b["mass_kg"] for b in veh.data["bodies"] if b["name"].startswith("ws")]
+    return float(sum(ws) / veh.Wv.shape[1])

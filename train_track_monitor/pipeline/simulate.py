@@ -64,6 +64,8 @@ def field_options(scn: Scenario, args: argparse.Namespace) -> Scenario:
     if args.accel_bias is not None:
         sensor["bias_mps2"] = args.accel_bias
     changes = {k: v for k, v in (("track", args.track), ("contact", args.contact)) if v is not None}
+    if args.track is not None:                   # a track given here: the estimator is given the same
+        changes["estimator_track"] = args.track
     if sensor != scn.sensor:
         changes["sensor"] = sensor
     if changes or args.internal_rate is not None:
