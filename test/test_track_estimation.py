@@ -104,3 +104,8 @@ def test_bad_track_file_exits_2_with_one_line(f4_bag, tmp_path, capsys, content,
     assert main([command, str(f4_bag), "--out", str(tmp_path / "o"), "--track", str(bad)]) == 2
     err = capsys.readouterr().err
     assert words in err and str(bad) in err and err.count("\n") == 1
+
+
+def test_estimate_notes_the_track_a_field_bag_gives(f4_bag, tmp_path, capsys):
+    assert main(["estimate", str(f4_bag), "--out", str(tmp_path / "e")]) == 0
+    assert "gives the estimator the track 'track_ballasted'" in capsys.readouterr().out
