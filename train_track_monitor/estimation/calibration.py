@@ -162,15 +162,15 @@ def track_scales(vehicle: Vehicle, track: TrackModel, accel: np.ndarray, fs_Hz: 
     What it cannot tell. A change common to every wheel's transfer function
     (the same gain at a frequency on all channels) is indistinguishable from
     the rail's own spectrum: the subspace sees only the *differences* between
-    the wheels' responses. The stiffness is well identified (the residual
-    doubles for ±10 % at 1 % noise); the damping much less (a P2 damping
-    error of ±30 % moves the residual by a few per cent), and a damping error
-    matters less for the estimate too. It needs a run at near-constant speed
-    (the delays τ_j are fixed per segment; ±2 %), roughness with content over
-    the band (2–40 Hz: 1–20 m at 150 km/h), and ≥ 10 s of data (≥ 20 Welch
-    segments of 1 s); per-channel sensitivity errors bias it (they tilt the
-    subspace as well). It fits one (k, c) for the whole run: sections of
-    different stiffness give their mean.
+    the wheels' responses. The stiffness is identified (F4, true ×1.4, three
+    seeds, 1 % noise: 1.31–1.39 from 10 s, 1.40–1.49 from 20 s, 1.42–1.44
+    from 40 s); the damping much less (true 0.6: 0.55–1.42 from 10 s,
+    0.59–0.98 from 40 s), and a damping error matters less for the estimate.
+    It needs a run at near-constant speed (the delays τ_j = d_j / v are taken
+    as fixed; ±2 %), roughness with content over the band (2–40 Hz: 1–20 m
+    at 150 km/h) and ≥ 10 s of data (20–40 s for a few per cent); per-channel
+    sensitivity errors bias it (they tilt the subspace as well). It fits one
+    (k, c) for the whole run: sections of different stiffness give their mean.
     """
     from scipy import optimize
     n = accel.shape[0]
