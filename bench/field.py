@@ -100,7 +100,8 @@ def main() -> None:
         if losses:
             spots = sorted({round(e["start_chainage_m"]) for e in losses})
             print(f"     {len(losses)} losses of contact near {spots} m (min wheel force "
-                  f"{run.config['wheel_force_min_over_P0']:.2f} P0, max {run.config['wheel_force_max_over_P0']:.2f} P0)")
+                  f"{run.config['wheel_force_min_over_P0']:.2f} P0, "
+                  f"max {run.config['wheel_force_max_over_P0']:.2f} P0)")
         print(f"     simulated {run.duration_s:.0f} s in {sim_s:.1f} s")
 
 

@@ -110,7 +110,8 @@ def test_field_scenarios_say_what_the_estimator_is_given():
 
 def test_simulate_command_field_options(tmp_path, capsys):
     out = tmp_path / "bag"
-    assert main(["simulate", "--out", str(out), "--scenario", "F6", "--duration", "1", "--welds", "0", "--internal-rate", "4000",
+    assert main(["simulate", "--out", str(out), "--scenario", "F6", "--duration", "1", "--welds", "0",
+                 "--internal-rate", "4000",
                  "--accel-lowpass", "4:400", "--sensitivity-error", "0.03"]) == 0
     text = capsys.readouterr().out
     assert "hertz contact" in text and "losses of contact" in text

@@ -54,7 +54,8 @@ def build_estimator(vehicle: Vehicle | str | Path | None = None, modes: int | No
             "wheelset_mass_scale": cfg.calibration.wheelset_mass_scale,
             "track": tm.describe() if tm is not None else None}
     if tm is not None:
-        info.update(track_stiffness_scale=cfg.calibration.track_stiffness_scale, track_damping_scale=cfg.calibration.track_damping_scale)
+        info.update(track_stiffness_scale=cfg.calibration.track_stiffness_scale,
+                    track_damping_scale=cfg.calibration.track_damping_scale)
         if modes is not None:
             info["fidelity"] = fidelity(full, ss)
     return veh, StreamingEstimator(veh, model, cfg), info

@@ -19,8 +19,9 @@ def model_report(vehicle_path: str | None = None, n_modes: int | None = None, tr
     red = reduce(modal, keep)
     fid = fidelity(full, red)
     lines = [
-        f"vehicle: {veh.name} ({veh.source})" + (f", track {track.source}: P2 resonance "
-                                                  f"{track.p2_frequency_Hz(_unsprung_kg(veh)):.1f} Hz" if track else ""),
+        f"vehicle: {veh.name} ({veh.source})" + (
+            f", track {track.source}: P2 resonance {track.p2_frequency_Hz(_unsprung_kg(veh)):.1f} Hz"
+            if track else ""),
         f"{veh.n_dof} DOFs, {full.n_states} states, {len(modal.groups)} modes "
         f"({sum(g.kind == 'pair' for g in modal.groups)} complex pairs, "
         f"{sum(g.kind == 'real' for g in modal.groups)} real)",

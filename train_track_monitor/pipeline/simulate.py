@@ -46,7 +46,8 @@ def run_simulate(args: argparse.Namespace) -> int:
         losses = res.config["loss_of_contact"]
         given = res.config.get("estimator_given") or {}
         print(f"field simulator at {res.config['internal_Hz']:g} Hz, {res.config['contact']} contact, track "
-              f"{(res.config['track'] or {}).get('name', 'rigid')}; wheel force {res.config['wheel_force_min_over_P0']:.2f}-"
+              f"{(res.config['track'] or {}).get('name', 'rigid')}; wheel force "
+              f"{res.config['wheel_force_min_over_P0']:.2f}-"
               f"{res.config['wheel_force_max_over_P0']:.2f} x static; {len(losses)} losses of contact"
               + "".join(f"\n  {e['wheel']} at {e['start_chainage_m']:.2f}-{e['end_chainage_m']:.2f} m, "
                         f"{e['duration_s'] * 1e3:.2f} ms" for e in losses)

@@ -29,7 +29,8 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:                     # the presets are read by every node's parameters: keep them light
-    from .simulation import SimResult
+    from ..rail.roughness import Track
+    from .simulation import SimResult, SpeedProfile
 
 
 @dataclass(frozen=True)
@@ -140,7 +141,7 @@ def simulate_scenario(scn: Scenario, seed: int = 1, duration_s: float | None = N
     return res
 
 
-def _simulate_field_scenario(scn: Scenario, vehicle, rails: "Track", speed: "SpeedProfile", s0: float, seed: int,
+def _simulate_field_scenario(scn: Scenario, vehicle, rails: Track, speed: SpeedProfile, s0: float, seed: int,
                              fs_Hz: float, noise_rel: float, noise_sigma: float | None,
                              internal_Hz: float) -> SimResult:
     """A field scenario (or a custom field run): the truth track, contact and sensor of ``scn``."""
