@@ -1,11 +1,17 @@
 """Shared fixtures: the reference vehicle and its models, built once per session."""
 from __future__ import annotations
 
+import os
+import tempfile
+
 import pytest
 
 from train_track_monitor.model.modal import reduced_model
 from train_track_monitor.model.statespace import continuous_model
 from train_track_monitor.model.vehicle import load_vehicle
+
+# the model cache (estimation/cache.py) of this test run, not the user's (subprocesses inherit it)
+os.environ.setdefault("TTM_CACHE_DIR", tempfile.mkdtemp(prefix="ttm_test_cache_"))
 
 
 @pytest.fixture(scope="session")

@@ -75,11 +75,26 @@ def _defect(text: str) -> dict:
         raise argparse.ArgumentTypeError(f"bad number in defect {text!r}") from exc
 
 
+class _ScenarioNames:
+    """The scenario names for ``--scenario``, imported only when that option is parsed or
+    listed (the simulator's import costs every other command ~0.5 s of start-up)."""
+
+    def _names(self) -> list[str]:
+        from ..sim.scenarios import SCENARIOS
+        return sorted(SCENARIOS)
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._names()
+
+    def __iter__(self):
+        return iter(self._names())
+
+
 def _add_simulate(sub) -> None:
-    from ..sim.scenarios import SCENARIOS
     p = sub.add_parser("simulate", help="full-model run over random rails, written as a bag with ground truth")
     p.add_argument("--out", required=True, help="output bag folder (must not exist unless --overwrite)")
-    p.add_argument("--scenario", choices=sorted(SCENARIOS), help="preset of docs/evaluation.md (S0-S6); "
+    p.add_argument("--scenario", choices=_ScenarioNames(), metavar="{S0..S6}",
+                   help="preset of docs/evaluation.md (S0-S6); "
                    "options given explicitly override it")
     p.add_argument("--duration", type=_positive(), help="seconds (default 10)")
     sp = p.add_mutually_exclusive_group()

@@ -155,10 +155,10 @@ class SteadyStateDKF:
     out); about 1 when the noise covariances fit the data.
     """
 
-    def __init__(self, model: DiscreteModel, params: DKFParams, block: int = 50):
+    def __init__(self, model: DiscreteModel, params: DKFParams, block: int = 50, gains: dict | None = None):
         self.m = model
         self.params = params
-        g = steady_state_gains(model, params)
+        g = steady_state_gains(model, params) if gains is None else gains   # gains: from the model cache
         self.sigma_p = g["sigma_p"]
         S = model.C @ g["Px_prior"] @ model.C.T + model.D @ g["Pu_prior"] @ model.D.T + \
             params.Qr * np.eye(model.C.shape[0])

@@ -4,9 +4,8 @@ from __future__ import annotations
 from dataclasses import asdict
 from pathlib import Path
 
-from ..model.modal import reduced_model
-from ..model.statespace import continuous_model, discretise
 from ..model.vehicle import Vehicle, build_vehicle, load_vehicle, load_vehicle_data, perturbed
+from . import cache
 from .config import EstimatorConfig
 from .settings import load_params
 from .streaming import StreamingEstimator
@@ -16,7 +15,9 @@ __all__ = ["build_estimator", "load_params"]   # load_params re-exported from se
 
 def build_estimator(vehicle: Vehicle | str | Path | None = None, modes: int | None = 16, fs_Hz: float = 1000.0,
                     config: EstimatorConfig | None = None) -> tuple[Vehicle, StreamingEstimator, dict]:
-    """The streaming estimator on the reduced (``modes``) or full (``modes=None``) FOH model."""
+    """The streaming estimator on the reduced (``modes``) or full (``modes=None``) FOH model
+    (the model and the DKF gains from the disk cache when these inputs built them before)."""
+    inputs = dict(locals())                    # every argument: the model cache's key (estimation/cache.py)
     cfg = config or EstimatorConfig()
     if isinstance(vehicle, Vehicle):
         veh = vehicle
@@ -27,11 +28,9 @@ def build_estimator(vehicle: Vehicle | str | Path | None = None, modes: int | No
         veh = build_vehicle(perturbed(data, mass_scale={"ws": cfg.calibration.wheelset_mass_scale}), src)
     else:
         veh = load_vehicle(vehicle)
-    full = continuous_model(veh)
-    ss = full if modes is None else reduced_model(veh, full, modes)[0]
-    model = discretise(ss, 1.0 / fs_Hz, "foh")
-    info = {"model": "full" if modes is None else f"reduced, {modes} modes", "states": ss.n_states,
+    model, n_states, gains = cache.estimator_model(inputs, veh, modes, fs_Hz, cfg)
+    info = {"model": "full" if modes is None else f"reduced, {modes} modes", "states": n_states,
             "fs_Hz": fs_Hz, "method": cfg.method, "dkf": asdict(cfg.dkf), "dx_m": cfg.dx_m,
             "highpass_wavelength_m": cfg.highpass_wavelength_m, "vehicle": veh.name,
             "wheelset_mass_scale": cfg.calibration.wheelset_mass_scale}
-    return veh, StreamingEstimator(veh, model, cfg), info
+    return veh, StreamingEstimator(veh, model, cfg, gains=gains), info

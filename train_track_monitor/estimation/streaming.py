@@ -83,8 +83,10 @@ def hermite_chainage(t_ns: np.ndarray, odom_t_ns: np.ndarray, odom_s_m: np.ndarr
 class StreamingEstimator:
     """Feed ``add_odometry`` and ``add_samples`` in any interleaving; read ``ProfileBlock``s."""
 
-    def __init__(self, vehicle: Vehicle, model: DiscreteModel, config: EstimatorConfig | None = None):
+    def __init__(self, vehicle: Vehicle, model: DiscreteModel, config: EstimatorConfig | None = None,
+                 gains: dict | None = None):
         self.cfg = config or EstimatorConfig()
+        self._gains = gains                          # steady-state DKF gains, when given (estimation/cache.py)
         if not self.cfg.dx_m > 0:
             raise ValueError(f"grid step must be positive, got {self.cfg.dx_m}")
         self.kH = vehicle.kH_N_per_m
@@ -106,7 +108,7 @@ class StreamingEstimator:
         """The input estimator: p_k (N) per wheel from y_k (push / flush / sigma_p)."""
         n_wheels = len(self.delay)
         if self.cfg.method == "dkf":
-            return SteadyStateDKF(self.model, self.cfg.dkf, block=self.cfg.block)
+            return SteadyStateDKF(self.model, self.cfg.dkf, block=self.cfg.block, gains=self._gains)
         if self.cfg.method == "akf":
             return AugmentedKalmanFilter(self.model, self.cfg.dkf)
         if self.cfg.method == "dint":

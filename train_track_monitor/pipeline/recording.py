@@ -6,13 +6,15 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator
+from typing import TYPE_CHECKING, Iterator
 
 import numpy as np
 
 from ..io import cdr, messages as m
 from ..io.bags import BagContents, BagError, BagWriter, qos, read_bag
-from ..sim.simulation import SimResult
+
+if TYPE_CHECKING:                      # the simulator (scipy.interpolate, scipy.signal) only for writing runs
+    from ..sim.simulation import SimResult
 
 DEFAULT_START_NS = 1_700_000_000 * 1_000_000_000   # fixed epoch: the same run gives the same bag
 TRUTH_DX_M = 0.02

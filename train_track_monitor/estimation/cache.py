@@ -1,0 +1,191 @@
+"""A disk cache of the estimator's model: what every start would otherwise rebuild.
+
+The modal reduction (eigen-decomposition), the FOH discretisation (a matrix
+exponential) and the steady-state DKF gains (two DAREs) depend only on the
+inputs of ``setup.build_estimator``; a start with the same inputs loads them
+instead (``estimate`` on a short bag, a node restart on the train).
+
+- **Key**: a SHA-256 over a canonical form of *every* argument
+  ``build_estimator`` was given (the built vehicle's matrices and data, the
+  model choice, the rate, the whole ``EstimatorConfig``, any argument added
+  later, e.g. a track model; a path to an existing file counts by its content)
+  and the package version. A new input is in the key by construction.
+- **Verified on load**: a file is ``TTM-MODEL-CACHE 1 <sha256 of the payload>``
+  then the payload (an ``.npz`` without pickles); a payload that does not match
+  its checksum or its key, or cannot be read, is rebuilt and rewritten, never
+  used.
+- **Folder**: ``$TTM_CACHE_DIR``, else ``~/.cache/train_track_monitor``; a
+  folder that cannot be written only costs the rebuild (``stats.errors``).
+
+``stats`` counts builds, hits and rejected files (tests count builds).
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import io
+import json
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from .. import __version__
+
+MAGIC = b"TTM-MODEL-CACHE 1 "
+MAX_FILES = 64                          # oldest entries beyond this are removed
+
+
+@dataclass
+class CacheStats:
+    builds: int = 0                     # models built (cache miss, corrupt file, or no cache)
+    hits: int = 0                       # models loaded and verified
+    rejected: int = 0                   # files that failed verification (rebuilt)
+    errors: int = 0                     # cache folder or file not writable
+
+
+stats = CacheStats()
+
+
+def cache_dir() -> Path:
+    env = os.environ.get("TTM_CACHE_DIR")
+    return Path(env) if env else Path.home() / ".cache" / "train_track_monitor"
+
+
+def _canon(obj: Any, h: "hashlib._Hash", depth: int = 0) -> None:
+    """Feed a canonical, type-tagged form of ``obj`` into the hash."""
+    if depth > 12:
+        raise ValueError("model cache key: object nested too deeply")
+    put = h.update
+    if obj is None or isinstance(obj, (bool, int, str)):
+        if isinstance(obj, str) and obj and len(obj) < 4096 and _is_file(obj):
+            put(b"file:" + hashlib.sha256(Path(obj).read_bytes()).digest())
+        else:
+            put(f"{type(obj).__name__}:{obj!r};".encode())
+    elif isinstance(obj, float):
+        put(f"float:{obj!r};".encode())
+    elif isinstance(obj, Path):
+        _canon(str(obj), h, depth + 1)
+    elif isinstance(obj, np.ndarray):
+        a = np.ascontiguousarray(obj)
+        put(f"nd:{a.dtype.str}:{a.shape};".encode())
+        put(a.tobytes() if a.dtype != object else repr(a.tolist()).encode())
+    elif isinstance(obj, np.generic):
+        _canon(obj.item(), h, depth + 1)
+    elif isinstance(obj, (list, tuple)):
+        put(f"{type(obj).__name__}[{len(obj)}]".encode())
+        for x in obj:
+            _canon(x, h, depth + 1)
+    elif isinstance(obj, dict):
+        put(f"dict[{len(obj)}]".encode())
+        for k in sorted(obj, key=repr):
+            _canon(k, h, depth + 1)
+            _canon(obj[k], h, depth + 1)
+    elif dataclasses.is_dataclass(obj):
+        put(f"dc:{type(obj).__qualname__}".encode())
+        _canon({f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)}, h, depth + 1)
+    elif hasattr(obj, "__dict__"):
+        put(f"obj:{type(obj).__qualname__}".encode())
+        _canon(vars(obj), h, depth + 1)
+    else:
+        put(f"{type(obj).__qualname__}:{obj!r};".encode())
+
+
+def _is_file(text: str) -> bool:
+    try:
+        return Path(text).is_file()
+    except (OSError, ValueError):
+        return False
+
+
+def model_key(inputs: dict[str, Any]) -> str:
+    """The cache key of a model built from ``inputs`` (the builder's arguments)."""
+    h = hashlib.sha256(f"train_track_monitor {__version__};".encode())
+    _canon(inputs, h)
+    return h.hexdigest()
+
+
+def _encode(key: str, arrays: dict[str, np.ndarray], meta: dict) -> bytes:
+    buf = io.BytesIO()
+    np.savez(buf, **arrays, __meta__=np.array(json.dumps({"key": key, **meta})))
+    payload = buf.getvalue()
+    return MAGIC + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload
+
+
+def _decode(key: str, blob: bytes) -> tuple[dict[str, np.ndarray], dict] | None:
+    """The arrays and metadata of a cache file, or None when it does not verify."""
+    head, sep, payload = blob.partition(b"\n")
+    if not sep or not head.startswith(MAGIC) or head[len(MAGIC):] != hashlib.sha256(payload).hexdigest().encode():
+        return None
+    try:
+        with np.load(io.BytesIO(payload), allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+        meta = json.loads(str(arrays.pop("__meta__")))
+    except Exception:  # noqa: BLE001 - unreadable payload: rebuild
+        return None
+    return (arrays, meta) if meta.get("key") == key else None
+
+
+def cached(inputs: dict[str, Any], build: Callable[[], tuple[dict[str, np.ndarray], dict]]
+           ) -> tuple[dict[str, np.ndarray], dict]:
+    """``build()`` → (arrays, JSON-able metadata), from the cache when a verified entry
+    for ``inputs`` exists; otherwise built and stored."""
+    key = model_key(inputs)
+    folder = cache_dir()
+    path = folder / f"model-{key[:32]}.npz"
+    try:
+        blob = path.read_bytes()
+    except OSError:
+        blob = None
+    if blob is not None:
+        got = _decode(key, blob)
+        if got is not None:
+            stats.hits += 1
+            return got
+        stats.rejected += 1
+    stats.builds += 1
+    arrays, meta = build()
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=".model-", suffix=".tmp", dir=folder)
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(_encode(key, arrays, meta))
+        os.replace(tmp, path)                       # atomic: a reader never sees half a file
+        _prune(folder)
+    except OSError:
+        stats.errors += 1
+    return arrays, meta
+
+
+def _prune(folder: Path) -> None:
+    files = sorted(folder.glob("model-*.npz"), key=lambda p: p.stat().st_mtime, reverse=True)
+    for old in files[MAX_FILES:]:
+        old.unlink(missing_ok=True)
+
+
+def estimator_model(inputs: dict[str, Any], vehicle, modes: int | None, fs_Hz: float, cfg):
+    """(discrete FOH model, number of states, steady-state DKF gains or None) of
+    ``build_estimator``, through the cache; ``inputs`` are its arguments."""
+    from ..model.modal import reduced_model
+    from ..model.statespace import DiscreteModel, continuous_model, discretise
+    from .dkf import steady_state_gains
+
+    fields = ("Phi", "Gamma", "C", "D", "Gamma2")
+
+    def build():
+        full = continuous_model(vehicle)
+        ss = full if modes is None else reduced_model(vehicle, full, modes)[0]
+        model = discretise(ss, 1.0 / fs_Hz, "foh")
+        arrays = {f"model_{k}": getattr(model, k) for k in fields}
+        if cfg.method == "dkf":
+            arrays.update({f"gain_{k}": v for k, v in steady_state_gains(model, cfg.dkf).items()})
+        return arrays, {"states": ss.n_states, "dt": model.dt, "method": model.method}
+
+    arrays, meta = cached({**inputs, "vehicle": vehicle, "config": cfg}, build)
+    model = DiscreteModel(*(arrays[f"model_{k}"] for k in fields[:4]), meta["dt"], meta["method"],
+                          arrays["model_Gamma2"])
+    gains = {k[5:]: v for k, v in arrays.items() if k.startswith("gain_")} or None
+    return model, int(meta["states"]), gains
