@@ -1,65 +1,123 @@
-"""Benchmark: `estimate` real-time factor on 60 s of data, and the steady-state DKF against the time-varying one.
+"""Benchmark: the whole `estimate` command, real-time factor and peak memory, on long recordings.
 
-    python bench/estimate_speed.py [--duration 60]
+    python bench/estimate_speed.py [--duration 600] [--input block|imu|both] [--repeat 1] [--keep DIR]
+                                   [--no-truth] [--dkf-check]
 
-1. Simulates S2 (150 km/h, 1 kHz, 1 % noise) for --duration s, writes the
-   bag, and times the whole `estimate` command on it (bag read, model build,
-   filter, fusion, outputs), for both input forms.
-2. Runs the time-varying DKF (the reference) and the steady-state DKF over
-   the first 4 s and prints their largest difference after 2 s, relative to
-   max |p|, and the speed-up.
+1. Synthesises S5 (150 km/h, 8 x 1 kHz, 1 % noise, welds every ~250 m) for
+   --duration s *as a stream* (``simulate_chunks`` → ``run_messages`` → the
+   bag, one ~1 s chunk at a time: an hour never exists as arrays) into a
+   temporary bag (``--keep DIR`` keeps it there, and reuses one found there).
+2. Runs ``train-track-monitor estimate`` on it as a separate process and
+   prints its wall time, CPU time (user + system: on a shared machine the
+   honest figure), the real-time factors by both, and its peak RSS
+   (``resource.getrusage(RUSAGE_CHILDREN).ru_maxrss``, what ``/usr/bin/time -v``
+   prints as "Maximum resident set size").
+3. ``--dkf-check``: the time-varying DKF (the reference) against the
+   steady-state DKF over 4 s: largest difference after 2 s and the speed-up.
+
+Targets (issue 15): block form 1 h ≥ 1000x, peak RSS ≤ 400 MB, 10 min and
+60 min within 20 % of each other; Imu form 10 min ≥ 100x.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import resource
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from train_track_monitor.io import messages as m
-from train_track_monitor.io.bags import BagWriter, qos, read_bag
-from train_track_monitor.pipeline.estimate import run_estimate
-from train_track_monitor.estimation.dkf import DKFParams, DualKalmanFilter, SteadyStateDKF
-from train_track_monitor.estimation.setup import build_estimator
-from train_track_monitor.pipeline.recording import write_run_bag
-from train_track_monitor.sim.scenarios import SCENARIOS
-from train_track_monitor.sim.scenarios import simulate_scenario
+from train_track_monitor.io.bags import BagWriter
+from train_track_monitor.pipeline.recording import run_messages, run_topics
+from train_track_monitor.sim.scenarios import SCENARIOS, scenario_setup
+from train_track_monitor.sim.simulation import simulate_chunks
+
+CHUNK_SAMPLES = 1000
+
+
+def synthesise_bag(path: Path, duration_s: float, input_form: str, seed: int = 1, truth: bool = True) -> Path:
+    """S5 over ``duration_s`` written chunk by chunk (bounded memory at any length)."""
+    scn = SCENARIOS["S5"]
+    welds = max(10, int(duration_s * 150 / 3.6 / 250))              # one weld per ~250 m
+    veh, track, speed, s0 = scenario_setup(scn, seed=seed, duration_s=duration_s, welds=welds)
+    topics = [t for t in run_topics(input_form) if truth or not t[0].startswith("ground_truth")]
+    keep = {t for t, _, _ in topics}
+    with BagWriter(path, overwrite=True) as bag:
+        for topic, msgtype, q in topics:
+            bag.add_topic(topic, msgtype, q)
+        bag.set_custom_data("train_track_monitor/input", input_form)
+        prev = None
+        for chunk in simulate_chunks(veh, track, speed, noise_rel=scn.noise_rel, seed=seed, start_chainage_m=s0,
+                                     chunk_samples=CHUNK_SAMPLES):
+            for _, msgs in run_messages(chunk, input_form, 50, with_truth_defects=prev is None,
+                                        truth_after_m=prev):
+                for topic, st, data in msgs:
+                    if topic in keep:
+                        bag.write(topic, st, data)
+            prev = float(chunk.chainage_m[-1])         # as simulator_node: the truth sent so far
+    return path
+
+
+def run_estimate_process(bag: Path, out: Path) -> dict:
+    """``estimate`` as its own process: wall, CPU and peak RSS of that process alone."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-m", "train_track_monitor.cli.main", "estimate", str(bag), "--out",
+                           str(out), "--overwrite"], capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if proc.returncode != 0:
+        raise SystemExit(f"estimate failed ({proc.returncode}): {proc.stderr.strip()}")
+    summary = json.loads((out / "summary.json").read_text())
+    return {"wall_s": wall, "cpu_s": (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime),
+            "rss_MB": after.ru_maxrss / 1024, "summary": summary}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--duration", type=float, default=600.0)
+    ap.add_argument("--input", choices=("block", "imu", "both"), default="block")
+    ap.add_argument("--repeat", type=int, default=1, help="runs of estimate per bag (medians printed)")
+    ap.add_argument("--keep", help="folder for the synthesised bags (kept, and reused when present)")
+    ap.add_argument("--no-truth", action="store_true", help="a field recording: no ground-truth topics")
+    ap.add_argument("--dkf-check", action="store_true")
     args = ap.parse_args()
-    run = simulate_scenario(SCENARIOS["S2"], seed=1, duration_s=args.duration)
-    with tempfile.TemporaryDirectory() as tmp:
-        for form in ("block", "imu"):
-            bag = Path(tmp) / form
-            write_run_bag(run, bag, input_form=form)
+    forms = ("block", "imu") if args.input == "both" else (args.input,)
+    tmp = tempfile.TemporaryDirectory(prefix="ttm_speed_")
+    folder = Path(args.keep) if args.keep else Path(tmp.name)
+    folder.mkdir(parents=True, exist_ok=True)
+    for form in forms:
+        bag = folder / f"s5_{form}_{args.duration:.0f}s{'_notruth' if args.no_truth else ''}"
+        if not (bag / "metadata.yaml").is_file():
             t0 = time.perf_counter()
-            s = run_estimate(str(bag), str(Path(tmp) / f"out_{form}"))
-            wall = time.perf_counter() - t0
-            print(f"estimate, {form} bag, {args.duration:.0f} s of 8 x 1 kHz on {os.cpu_count()} cores: "
-                  f"whole command {wall:.2f} s = {args.duration / wall:.0f}x faster than real time; "
-                  f"filter, fusion, detection, quality alone {s['timing']['estimate_s']:.2f} s = "
-                  f"{s['timing']['real_time_factor']:.0f}x")
-            if form == "block":
-                # a field recording: no ground truth, so no scoring and no truth files
-                field = Path(tmp) / "field"
-                raw = read_bag(bag)
-                with BagWriter(field) as bw:
-                    for topic in (m.ACCEL_TOPIC, m.ODOM_TOPIC):
-                        bw.add_topic(topic, raw.topics[topic], qos())
-                    for r in raw.messages:
-                        if r.topic in (m.ACCEL_TOPIC, m.ODOM_TOPIC):
-                            bw.write(r.topic, r.log_time_ns, r.data)
-                t0 = time.perf_counter()
-                run_estimate(str(field), str(Path(tmp) / "out_field"))
-                wall = time.perf_counter() - t0
-                print(f"estimate, block bag without ground truth (a field recording): whole command {wall:.2f} s = "
-                      f"{args.duration / wall:.0f}x faster than real time")
+            synthesise_bag(bag, args.duration, form, truth=not args.no_truth)
+            size = sum(f.stat().st_size for f in bag.iterdir()) / 1e6
+            print(f"synthesised {bag.name}: {args.duration:.0f} s, {size:.0f} MB in {time.perf_counter() - t0:.0f} s")
+        runs = [run_estimate_process(bag, Path(tmp.name) / f"out_{form}") for _ in range(args.repeat)]
+        wall = float(np.median([r["wall_s"] for r in runs]))
+        cpu = float(np.median([r["cpu_s"] for r in runs]))
+        rss = max(r["rss_MB"] for r in runs)
+        s = runs[-1]["summary"]
+        print(f"estimate, {form} form, {args.duration:.0f} s of 8 x 1 kHz, {os.cpu_count()} cores, "
+              f"median of {len(runs)}: wall {wall:.2f} s = {args.duration / wall:.0f}x real time; "
+              f"CPU {cpu:.2f} s = {args.duration / cpu:.0f}x; peak RSS {rss:.0f} MB; "
+              f"profile points {s['profile_points']}, defects {len(s['defects'])}"
+              + (f", D1 corr left {s['scores']['left']['D1']['corr']:.4f}" if "scores" in s and "left" in s["scores"]
+                 else ""))
+    if args.dkf_check:
+        dkf_check()
+
+
+def dkf_check() -> None:
+    from train_track_monitor.estimation.dkf import DKFParams, DualKalmanFilter, SteadyStateDKF
+    from train_track_monitor.estimation.setup import build_estimator
+    from train_track_monitor.sim.scenarios import simulate_scenario
+    run = simulate_scenario(SCENARIOS["S2"], seed=1, duration_s=4.0)
     _, est, _ = build_estimator(None, 16, run.fs_Hz)
     model, n = est.model, 4000
     Y = run.accel[:n]
