@@ -29,6 +29,11 @@ def third_octave_psd(z: np.ndarray, dx_m: float, band_m: tuple[float, float], np
     if nperseg is None:
         nperseg = min(z.size, int(2 ** np.ceil(np.log2(4 * band_m[1] / dx_m))))
     f, p = signal.welch(z, fs=1.0 / dx_m, nperseg=min(nperseg, z.size))
+    return third_octave_bands(f, p, band_m)
+
+
+def third_octave_bands(f: np.ndarray, p: np.ndarray, band_m: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """A one-sided PSD (cycles/m, m²/(cycles/m)) averaged in the third-octave bands of ``third_octave_psd``."""
     omega, s_omega = 2 * np.pi * f, p / (2 * np.pi)
     ks = np.arange(np.ceil(3 * np.log2(band_m[0])), np.floor(3 * np.log2(band_m[1])) + 1)
     centres, vals = [], []

@@ -186,6 +186,14 @@ def iter_records(path: Path) -> Iterator:
         yield from StreamReader(fh, skip_magic=False, emit_chunks=False).records
 
 
+def iter_chunk_records(path: Path) -> Iterator:
+    """The records of an MCAP file with its chunks not broken up (``mcap.records.Chunk``),
+    for a reader that decodes chunks itself (``pipeline/recording.BagStream``)."""
+    from mcap.stream_reader import StreamReader
+    with open(path, "rb") as fh:
+        yield from StreamReader(fh, skip_magic=False, emit_chunks=True).records
+
+
 def read_bag(path: str | Path) -> BagContents:
     """Every message of a bag, tolerating a truncated tail.
 

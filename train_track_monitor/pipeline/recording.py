@@ -4,6 +4,8 @@ any bag read back into numpy arrays (stamps, 8 channels, chainage, speed, truth)
 from __future__ import annotations
 
 import json
+import struct
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Iterator
@@ -248,3 +250,274 @@ def read_profile_topic(raw: BagContents, topic: str = m.PROFILE_TOPIC) -> dict[s
     xl = out["left"][0]
     return {"x": xl, "left": out["left"][1], "right": np.interp(xl, out["right"][0], out["right"][1]),
             "left_sigma": out["left"][2], "right_sigma": np.interp(xl, out["right"][0], out["right"][2])}
+
+
+# ------------------------------------------------------------------ a bag as a stream
+STREAM_BATCH_BYTES = 4 << 20      # uncompressed message bytes decoded together (~ 7 s of block-form data)
+IMU_HORIZON_NS = 2_000_000_000    # an Imu instant is released once every channel is past it, or this old
+
+
+@dataclass
+class StreamBatch:
+    """What one stretch of a bag held, decoded: samples (stamps, L×8), odometry, truth profile."""
+
+    stamps_ns: np.ndarray
+    accel: np.ndarray
+    odom_stamps_ns: np.ndarray
+    odom_chainage_m: np.ndarray
+    odom_speed_mps: np.ndarray
+    truth_x_m: np.ndarray
+    truth_left_m: np.ndarray
+    truth_right_m: np.ndarray
+
+
+class BagStream:
+    """A bag read in file order, a few MB at a time, in bounded memory at any length.
+
+    Chunks come from ``bags.iter_chunk_records`` (the ``mcap`` stream reader);
+    each is decompressed and its CRC checked here (a chunk that fails is
+    skipped and noted), its records walked with ``struct`` and its messages
+    decoded in batches by the batch decoders of ``io/messages.py``. The input
+    form is the bag's axle-box topic (block if ``axle_box/accel`` is there);
+    Imu instants are aligned by stamp as ``load_recording`` does (a channel
+    missing at an instant is NaN). Afterwards the attributes say what was
+    read: topics, samples, first and last stamp, truth, truncation, notes.
+    Raises BagError with a one-line reason, as ``load_recording``.
+    """
+
+    def __init__(self, path: str | Path, batch_bytes: int | None = None):
+        from ..io.bags import mcap_files
+        self.path = Path(path)
+        self.files = mcap_files(path)
+        self.batch_bytes = STREAM_BATCH_BYTES if batch_bytes is None else batch_bytes
+        self.file_size = sum(f.stat().st_size for f in self.files)
+        self.bytes_read = 0
+        self.topics: dict[str, str] = {}
+        self.input_form: str | None = None
+        self.truncated = False
+        self.truncation_reason = ""
+        self.notes: list[str] = []
+        self.samples = 0
+        self.nonfinite = 0
+        self.imu_holes = 0
+        self.first_ns: int | None = None
+        self.last_ns: int | None = None
+        self.odometry = 0
+        self.truth_defects: list[dict] = []
+        self.truth_messages = 0
+        self.chunks_damaged = 0
+        self._truth_last_x = -np.inf
+        self._imu = {}                  # channel → (stamps, values) not yet released
+        self.fs_Hz = float("nan")       # set by the driver from the first samples
+
+    # -------------------------------------------------------------- reading
+    def _chunks(self):
+        """Per stretch of the files: {topic: [message bytes]} in file order."""
+        from mcap.records import Channel, Chunk, Message, Schema
+        from ..io.bags import BagError, iter_chunk_records
+        for f in self.files:
+            schemas: dict[int, str] = {}
+            channels: dict[int, str] = {}
+            got_any = False
+            try:
+                for rec in iter_chunk_records(f):
+                    got_any = True
+                    if isinstance(rec, Chunk):
+                        self.bytes_read += len(rec.data)
+                        try:
+                            msgs = _chunk_messages(_chunk_bytes(rec), schemas, channels, self.topics)
+                        except (ValueError, KeyError, struct.error) as exc:
+                            self.chunks_damaged += 1
+                            self.notes.append(f"{f.name}: a damaged chunk was skipped ({type(exc).__name__}: "
+                                              f"{exc}); its messages are lost")
+                            continue
+                        yield msgs
+                    elif isinstance(rec, Schema):
+                        schemas[rec.id] = rec.name
+                    elif isinstance(rec, Channel):
+                        channels[rec.id] = rec.topic
+                        self.topics[rec.topic] = schemas.get(rec.schema_id, "")
+                    elif isinstance(rec, Message):
+                        yield {channels[rec.channel_id]: [rec.data]}
+            except Exception as exc:  # noqa: BLE001 - a cut or corrupt tail: keep what was read
+                if isinstance(exc, OSError):
+                    raise BagError(f"{f}: {exc}") from exc
+                if not got_any or not channels:
+                    raise BagError(f"{f} is not an MCAP file ({type(exc).__name__}: {exc})") from exc
+                self.truncated = True
+                self.truncation_reason = f"{type(exc).__name__}: {exc}"
+
+    def batches(self):
+        """Decoded ``StreamBatch``es, each from about ``batch_bytes`` of messages."""
+        pending: dict[str, list[bytes]] = {}
+        size = 0
+        for msgs in self._chunks():
+            for topic, datas in msgs.items():
+                pending.setdefault(topic, []).extend(datas)
+                size += sum(len(d) for d in datas)
+            if size >= self.batch_bytes:
+                yield self._decode(pending, final=False)
+                pending, size = {}, 0
+        yield self._decode(pending, final=True)
+        if self.samples < 2:
+            self._check_topics()
+            raise BagError(f"{self.path}: fewer than 2 axle-box samples")
+        if not self.odometry:
+            raise BagError(f"{self.path}: no odometry ({m.ODOM_TOPIC}): chainage and speed are unknown")
+        if self.truncated:
+            self.notes.insert(0, f"bag is truncated ({self.truncation_reason}); read what was complete")
+        if self.imu_holes:
+            self.notes.append(f"{self.imu_holes} instants lack one or more Imu channels")
+        if self.nonfinite:
+            self.notes.append(f"{self.nonfinite} NaN/Inf samples: runs up to 10 ms are interpolated, a longer one "
+                              f"drops its channel (the filter restarts around it)")
+
+    def _check_topics(self) -> None:
+        if m.ACCEL_TOPIC not in self.topics and not any(m.imu_topic(c) in self.topics for c in m.CHANNELS):
+            raise BagError(f"{self.path}: no axle-box topics ({m.ACCEL_TOPIC} or axle_box/w*/imu); "
+                           f"topics: {', '.join(sorted(self.topics)) or 'none'}")
+
+    # ------------------------------------------------------------- decoding
+    def _decode(self, msgs: dict[str, list[bytes]], final: bool) -> StreamBatch:
+        if self.input_form is None and (m.ACCEL_TOPIC in msgs or any(t.endswith("/imu") for t in msgs) or final):
+            self._check_topics()
+            self.input_form = "block" if m.ACCEL_TOPIC in self.topics else "imu"
+            if self.input_form == "imu":
+                missing = [c for c in m.CHANNELS if m.imu_topic(c) not in self.topics]
+                if missing:
+                    raise BagError(f"{self.path}: Imu input lacks channels {', '.join(missing)} (8 needed)")
+        if self.input_form == "block":
+            stamps, accel = self._block(msgs.get(m.ACCEL_TOPIC, []))
+        else:
+            stamps, accel = self._imu_rows(msgs, final)
+        if stamps.size:
+            bad = int(np.sum(np.diff(stamps) <= 0)) + int(self.last_ns is not None and stamps[0] <= self.last_ns)
+            if bad:
+                raise BagError(f"{self.path}: axle-box stamps are not increasing ({bad} steps back or repeated)")
+            self.first_ns = int(stamps[0]) if self.first_ns is None else self.first_ns
+            self.last_ns = int(stamps[-1])
+            self.samples += stamps.size
+            self.nonfinite += int((~np.isfinite(accel)).sum())
+        odom = msgs.get(m.ODOM_TOPIC, [])
+        ost, os_, ov = m.decode_odometry_batch(odom) if odom else (np.zeros(0, np.int64), np.zeros(0), np.zeros(0))
+        self.odometry += ost.size
+        tx, tl, tr = self._truth(msgs.get(m.TRUTH_PROFILE_TOPIC, []))
+        for d in msgs.get(m.TRUTH_DEFECTS_TOPIC, []):
+            self.truth_defects.extend(m.decode_defects(m.deserialize(d, m.DIAGNOSTIC_ARRAY)))
+        return StreamBatch(stamps, accel, ost, os_, ov, tx, tl, tr)
+
+    def _block(self, datas: list[bytes]) -> tuple[np.ndarray, np.ndarray]:
+        if not datas:
+            return np.zeros(0, np.int64), np.zeros((0, len(m.CHANNELS)))
+        try:
+            blocks = m.decode_accel_blocks(datas)
+        except m.MessageError as exc:
+            raise BagError(f"{self.path}: {m.ACCEL_TOPIC}: {exc} (8 channels {', '.join(m.CHANNELS)} "
+                           f"needed)") from exc
+        st = [b.stamp_ns + np.round(b.t_s * 1e9).astype(np.int64) for b in blocks]
+        return np.concatenate(st), np.vstack([b.accel for b in blocks])
+
+    def _imu_rows(self, msgs: dict[str, list[bytes]], final: bool) -> tuple[np.ndarray, np.ndarray]:
+        """Instants every channel has passed (or older than IMU_HORIZON_NS, or all at the end) as rows."""
+        for c in m.CHANNELS:
+            datas = msgs.get(m.imu_topic(c))
+            if datas:
+                st, az, _ = m.decode_imu_batch(datas)
+                old = self._imu.get(c)
+                self._imu[c] = (st, az) if old is None else (np.r_[old[0], st], np.r_[old[1], az])
+        if not self._imu:
+            return np.zeros(0, np.int64), np.zeros((0, len(m.CHANNELS)))
+        newest = max(int(s[-1]) for s, _ in self._imu.values() if s.size)
+        passed = min((int(self._imu[c][0][-1]) if c in self._imu and self._imu[c][0].size else np.iinfo(np.int64).min)
+                     for c in m.CHANNELS)
+        limit = np.iinfo(np.int64).max if final else max(passed, newest - IMU_HORIZON_NS)
+        parts = {}
+        for c, (s, z) in self._imu.items():
+            keep = s <= limit
+            parts[c], self._imu[c] = (s[keep], z[keep]), (s[~keep], z[~keep])
+        stamps = np.unique(np.concatenate([s for s, _ in parts.values()]))
+        accel = np.full((stamps.size, len(m.CHANNELS)), np.nan)
+        for j, c in enumerate(m.CHANNELS):
+            if c in parts:
+                s, z = parts[c]
+                accel[np.searchsorted(stamps, s), j] = z
+        self.imu_holes += int(np.isnan(accel).any(axis=1).sum())
+        return stamps, accel
+
+    def _truth(self, datas: list[bytes]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Truth profile points after the last one read (as ``read_profile_topic``: sorted, no repeats)."""
+        if not datas:
+            z = np.zeros(0)
+            return z, z, z
+        self.truth_messages += len(datas)
+        cols = [m.decode_profile(m.deserialize(d, m.POINTCLOUD2)) for d in datas]
+        x, y, zz = (np.concatenate([c[k] for c in cols]) for k in ("x", "y", "z"))
+        out = {}
+        for rail, side in (("left", y > 0), ("right", y < 0)):
+            xs, o = np.unique(x[side], return_index=True)
+            out[rail] = (xs, zz[side][o])
+        xl = out["left"][0]
+        new = xl > self._truth_last_x
+        xl = xl[new]
+        if xl.size:
+            self._truth_last_x = float(xl[-1])
+        return xl, out["left"][1][new], np.interp(xl, out["right"][0], out["right"][1])
+
+    @property
+    def has_truth(self) -> bool:
+        return self.truth_messages > 0
+
+    @property
+    def duration_s(self) -> float:
+        return float((self.last_ns - self.first_ns) * 1e-9 + 1 / self.fs_Hz)
+
+
+_RECORD = struct.Struct("<BQ")
+_MESSAGE = struct.Struct("<HIQQ")
+
+
+def _chunk_bytes(chunk) -> bytes:
+    """The records of an MCAP chunk, decompressed and checked against its CRC (where written)."""
+    if chunk.compression == "zstd":
+        import zstandard
+        raw = zstandard.decompress(chunk.data, chunk.uncompressed_size)
+    elif chunk.compression == "lz4":
+        import lz4.frame
+        raw = lz4.frame.decompress(chunk.data)
+    elif chunk.compression == "":
+        raw = chunk.data
+    else:
+        raise ValueError(f"unknown compression {chunk.compression!r}")
+    if len(raw) != chunk.uncompressed_size:
+        raise ValueError(f"decompresses to {len(raw)} bytes, the header says {chunk.uncompressed_size}")
+    if chunk.uncompressed_crc and zlib.crc32(raw) != chunk.uncompressed_crc:
+        raise ValueError("CRC mismatch")
+    return raw
+
+
+def _chunk_messages(raw: bytes, schemas: dict[int, str], channels: dict[int, str],
+                    topics: dict[str, str]) -> dict[str, list[bytes]]:
+    """The messages of a decompressed chunk by topic (schema and channel records kept on the way)."""
+    by_channel: dict[int, list[bytes]] = {}
+    pos, n = 0, len(raw)
+    head, msg = _RECORD.unpack_from, _MESSAGE.unpack_from
+    while pos < n:
+        op, length = head(raw, pos)
+        body = pos + 9
+        pos = body + length
+        if op == 0x05:                                    # message: channel, sequence, log, publish, data
+            cid = msg(raw, body)[0]
+            lst = by_channel.get(cid)
+            if lst is None:
+                lst = by_channel[cid] = []
+            lst.append(raw[body + 22:pos])
+        elif op == 0x03:                                  # schema: id, name, …
+            sid, k = struct.unpack_from("<HI", raw, body)
+            schemas[sid] = raw[body + 6:body + 6 + k].decode()
+        elif op == 0x04:                                  # channel: id, schema id, topic, …
+            cid, sid, k = struct.unpack_from("<HHI", raw, body)
+            channels[cid] = raw[body + 8:body + 8 + k].decode()
+            topics[channels[cid]] = schemas.get(sid, "")
+    if pos != n:
+        raise ValueError("chunk records overrun the chunk")
+    return {channels[cid]: datas for cid, datas in by_channel.items()}
