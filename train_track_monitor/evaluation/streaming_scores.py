@@ -32,6 +32,7 @@ from .scoring import EDGE_M, third_octave_bands
 MIN_POINTS = 64                          # a piece with fewer kept points is not scored (score_profile)
 WINDOW_OVERLAPS = 4                      # a backward window is this many overlaps long (the overlap is re-filtered)
 MIN_WINDOW = 1 << 17
+FORWARD_BATCH = 32_768                   # points gathered before they are band-passed
 
 
 class _ZeroPhaseStream:
@@ -43,7 +44,8 @@ class _ZeroPhaseStream:
         self.sos, self.zi, self.pad = zp.sos, zp.zi, zp.padlen
         self.chunk = max(WINDOW_OVERLAPS * overlap, MIN_WINDOW)
         self._zf = None                       # forward state
-        self._y = np.zeros(0)                 # forward output not yet passed backward for good
+        self._parts: list[np.ndarray] = [np.zeros(0)]   # forward output not yet passed backward for good
+        self._n = 0
         self._tail = np.zeros(0)              # the last pad + 1 raw samples (for the end's extension)
         self._skip = self.pad                 # head-extension outputs still to drop
 
@@ -55,21 +57,27 @@ class _ZeroPhaseStream:
         else:
             ext = z
         y, self._zf = signal.sosfilt(self.sos, ext, zi=self._zf)
-        self._y = np.concatenate([self._y, y])
-        self._tail = np.concatenate([self._tail, z])[-(self.pad + 1):]
-        if self._y.size < self.overlap + self.chunk:
+        self._parts.append(y)
+        self._n += y.size
+        self._tail = z[-(self.pad + 1):] if z.size > self.pad else np.r_[self._tail, z][-(self.pad + 1):]
+        if self._n < self.overlap + self.chunk:
             return np.zeros(0)
-        back, _ = signal.sosfilt(self.sos, self._y[::-1], zi=self.zi * self._y[-1])
-        n_out = self._y.size - self.overlap
-        out = back[::-1][:n_out]
-        self._y = self._y[n_out:]
-        return self._trim(out)
+        y = self._joined()
+        back, _ = signal.sosfilt(self.sos, y[::-1], zi=self.zi * y[-1])
+        n_out = y.size - self.overlap
+        self._parts, self._n = [y[n_out:]], self.overlap
+        return self._trim(back[::-1][:n_out])
+
+    def _joined(self) -> np.ndarray:
+        y = np.concatenate(self._parts) if len(self._parts) > 1 else self._parts[0]
+        self._parts = [y]
+        return y
 
     def end(self) -> np.ndarray:
         t = self._tail
         ext = 2 * t[-1] - t[-2:-self.pad - 2:-1]
         y, _ = signal.sosfilt(self.sos, ext, zi=self._zf)
-        y = np.concatenate([self._y, y])
+        y = np.concatenate([self._joined(), y])
         back, _ = signal.sosfilt(self.sos, y[::-1], zi=self.zi * y[-1])
         return self._trim(back[::-1][:y.size - self.pad])
 
@@ -86,7 +94,8 @@ class _Welch:
     def __init__(self, fs: float, nperseg: int):
         self.fs, self.nper = fs, nperseg
         self.step = nperseg - nperseg // 2
-        self._buf = np.zeros(0)
+        self._parts: list[np.ndarray] = []
+        self._size = 0
         self._first = []                      # the series while shorter than one segment
         self._n = 0
         self._sum, self._count, self._f = None, 0, None
@@ -95,24 +104,26 @@ class _Welch:
         if self._n < self.nper:
             self._first.append(z[:self.nper - self._n].copy())
         self._n += z.size
-        self._buf = np.concatenate([self._buf, z])
-        k = (self._buf.size - self.nper) // self.step + 1 if self._buf.size >= self.nper else 0
-        if k >= 64 or (k and self._buf.size > 8 * self.nper):
-            self._segments(k)
+        self._parts.append(z)
+        self._size += z.size
+        if self._size >= 64 * self.nper:
+            self._segments()
 
-    def _segments(self, k: int) -> None:
-        f, p = signal.welch(self._buf[:self.nper + self.step * (k - 1)], fs=self.fs, nperseg=self.nper)
-        self._f = f
-        self._sum = p * k if self._sum is None else self._sum + p * k
-        self._count += k
-        self._buf = self._buf[self.step * k:]
+    def _segments(self) -> None:
+        buf = np.concatenate(self._parts)
+        k = (buf.size - self.nper) // self.step + 1 if buf.size >= self.nper else 0
+        if k:
+            f, p = signal.welch(buf[:self.nper + self.step * (k - 1)], fs=self.fs, nperseg=self.nper)
+            self._f = f
+            self._sum = p * k if self._sum is None else self._sum + p * k
+            self._count += k
+            buf = buf[self.step * k:]
+        self._parts, self._size = [buf], buf.size
 
     def result(self) -> tuple[np.ndarray, np.ndarray]:
         if self._n < self.nper:                 # shorter than a segment: one of its own length
             return signal.welch(np.concatenate(self._first), fs=self.fs, nperseg=self._n)
-        k = (self._buf.size - self.nper) // self.step + 1 if self._buf.size >= self.nper else 0
-        if k:
-            self._segments(k)
+        self._segments()
         return self._f, self._sum / self._count
 
 
@@ -196,7 +207,8 @@ class RailScore:
                            "kept": 0, "first": None, "last": None, "streams": None, "start": []}
         p = self._piece
         p["x"], p["e"], p["t"] = np.r_[p["x"], x], np.r_[p["e"], e], np.r_[p["t"], t]
-        self._forward(final=False)
+        if p["x"].size >= FORWARD_BATCH:             # filter in long runs: sosfilt costs per call
+            self._forward(final=False)
 
     def _forward(self, final: bool) -> None:
         """Pass on the points that are sure to be kept (the profile is edge_m past them)."""
