@@ -277,7 +277,7 @@ class BagStream:
     Chunks come from ``bags.iter_chunk_records`` (the ``mcap`` stream reader);
     each is decompressed and its CRC checked here (a chunk that fails is
     skipped and noted), its records walked with ``struct`` and its messages
-    decoded in batches by the batch decoders of ``io/messages.py``. The input
+    decoded in batches by the batch decoders of ``io/cdr.py``. The input
     form is the bag's axle-box topic (block if ``axle_box/accel`` is there);
     Imu instants are aligned by stamp as ``load_recording`` does (a channel
     missing at an instant is NaN). Afterwards the attributes say what was
@@ -399,7 +399,7 @@ class BagStream:
             self.samples += stamps.size
             self.nonfinite += int((~np.isfinite(accel)).sum())
         odom = msgs.get(m.ODOM_TOPIC, [])
-        ost, os_, ov = m.decode_odometry_batch(odom) if odom else (np.zeros(0, np.int64), np.zeros(0), np.zeros(0))
+        ost, os_, ov = cdr.decode_odometry_batch(odom) if odom else (np.zeros(0, np.int64), np.zeros(0), np.zeros(0))
         self.odometry += ost.size
         tx, tl, tr = self._truth(msgs.get(m.TRUTH_PROFILE_TOPIC, []))
         for d in msgs.get(m.TRUTH_DEFECTS_TOPIC, []):
@@ -410,7 +410,7 @@ class BagStream:
         if not datas:
             return np.zeros(0, np.int64), np.zeros((0, len(m.CHANNELS)))
         try:
-            blocks = m.decode_accel_blocks(datas)
+            blocks = cdr.decode_accel_blocks(datas)
         except m.MessageError as exc:
             raise BagError(f"{self.path}: {m.ACCEL_TOPIC}: {exc} (8 channels {', '.join(m.CHANNELS)} "
                            f"needed)") from exc
@@ -422,7 +422,7 @@ class BagStream:
         for c in m.CHANNELS:
             datas = msgs.get(m.imu_topic(c))
             if datas:
-                st, az, _ = m.decode_imu_batch(datas)
+                st, az, _ = cdr.decode_imu_batch(datas)
                 old = self._imu.get(c)
                 self._imu[c] = (st, az) if old is None else (np.r_[old[0], st], np.r_[old[1], az])
         if not self._imu:
