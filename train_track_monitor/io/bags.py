@@ -186,12 +186,32 @@ def iter_records(path: Path) -> Iterator:
         yield from StreamReader(fh, skip_magic=False, emit_chunks=False).records
 
 
-def iter_chunk_records(path: Path) -> Iterator:
-    """The records of an MCAP file with its chunks not broken up (``mcap.records.Chunk``),
-    for a reader that decodes chunks itself (``pipeline/recording.BagStream``)."""
-    from mcap.stream_reader import StreamReader
+def iter_top_records(path: Path, opcodes: frozenset[int]) -> Iterator[tuple[int, bytes]]:
+    """(opcode, body) of the top-level MCAP records of a file whose opcode is in ``opcodes``,
+    read sequentially with the others skipped: a bag of any size in bounded memory, and
+    ~100x fewer Python calls than the ``mcap`` stream reader (which also parses every
+    message index). Ends after the data section (DataEnd, opcode 0x0f, is yielded if
+    asked for); raises ValueError where the file ends inside a record."""
+    import struct
     with open(path, "rb") as fh:
-        yield from StreamReader(fh, skip_magic=False, emit_chunks=True).records
+        if fh.read(8) != b"\x89MCAP0\r\n":
+            raise ValueError("no MCAP magic")
+        while True:
+            head = fh.read(9)
+            if len(head) < 9:
+                if head:
+                    raise ValueError(f"the file ends inside a record header at byte {fh.tell() - len(head)}")
+                return
+            op, length = struct.unpack("<BQ", head)
+            if op in opcodes:
+                body = fh.read(length)
+                if len(body) < length:
+                    raise ValueError(f"the file ends inside a record ({length - len(body)} bytes missing)")
+                yield op, body
+            else:
+                fh.seek(length, 1)
+            if op in (0x0F, 0x02):                  # data end, footer: the summary follows
+                return
 
 
 def read_bag(path: str | Path) -> BagContents:

@@ -274,7 +274,7 @@ class StreamBatch:
 class BagStream:
     """A bag read in file order, a few MB at a time, in bounded memory at any length.
 
-    Chunks come from ``bags.iter_chunk_records`` (the ``mcap`` stream reader);
+    Chunks come from ``bags.iter_top_records`` (the file read sequentially);
     each is decompressed and its CRC checked here (a chunk that fails is
     skipped and noted), its records walked with ``struct`` and its messages
     decoded in batches by the batch decoders of ``io/cdr.py``. The input
@@ -313,39 +313,41 @@ class BagStream:
     # -------------------------------------------------------------- reading
     def _chunks(self):
         """Per stretch of the files: {topic: [message bytes]} in file order."""
-        from mcap.records import Channel, Chunk, Message, Schema
-        from ..io.bags import BagError, iter_chunk_records
+        from ..io.bags import BagError, iter_top_records
         for f in self.files:
             schemas: dict[int, str] = {}
             channels: dict[int, str] = {}
-            got_any = False
+            ended = False
             try:
-                for rec in iter_chunk_records(f):
-                    got_any = True
-                    if isinstance(rec, Chunk):
-                        self.bytes_read += len(rec.data)
+                for op, body in iter_top_records(f, _TOP_RECORDS):
+                    if op == 0x06:                                  # chunk
+                        self.bytes_read += len(body)
                         try:
-                            msgs = _chunk_messages(_chunk_bytes(rec), schemas, channels, self.topics)
+                            msgs = _chunk_messages(_chunk_bytes(body), schemas, channels, self.topics)
                         except (ValueError, KeyError, struct.error) as exc:
                             self.chunks_damaged += 1
                             self.notes.append(f"{f.name}: a damaged chunk was skipped ({type(exc).__name__}: "
                                               f"{exc}); its messages are lost")
                             continue
                         yield msgs
-                    elif isinstance(rec, Schema):
-                        schemas[rec.id] = rec.name
-                    elif isinstance(rec, Channel):
-                        channels[rec.id] = rec.topic
-                        self.topics[rec.topic] = schemas.get(rec.schema_id, "")
-                    elif isinstance(rec, Message):
-                        yield {channels[rec.channel_id]: [rec.data]}
-            except Exception as exc:  # noqa: BLE001 - a cut or corrupt tail: keep what was read
-                if isinstance(exc, OSError):
-                    raise BagError(f"{f}: {exc}") from exc
-                if not got_any or not channels:
+                    elif op in (0x0F, 0x02):                        # data end, footer
+                        ended = True
+                    else:                                           # schema, channel, message outside chunks
+                        msgs = _chunk_messages(bytes([op]) + struct.pack("<Q", len(body)) + body, schemas,
+                                               channels, self.topics)
+                        if msgs:
+                            yield msgs
+            except OSError as exc:
+                raise BagError(f"{f}: {exc}") from exc
+            except (ValueError, KeyError, struct.error) as exc:      # a cut or corrupt tail: keep what was read
+                if not channels and not self.samples:
                     raise BagError(f"{f} is not an MCAP file ({type(exc).__name__}: {exc})") from exc
-                self.truncated = True
-                self.truncation_reason = f"{type(exc).__name__}: {exc}"
+                self.truncated, self.truncation_reason = True, str(exc)
+                continue
+            if not ended:
+                if not channels:
+                    raise BagError(f"{f} is not an MCAP file (no records)")
+                self.truncated, self.truncation_reason = True, "no end-of-data record (the writer did not finish)"
 
     def batches(self):
         """Decoded ``StreamBatch``es, each from about ``batch_bytes`` of messages."""
@@ -476,21 +478,31 @@ _RECORD = struct.Struct("<BQ")
 _MESSAGE = struct.Struct("<HIQQ")
 
 
-def _chunk_bytes(chunk) -> bytes:
-    """The records of an MCAP chunk, decompressed and checked against its CRC (where written)."""
-    if chunk.compression == "zstd":
+_TOP_RECORDS = frozenset((0x02, 0x03, 0x04, 0x05, 0x06, 0x0F))   # footer, schema, channel, message, chunk, data end
+
+
+def _chunk_bytes(body: bytes) -> bytes:
+    """The records of an MCAP chunk record (start, end, size, CRC, compression, records),
+    decompressed and checked against its CRC (where written)."""
+    usize, crc, k = struct.unpack_from("<QII", body, 16)
+    compression = body[32:32 + k].decode()
+    n = struct.unpack_from("<Q", body, 32 + k)[0]
+    data = body[40 + k:40 + k + n]
+    if len(data) != n:
+        raise ValueError("the chunk's records are cut short")
+    if compression == "zstd":
         import zstandard
-        raw = zstandard.decompress(chunk.data, chunk.uncompressed_size)
-    elif chunk.compression == "lz4":
+        raw = zstandard.decompress(data, usize)
+    elif compression == "lz4":
         import lz4.frame
-        raw = lz4.frame.decompress(chunk.data)
-    elif chunk.compression == "":
-        raw = chunk.data
+        raw = lz4.frame.decompress(data)
+    elif compression == "":
+        raw = data
     else:
-        raise ValueError(f"unknown compression {chunk.compression!r}")
-    if len(raw) != chunk.uncompressed_size:
-        raise ValueError(f"decompresses to {len(raw)} bytes, the header says {chunk.uncompressed_size}")
-    if chunk.uncompressed_crc and zlib.crc32(raw) != chunk.uncompressed_crc:
+        raise ValueError(f"unknown compression {compression!r}")
+    if len(raw) != usize:
+        raise ValueError(f"decompresses to {len(raw)} bytes, the header says {usize}")
+    if crc and zlib.crc32(raw) != crc:
         raise ValueError("CRC mismatch")
     return raw
 
