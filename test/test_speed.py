@@ -6,7 +6,7 @@ import pytest
 
 from train_track_monitor.estimation import cache
 from train_track_monitor.estimation.setup import build_estimator
-from train_track_monitor.estimation.streaming import EstimatorConfig
+from train_track_monitor.estimation.config import CalibrationConfig, EstimatorConfig
 
 
 @pytest.fixture
@@ -42,7 +42,7 @@ def test_every_input_is_in_the_key(cache_dir):
     cfg = EstimatorConfig()
     cfg.dkf.Qv = 1e8
     build_estimator(None, 16, 1000.0, cfg)                           # a DKF parameter
-    build_estimator(None, 16, 1000.0, EstimatorConfig(wheelset_mass_scale=1.05))   # the vehicle data
+    build_estimator(None, 16, 1000.0, EstimatorConfig(calibration=CalibrationConfig(1.05)))   # the vehicle data
     assert _builds() == b0 + 5
     build_estimator(None, 12, 1000.0)
     assert _builds() == b0 + 5
