@@ -141,3 +141,20 @@ def test_streamed_estimate_does_not_depend_on_the_read_batches(tmp_path):
         ref = score_profile(prof[:, 0], prof[:, col], tru[:, 0], tru[:, col])
         assert _close(ref, a["scores"][rail]) <= 1e-6      # profile.csv is rounded to 10 digits
     assert json.loads((tmp_path / "a" / "summary.json").read_text())["profile_points"] == prof.shape[0]
+
+
+def test_input_lag_grows_only_when_processing_falls_behind(monkeypatch):
+    """The node's overload detector: a constant transport delay is not lag; falling behind is."""
+    import time
+    from train_track_monitor.nodes.estimator import InputLag
+    now = [1_000_000_000_000]
+    monkeypatch.setattr(time, "time_ns", lambda: now[0])
+    lag = InputLag()
+    for k in range(100):                      # samples arrive 30 ms after their stamp, in step
+        now[0] += 10_000_000
+        lag.update(now[0] - 30_000_000)
+    assert lag.lag_s == pytest.approx(0.0) and not lag.overloaded
+    for k in range(100):                      # processing falls behind: 10 ms of data per 20 ms of wall time
+        now[0] += 20_000_000
+        lag.update(now[0] - 30_000_000 - (k + 1) * 10_000_000)
+    assert lag.lag_s == pytest.approx(1.0) and lag.overloaded and lag.max_s == pytest.approx(1.0)

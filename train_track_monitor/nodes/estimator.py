@@ -58,6 +58,31 @@ class LatencyHistogram:
         return float(np.searchsorted(np.cumsum(self.counts), q / 100 * n))
 
 
+class InputLag:
+    """How far processing is behind the input: wall time minus the stamp of the newest sample
+    fed, less the smallest such difference seen (clock offset and transport delay), so it
+    grows only when the node falls behind (a busy machine). Beyond ``OVERLOAD_S`` the Imu
+    form stops waiting for incomplete instants and reports it (/diagnostics)."""
+
+    OVERLOAD_S = 0.5
+
+    def __init__(self):
+        self._base: float | None = None
+        self.lag_s = 0.0
+        self.max_s = 0.0
+        self.overload_drains = 0
+
+    def update(self, newest_stamp_ns: int) -> None:
+        d = (time.time_ns() - newest_stamp_ns) * 1e-9
+        self._base = d if self._base is None else min(self._base, d)
+        self.lag_s = d - self._base
+        self.max_s = max(self.max_s, self.lag_s)
+
+    @property
+    def overloaded(self) -> bool:
+        return self.lag_s > self.OVERLOAD_S
+
+
 class EstimatorNode(Node):
     """The estimator as a plain node: model, publishers and subscriptions at construction.
 
@@ -85,6 +110,7 @@ class EstimatorNode(Node):
         self.cond = InputConditioner.from_config(self.p["fs_Hz"], len(m.CHANNELS), cfg.intake)
         self.intake = self.cond.intake
         self.aligner = ImuAligner(len(m.CHANNELS), self.p["imu_timeout_s"])
+        self.input_lag = InputLag()
         # counters beyond the intake's
         self.rejected_messages = 0
         self.reject_reasons: dict[str, int] = {}
@@ -223,7 +249,9 @@ class EstimatorNode(Node):
         # the newest instants wait for newer stamps; when none come (end of data,
         # a stall) they are released after the same timeout in wall time
         idle = self._last_imu_wall is not None and time.monotonic() - self._last_imu_wall > self.p["imu_timeout_s"]
-        st, rows = self.aligner.pop_ready(flush=idle)
+        if self.input_lag.overloaded:               # behind the input: process what has come, do not wait
+            self.input_lag.overload_drains += 1
+        st, rows = self.aligner.pop_ready(flush=idle or self.input_lag.overloaded)
         self.intake.count.late = self.aligner.late
         self.intake.count.incomplete = self.aligner.incomplete
         if st.size:
@@ -255,6 +283,8 @@ class EstimatorNode(Node):
 
     def _feed(self, stamps: np.ndarray, accel: np.ndarray) -> None:
         segments = self.cond.add(stamps, accel)
+        if stamps.size:
+            self.input_lag.update(int(stamps[-1]))
         self.last_sample_wall = time.monotonic()
         self._period_samples += sum(st.size for _, st, _ in segments)
         self._publish(drive(self.est, segments))
@@ -341,6 +371,8 @@ class EstimatorNode(Node):
             "latency_p50_ms_all": self._latency_all.percentile(50),
             "latency_p95_ms_all": self._latency_all.percentile(95),
             "latency_max_ms_all": self._latency_all.max_ms,
+            "input_lag_s": self.input_lag.lag_s, "input_lag_max_s": self.input_lag.max_s,
+            "overloaded": self.input_lag.overloaded, "overload_drains": self.input_lag.overload_drains,
         }
 
     def _statuses(self) -> list:
@@ -360,6 +392,9 @@ class EstimatorNode(Node):
             level, msg = "ERROR", "odometry absent: no profile published until it returns"
         elif v["silent_channels"]:
             level, msg = "WARN", f"silent channel(s): {v['silent_channels']}"
+        elif v["overloaded"]:
+            level, msg = "WARN", (f"falling behind the input by {v['input_lag_s']:.2f} s: processing what has "
+                                  f"arrived" + (" (Imu instants not waited for)" if self.p["input"] == "imu" else ""))
         elif new_faults:
             level, msg = "WARN", f"input faults in the last period ({self.last_reason or 'samples cleaned'})"
         else:
