@@ -19,6 +19,10 @@ from .messages import (CHANNELS, IMU, ODOMETRY, POINTCLOUD2, AccelBlock, decode_
 
 def _by_length(datas: list[bytes | memoryview]):
     """Messages grouped by byte length: (indices, 2-D uint8 array of their bytes) per length."""
+    lengths = np.fromiter(map(len, datas), np.int64, len(datas))
+    if lengths.size and np.all(lengths == lengths[0]):   # the usual batch: one layout, one join
+        yield range(len(datas)), np.frombuffer(b"".join(datas), np.uint8).reshape(len(datas), int(lengths[0]))
+        return
     by_len: dict[int, list[int]] = {}
     for i, d in enumerate(datas):
         by_len.setdefault(len(d), []).append(i)
