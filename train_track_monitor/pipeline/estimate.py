@@ -164,7 +164,7 @@ class EstimateOutputs:
                 self._profile.write(csv_rows(PROFILE_CSV[1], arr))
                 self._last_stamp = st = int(b.final_stamp_ns.max())
                 self._bag.write(m.PROFILE_TOPIC, st, m.encode_rails(st, b.x_m, b.left_m, b.right_m, self.half_gauge,
-                                                                   b.left_sigma_m, b.right_sigma_m))
+                                                                    b.left_sigma_m, b.right_sigma_m))
                 self.points += b.x_m.size
                 self.first_x = float(b.x_m[0]) if self.first_x is None else self.first_x
                 self.last_x = float(b.x_m[-1])
