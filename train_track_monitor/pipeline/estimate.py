@@ -256,6 +256,10 @@ def write_defects_csv(path: Path, defects: list[dict]) -> None:
     path.write_text("\n".join([DEFECTS_HEADER] + [defect_line(d) for d in defects]) + "\n")
 
 
+def write_quality_csv(path: Path, segments: list[dict]) -> None:
+    path.write_text("\n".join([QUALITY_HEADER] + [quality_line(q) for q in segments]) + "\n")
+
+
 def run_estimate(bag: str, out: str, modes: int | None = 16, vehicle: str | None = None,
                  params: str | None = None, overwrite: bool = False, progress=None,
                  method: str | None = None) -> dict:
