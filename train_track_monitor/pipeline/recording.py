@@ -254,7 +254,6 @@ def read_profile_topic(raw: BagContents, topic: str = m.PROFILE_TOPIC) -> dict[s
 
 # ------------------------------------------------------------------ a bag as a stream
 STREAM_BATCH_BYTES = 4 << 20      # uncompressed message bytes decoded together (~ 7 s of block-form data)
-IMU_HORIZON_NS = 2_000_000_000    # an Imu instant is released once every channel is past it, or this old
 
 
 @dataclass
@@ -308,6 +307,9 @@ class BagStream:
         self.chunks_damaged = 0
         self._truth_last_x = -np.inf
         self._imu = {}                  # channel → (stamps, values) not yet released
+        self._imu_released_ns: int | None = None
+        self._imu_latest: dict[str, int] = {}   # newest stamp seen per Imu channel
+        self.imu_late = 0               # Imu values that came after their instant was read
         self.fs_Hz = float("nan")       # set by the driver from the first samples
 
     # -------------------------------------------------------------- reading
@@ -370,6 +372,9 @@ class BagStream:
             self.notes.insert(0, f"bag is truncated ({self.truncation_reason}); read what was complete")
         if self.imu_holes:
             self.notes.append(f"{self.imu_holes} instants lack one or more Imu channels")
+        if self.imu_late:
+            self.notes.append(f"{self.imu_late} Imu values came after every channel had passed their instant "
+                              f"(out of order or repeated) and were dropped")
         if self.nonfinite:
             self.notes.append(f"{self.nonfinite} NaN/Inf samples: runs up to 10 ms are interpolated, a longer one "
                               f"drops its channel (the filter restarts around it)")
@@ -420,19 +425,27 @@ class BagStream:
         return np.concatenate(st), np.vstack([b.accel for b in blocks])
 
     def _imu_rows(self, msgs: dict[str, list[bytes]], final: bool) -> tuple[np.ndarray, np.ndarray]:
-        """Instants every channel has passed (or older than IMU_HORIZON_NS, or all at the end) as rows."""
+        """Instants every channel has passed (all at the end) as rows."""
         for c in m.CHANNELS:
             datas = msgs.get(m.imu_topic(c))
             if datas:
                 st, az, _ = cdr.decode_imu_batch(datas)
+                if self._imu_released_ns is not None:      # its instant was read already: dropped
+                    late = st <= self._imu_released_ns     # (as the node's ImuAligner counts 'late')
+                    self.imu_late += int(late.sum())
+                    st, az = st[~late], az[~late]
                 old = self._imu.get(c)
                 self._imu[c] = (st, az) if old is None else (np.r_[old[0], st], np.r_[old[1], az])
         if not self._imu:
             return np.zeros(0, np.int64), np.zeros((0, len(m.CHANNELS)))
-        newest = max(int(s[-1]) for s, _ in self._imu.values() if s.size)
-        passed = min((int(self._imu[c][0][-1]) if c in self._imu and self._imu[c][0].size else np.iinfo(np.int64).min)
-                     for c in m.CHANNELS)
-        limit = np.iinfo(np.int64).max if final else max(passed, newest - IMU_HORIZON_NS)
+        for c, (st, _) in self._imu.items():
+            if st.size:
+                self._imu_latest[c] = max(self._imu_latest.get(c, st[-1]), int(st.max()))
+        # an instant is complete once every channel has gone past it (each channel's messages
+        # come in stamp order); a channel that never comes, or a bag written topic by topic,
+        # holds everything to the end (bounded memory needs interleaved channels)
+        passed = min(self._imu_latest.get(c, np.iinfo(np.int64).min) for c in m.CHANNELS)
+        limit = np.iinfo(np.int64).max if final else passed
         parts = {}
         for c, (s, z) in self._imu.items():
             keep = s <= limit
@@ -444,6 +457,8 @@ class BagStream:
                 s, z = parts[c]
                 accel[np.searchsorted(stamps, s), j] = z
         self.imu_holes += int(np.isnan(accel).any(axis=1).sum())
+        if stamps.size:
+            self._imu_released_ns = int(stamps[-1])
         return stamps, accel
 
     def _truth(self, datas: list[bytes]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
