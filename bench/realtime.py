@@ -15,7 +15,7 @@ message (its model from the disk cache: the bench builds it once first), and
 the input lag (how far processing is behind the input, /diagnostics
 ``input_lag_s``) in the first and the last 10 s: growth means a backlog.
 ``--load`` keeps one of the cores busy with a competing process for the run
-(the node must keep up, or report ``overloaded`` on /diagnostics).
+(the input lag shows whether the node keeps up).
 """
 from __future__ import annotations
 

@@ -60,9 +60,10 @@ class LatencyHistogram:
 
 class InputLag:
     """How far processing is behind the input: wall time minus the stamp of the newest sample
-    fed, less the smallest such difference seen (clock offset and transport delay), so it
-    grows only when the node falls behind (a busy machine). Beyond ``OVERLOAD_S`` the Imu
-    form stops waiting for incomplete instants and reports it (/diagnostics)."""
+    fed, less the smallest such difference seen (clock offset and transport delay). It grows
+    when the node falls behind, and also when the source itself sends slower than real time
+    (a replay at rate < 1), so it is reported (/diagnostics ``input_lag_s``, ``overloaded``
+    beyond ``OVERLOAD_S``) but changes nothing in the processing."""
 
     OVERLOAD_S = 0.5
 
@@ -70,7 +71,6 @@ class InputLag:
         self._base: float | None = None
         self.lag_s = 0.0
         self.max_s = 0.0
-        self.overload_drains = 0
 
     def update(self, newest_stamp_ns: int) -> None:
         d = (time.time_ns() - newest_stamp_ns) * 1e-9
@@ -249,9 +249,7 @@ class EstimatorNode(Node):
         # the newest instants wait for newer stamps; when none come (end of data,
         # a stall) they are released after the same timeout in wall time
         idle = self._last_imu_wall is not None and time.monotonic() - self._last_imu_wall > self.p["imu_timeout_s"]
-        if self.input_lag.overloaded:               # behind the input: process what has come, do not wait
-            self.input_lag.overload_drains += 1
-        st, rows = self.aligner.pop_ready(flush=idle or self.input_lag.overloaded)
+        st, rows = self.aligner.pop_ready(flush=idle)
         self.intake.count.late = self.aligner.late
         self.intake.count.incomplete = self.aligner.incomplete
         if st.size:
@@ -372,7 +370,7 @@ class EstimatorNode(Node):
             "latency_p95_ms_all": self._latency_all.percentile(95),
             "latency_max_ms_all": self._latency_all.max_ms,
             "input_lag_s": self.input_lag.lag_s, "input_lag_max_s": self.input_lag.max_s,
-            "overloaded": self.input_lag.overloaded, "overload_drains": self.input_lag.overload_drains,
+            "overloaded": self.input_lag.overloaded,
         }
 
     def _statuses(self) -> list:
@@ -392,9 +390,6 @@ class EstimatorNode(Node):
             level, msg = "ERROR", "odometry absent: no profile published until it returns"
         elif v["silent_channels"]:
             level, msg = "WARN", f"silent channel(s): {v['silent_channels']}"
-        elif v["overloaded"]:
-            level, msg = "WARN", (f"falling behind the input by {v['input_lag_s']:.2f} s: processing what has "
-                                  f"arrived" + (" (Imu instants not waited for)" if self.p["input"] == "imu" else ""))
         elif new_faults:
             level, msg = "WARN", f"input faults in the last period ({self.last_reason or 'samples cleaned'})"
         else:
