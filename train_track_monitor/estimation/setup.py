@@ -4,10 +4,9 @@ from __future__ import annotations
 from dataclasses import asdict
 from pathlib import Path
 
-from ..model.modal import fidelity, reduced_model
 from ..model.track import TrackModel, coupled_vehicle, load_track
-from ..model.statespace import continuous_model, discretise
 from ..model.vehicle import Vehicle, build_vehicle, load_vehicle, load_vehicle_data, perturbed
+from . import cache
 from .config import EstimatorConfig
 from .settings import load_params
 from .streaming import StreamingEstimator
@@ -32,7 +31,9 @@ def build_estimator(vehicle: Vehicle | str | Path | None = None, modes: int | No
                     config: EstimatorConfig | None = None, track: TrackModel | str | Path | None = None
                     ) -> tuple[Vehicle, StreamingEstimator, dict]:
     """The streaming estimator on the reduced (``modes``) or full (``modes=None``) FOH model of the
-    vehicle on ``track`` (model/track.py; None: the rigid track)."""
+    vehicle on ``track`` (model/track.py; None: the rigid track); the model and the DKF gains come
+    from the disk cache when these inputs built them before."""
+    inputs = dict(locals())                    # every argument: the model cache's key (estimation/cache.py)
     cfg = config or EstimatorConfig()
     if isinstance(vehicle, Vehicle):
         veh = vehicle
@@ -45,10 +46,9 @@ def build_estimator(vehicle: Vehicle | str | Path | None = None, modes: int | No
         veh = load_vehicle(vehicle)
     tm = estimator_track(track, cfg)
     on_track = coupled_vehicle(veh, tm)
-    full = continuous_model(on_track)
-    ss = full if modes is None else reduced_model(on_track, full, modes)[0]
-    model = discretise(ss, 1.0 / fs_Hz, "foh")
-    info = {"model": "full" if modes is None else f"reduced, {modes} modes", "states": ss.n_states,
+    model, n_states, gains, meta = cache.estimator_model(inputs, on_track, modes, fs_Hz, cfg,
+                                                         with_fidelity=tm is not None and modes is not None)
+    info = {"model": "full" if modes is None else f"reduced, {modes} modes", "states": n_states,
             "fs_Hz": fs_Hz, "method": cfg.method, "dkf": asdict(cfg.dkf), "dx_m": cfg.dx_m,
             "highpass_wavelength_m": cfg.highpass_wavelength_m, "vehicle": veh.name,
             "wheelset_mass_scale": cfg.calibration.wheelset_mass_scale,
@@ -56,6 +56,6 @@ def build_estimator(vehicle: Vehicle | str | Path | None = None, modes: int | No
     if tm is not None:
         info.update(track_stiffness_scale=cfg.calibration.track_stiffness_scale,
                     track_damping_scale=cfg.calibration.track_damping_scale)
-        if modes is not None:
-            info["fidelity"] = fidelity(full, ss)
-    return veh, StreamingEstimator(veh, model, cfg), info
+        if "fidelity" in meta:
+            info["fidelity"] = meta["fidelity"]
+    return veh, StreamingEstimator(veh, model, cfg, gains=gains), info

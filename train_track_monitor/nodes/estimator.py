@@ -59,6 +59,31 @@ class LatencyHistogram:
         return float(np.searchsorted(np.cumsum(self.counts), q / 100 * n))
 
 
+class InputLag:
+    """How far processing is behind the input: wall time minus the stamp of the newest sample
+    fed, less the smallest such difference seen (clock offset and transport delay). It grows
+    when the node falls behind, and also when the source itself sends slower than real time
+    (a replay at rate < 1), so it is reported (/diagnostics ``input_lag_s``, ``overloaded``
+    beyond ``OVERLOAD_S``) but changes nothing in the processing."""
+
+    OVERLOAD_S = 0.5
+
+    def __init__(self):
+        self._base: float | None = None
+        self.lag_s = 0.0
+        self.max_s = 0.0
+
+    def update(self, newest_stamp_ns: int) -> None:
+        d = (time.time_ns() - newest_stamp_ns) * 1e-9
+        self._base = d if self._base is None else min(self._base, d)
+        self.lag_s = d - self._base
+        self.max_s = max(self.max_s, self.lag_s)
+
+    @property
+    def overloaded(self) -> bool:
+        return self.lag_s > self.OVERLOAD_S
+
+
 class EstimatorNode(Node):
     """The estimator as a plain node: model, publishers and subscriptions at construction.
 
@@ -91,6 +116,7 @@ class EstimatorNode(Node):
         self.cond = InputConditioner.from_config(self.p["fs_Hz"], len(m.CHANNELS), cfg.intake)
         self.intake = self.cond.intake
         self.aligner = ImuAligner(len(m.CHANNELS), self.p["imu_timeout_s"])
+        self.input_lag = InputLag()
         # counters beyond the intake's
         self.rejected_messages = 0
         self.reject_reasons: dict[str, int] = {}
@@ -261,6 +287,8 @@ class EstimatorNode(Node):
 
     def _feed(self, stamps: np.ndarray, accel: np.ndarray) -> None:
         segments = self.cond.add(stamps, accel)
+        if stamps.size:
+            self.input_lag.update(int(stamps[-1]))
         self.last_sample_wall = time.monotonic()
         self._period_samples += sum(st.size for _, st, _ in segments)
         self._publish(drive(self.est, segments))
@@ -347,6 +375,8 @@ class EstimatorNode(Node):
             "latency_p50_ms_all": self._latency_all.percentile(50),
             "latency_p95_ms_all": self._latency_all.percentile(95),
             "latency_max_ms_all": self._latency_all.max_ms,
+            "input_lag_s": self.input_lag.lag_s, "input_lag_max_s": self.input_lag.max_s,
+            "overloaded": self.input_lag.overloaded,
         }
 
     def _statuses(self) -> list:
