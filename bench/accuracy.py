@@ -1,14 +1,26 @@
-"""Benchmark: accuracy table, scenario x method x rail x band (issue 4).
+"""Benchmark: accuracy table, scenario x method x rail x band (issues 4 and 12).
 
-    python bench/accuracy.py [--duration 30] [--seeds 1]
+    python bench/accuracy.py [--duration 30] [--seeds 1] [--only S2,C1]
 
-The DKF fused on S0-S4 and S6 (S5 is the defect scenario), and on S2 and S3
-also the single-wheel DKF (w1, mapped to chainage) and the rivals: the
-augmented Kalman filter (akf) and double integration (dint), fused the same
-way. Prints corr and nrmse per band (D1, short, D2) for each rail, and the
-speed (x faster than real time, single process). dkf-cal (S2, S6): the
-wheelset mass first fitted to the lateral mode seen in the data
-(estimation/calibration.py, tune --calibrate).
+Per rail and band: correlation, nrmse, gain (std of the band-passed estimate /
+std of the band-passed truth) and, for D1 and short, the worst 50 m window's
+correlation from 20 m after the start (points marked invalid left out); the
+speed (x faster than real time, single process).
+
+Scenarios:
+- S0-S4, S6: the evaluation scenarios (S5 is the defect one). Their data come
+  from the piecewise-linear FOH simulator at 1 kHz, the chapter's structure,
+  so the FOH model (dkf-foh) is exact for them and the default lagrange model
+  (dkf) sees a 9 % lower gain (model/statespace.py); both are shown.
+- C1, C2: data the estimator did not make (evaluation/field_truth.py): S2's rail,
+  noise and car on a continuous rail (the full model at 16 kHz, sampled at
+  1 kHz); C2 adds a 4th-order Butterworth accelerometer at 400 Hz, which the
+  estimator is told (accel_lowpass_order/Hz; dkf-nolp: not told).
+- F1-F6 (issue 12's field scenarios) whenever sim/scenarios.py has them.
+Methods: dkf (the default estimator), dkf-foh (the chapter's discretisation),
+dint (double integration, fused the same way); on S2 and S3 also akf and the
+single-wheel DKF (w1, no fusion); dkf-cal (S2, S6): the wheelset mass first
+fitted to the lateral mode seen in the data (estimation/calibration.py).
 """
 from __future__ import annotations
 
@@ -17,42 +29,76 @@ import time
 
 import numpy as np
 
-from train_track_monitor.pipeline.estimate import feed_recording
 from train_track_monitor.estimation.calibration import wheelset_mass_scale
 from train_track_monitor.estimation.dkf import SteadyStateDKF
 from train_track_monitor.estimation.setup import build_estimator
 from train_track_monitor.estimation.streaming import EstimatorConfig, ProfileBlock
-from train_track_monitor.pipeline.recording import Recording
-from train_track_monitor.sim.scenarios import SCENARIOS
+from train_track_monitor.evaluation.field_truth import continuous_rail_run
 from train_track_monitor.evaluation.scoring import score_profile
-from train_track_monitor.sim.scenarios import simulate_scenario
 from train_track_monitor.model.vehicle import load_vehicle
+from train_track_monitor.pipeline.estimate import feed_recording
+from train_track_monitor.pipeline.recording import Recording
+from train_track_monitor.sim.scenarios import SCENARIOS, simulate_scenario
 
 BANDS = ("D1", "short", "D2")
+LOWPASS = (4, 400.0)
+FIELD_STANDINS = {"C1": ("S2", None), "C2": ("S2", LOWPASS)}
 
 
-def _row(name, seed, method, rail, sc, speed):
-    print(f"{name:<5}{seed:>5} {method:<10}{rail:<6}" + "".join(
-        f"{sc[b]['corr']:12.5f}{sc[b]['nrmse']:12.4f}" for b in BANDS) + f"{speed:8.0f}x")
+def _header() -> str:
+    cols = "".join(f"{b + ' ' + k:>{w}}" for b in BANDS for k, w in
+                   (("corr", 11), ("nrmse", 8), ("gain", 8), ("worst50", 10)) if not (b == "D2" and k == "worst50"))
+    return f"{'scen':<5}{'seed':>5} {'method':<10}{'rail':<6}" + cols + f"{'speed':>8}"
+
+
+def _row(name, seed, method, rail, sc, speed) -> None:
+    cells = ""
+    for b in BANDS:
+        s = sc[b]
+        cells += f"{s['corr']:11.5f}{s['nrmse']:8.4f}{s['gain']:8.4f}"
+        if b != "D2":
+            ww = s["worst_window"]
+            cells += f"{ww['corr']:10.4f}" if ww else f"{'-':>10}"
+    print(f"{name:<5}{seed:>5} {method:<10}{rail:<6}" + cells + f"{speed:7.0f}x", flush=True)
+
+
+def _methods(name: str) -> list[str]:
+    out = ["dkf", "dkf-foh", "dint"]
+    out += ["akf"] if name in ("S2", "S3") else []
+    out += ["dkf-cal"] if name in ("S2", "S6") else []
+    out += ["dkf-nolp"] if FIELD_STANDINS.get(name, (None, None))[1] else []
+    return out
+
+
+def _run(name: str, seed: int, duration: float):
+    if name in FIELD_STANDINS:
+        base, lowpass = FIELD_STANDINS[name]
+        return continuous_rail_run(SCENARIOS[base], seed=seed, duration_s=duration, lowpass=lowpass), lowpass
+    return simulate_scenario(SCENARIOS[name], seed=seed, duration_s=duration), None
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--duration", type=float, default=30.0)
     ap.add_argument("--seeds", type=int, default=1)
+    ap.add_argument("--only", default="", help="comma-separated scenarios (default: all)")
     args = ap.parse_args()
-    print(f"{'scen':<5}{'seed':>5} {'method':<10}{'rail':<6}" +
-          "".join(f"{b + ' corr':>12}{b + ' nrmse':>12}" for b in BANDS) + f"{'speed':>9}")
-    for name in ("S0", "S1", "S2", "S3", "S4", "S6"):
-        scn = SCENARIOS[name]
-        modes = None if scn.estimator_model == "full" else 16
-        methods = ["dkf", "akf", "dint"] if name in ("S2", "S3") else ["dkf"]
-        methods += ["dkf-cal"] if name in ("S2", "S6") else []
+    names = ["S0", "S1", "S2", "S3", "S4", "S6", *FIELD_STANDINS, *[n for n in SCENARIOS if n.startswith("F")]]
+    if args.only:
+        names = [n for n in names if n in args.only.split(",")]
+    print(_header())
+    for name in names:
+        scn = SCENARIOS.get(name)
+        modes = None if scn is not None and scn.estimator_model == "full" else 16
         for seed in range(1, args.seeds + 1):
-            run = simulate_scenario(scn, seed=seed, duration_s=args.duration)
+            run, lowpass = _run(name, seed, args.duration)
             rec = Recording.from_run(run)
-            for method in methods:
+            for method in _methods(name):
                 cfg = EstimatorConfig(method=method.split("-")[0])
+                if method == "dkf-foh":
+                    cfg.discretisation = "foh"
+                if lowpass and method != "dkf-nolp":
+                    cfg.sensor.lowpass_order, cfg.sensor.lowpass_Hz = lowpass
                 if method == "dkf-cal":          # the wheelset mass fitted to the lateral mode in the data
                     cfg.calibration.wheelset_mass_scale = wheelset_mass_scale(load_vehicle(), run.accel, run.fs_Hz)[
                         "wheelset_mass_scale"]
@@ -61,7 +107,8 @@ def main() -> None:
                 prof = ProfileBlock.concat(feed_recording(rec, est))
                 speed = run.duration_s / (time.perf_counter() - t0)
                 for rail in ("left", "right"):
-                    sc = score_profile(prof.x_m, getattr(prof, f"{rail}_m"), prof.x_m, run.track(rail, prof.x_m))
+                    sc = score_profile(prof.x_m, getattr(prof, f"{rail}_m"), prof.x_m, run.track(rail, prof.x_m),
+                                       valid=prof.valid_mask)
                     _row(name, seed, method, rail, sc, speed)
                 if method == "dkf" and name in ("S2", "S3"):
                     # one wheel alone (w1 left, w1 right), no fusion

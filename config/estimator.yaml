@@ -17,6 +17,9 @@ estimator_node:
     Qv: 10000000000.0                       # DKF random-walk input noise Q^v (L-curve: train-track-monitor tune) [N^2]
     Qw: 1.0e-10                             # DKF state noise Q^w [model units^2]
     Qr: 0.01                                # DKF measurement noise Q^r [(m/s^2)^2]
+    discretisation: "lagrange"              # the model's input hold: lagrange (degree 5, exact on a smooth rail) or the chapter's foh (9 % low at 1 kHz on a smooth rail)
+    accel_lowpass_order: 0                  # order of the accelerometers' Butterworth anti-alias low-pass; 0: none
+    accel_lowpass_Hz: 0.0                   # cut-off of the accelerometers' low-pass (below fs_Hz/2) [Hz]
     variant: "consistent"                   # DKF form: 'consistent' (prediction, then the updates) or the chapter's 'paper' ordering
     dx_m: 0.04                              # chainage step of the published profile [m]
     highpass_wavelength_m: 1000.0           # cut-off wavelength of the drift high-pass; 0: off [m]

@@ -52,7 +52,7 @@ def test_fused_beats_single_wheel_with_noise(runs, vehicle, reduced):
     run = runs["S2"]
     prof = _fused(run, 16)
     fused = _scores(run, prof)["left"]
-    dkf = SteadyStateDKF(discretise(reduced[0], 1e-3, "foh"), DKFParams())
+    dkf = SteadyStateDKF(discretise(reduced[0], 1e-3, "lagrange"), DKFParams())   # the model _fused uses
     r = dkf.run(run.accel) / vehicle.kH_N_per_m
     x1 = run.chainage_m - vehicle.wheel_delay_m[0]
     single = score_profile(prof.x_m, np.interp(prof.x_m, x1, r[:, 0]), prof.x_m, run.track("left", prof.x_m))
@@ -124,7 +124,7 @@ def test_estimate_command_outputs_and_scores(s2_bag, tmp_path, capsys):
         assert summary["scores"][rail]["D1"]["corr"] >= 0.99
         assert summary["scores"][rail]["short"]["corr"] >= 0.998
     head = (out / "profile.csv").read_text().splitlines()
-    assert head[0] == "chainage_m,left_m,right_m,left_sigma_m,right_sigma_m"
+    assert head[0] == "chainage_m,left_m,right_m,left_sigma_m,right_sigma_m,valid"
     x = np.loadtxt(out / "profile.csv", delimiter=",", skiprows=1)[:, 0]
     assert np.all(np.diff(x) > 0)
     assert (out / "defects.csv").read_text().startswith("chainage_m,rail,kind,amplitude_mm,length_m,score")

@@ -95,5 +95,8 @@ def test_published_sigma_is_the_fused_posterior(sample_bag):
     for name, cols in (("left", est.left), ("right", est.right)):
         want = 1.0 / np.sqrt(np.sum(1.0 / est.sigma_r[cols] ** 2))
         got = getattr(prof, f"{name}_sigma_m")
+        valid = prof.valid_mask                        # while the filter settles σ is inflated (streaming.py)
+        assert np.all(got[~valid] >= want) and (~valid).sum() < 0.1 * got.size
+        got = got[valid]
         assert got.size > 1000 and got == pytest.approx(np.full(got.size, want), rel=1e-12)
         assert 0 < want < est.sigma_r[cols].min()

@@ -6,7 +6,8 @@ import pytest
 from scipy import signal
 from scipy.integrate import solve_ivp
 
-from train_track_monitor.model.statespace import StateSpace, discretise, foh_closed_form, simulate_discrete
+from train_track_monitor.model.statespace import (StateSpace, discrete_freqresp, discretise, foh_closed_form,
+                                                  freqresp, simulate_discrete)
 from train_track_monitor.model.vehicle import DOFS_PER_BODY
 
 
@@ -174,3 +175,68 @@ def test_block_simulation_equals_loop():
         x = d.Phi @ x + d.Gamma @ u[k]
     np.testing.assert_allclose(y_blk, y_ref, rtol=1e-11, atol=1e-12)
     np.testing.assert_allclose(x_blk, x, rtol=1e-11, atol=1e-12)
+
+
+def test_lagrange_hold_of_degree_one_is_foh(full_ss):
+    a, b = discretise(full_ss, 1e-3, "foh"), discretise(full_ss, 1e-3, "lagrange", degree=1)
+    for x, y in ((a.Phi, b.Phi), (a.Gamma, b.Gamma), (a.C, b.C), (a.D, b.D), (a.Gamma2, b.Gamma2)):
+        assert np.abs(x - y).max() <= 1e-10 * np.abs(x).max()
+
+
+@pytest.mark.parametrize("degree", [2, 5])
+def test_lagrange_hold_exact_for_polynomial_input(degree):
+    """The degree-J hold against a fine exact integration of a degree-J polynomial input
+    (FOH, degree 1, is not exact for it: the check can fail)."""
+    rng = np.random.default_rng(5)
+    ss = _small_system(rng)
+    dt, N = 0.05, 30
+    coef = rng.normal(size=(degree + 1, 2))
+    t = np.arange(-degree, N + 1) * dt                   # the register holds samples before t = 0
+
+    def u_at(tt):
+        return np.polynomial.polynomial.polyval(np.asarray(tt) / (N * dt), coef).T
+
+    u = u_at(t)
+    for method, exact in (("lagrange", True), ("foh", False)):
+        d = discretise(ss, dt, method, degree=degree)
+        n = ss.n_states
+        xi = np.zeros(d.n_states)
+        xi[:n] = -d.Gamma2[:n] @ u[degree]               # physical x0 = 0
+        xi[n:] = u[degree - 1:0:-1].ravel() if method == "lagrange" else xi[n:]
+        y, _ = simulate_discrete(d.Phi, d.Gamma, d.C, d.D, u[degree:], xi, block=8)
+        sol = solve_ivp(lambda tt, x: ss.A @ x + ss.B @ u_at(tt), (0, N * dt), np.zeros(n),
+                        t_eval=t[degree:], rtol=1e-12, atol=1e-14, max_step=dt / 50)
+        y_ref = (ss.C @ sol.y).T + u[degree:] @ ss.D.T
+        err = np.abs(y - y_ref).max() / np.abs(y_ref).max()
+        assert (err <= 1e-8) == exact, (method, err)
+
+
+def test_estimator_model_frequency_response_matches_continuous(reduced):
+    """The model the DKF uses (16 modes, 1 kHz) within 0.5 % of the continuous 16-mode model
+    over 0.5-100 Hz; FOH misses by ~9 % (statespace docstring)."""
+    from train_track_monitor.estimation.setup import build_estimator
+    f = np.geomspace(0.5, 100.0, 80)
+    H = freqresp(reduced[0], f)
+    _, est, info = build_estimator(None, 16, 1000.0)
+    assert info["discretisation"] == "lagrange"
+
+    def rel(model):
+        return np.linalg.norm(discrete_freqresp(model, f) - H, axis=(1, 2)) / np.linalg.norm(H, axis=(1, 2))
+
+    assert rel(est.model).max() <= 0.005
+    assert rel(discretise(reduced[0], 1e-3, "foh")).min() >= 0.08
+
+
+def test_estimator_filter_stays_stable():
+    """Steady DKF map on the lagrange model: every pole inside the unit circle but the 16 near
+    z = 1 (the double zero at DC of the 8 channels; eig returns a defective eigenvalue to
+    O(√eps): |z| − 1 = 9e-9…4e-8 depending on the states' scaling) and the undamped modes'
+    (|z| = 1 to round-off)."""
+    from scipy import linalg
+    from train_track_monitor.estimation.setup import build_estimator
+    _, est, _ = build_estimator(None, 16, 1000.0)
+    ev = linalg.eigvals(est.filter.F)
+    at_one = np.abs(ev - 1) < 1e-4
+    assert at_one.sum() == 16
+    assert np.abs(ev[at_one]).max() <= 1 + 1e-7
+    assert np.abs(ev[~at_one]).max() <= 1 + 1e-8

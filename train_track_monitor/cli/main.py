@@ -167,8 +167,8 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
         print(f"note: {summary['seconds_lost']:.2f} s of the recording were lost to truncation")
     for rail, sc in (summary.get("scores") or {}).items():
         if isinstance(sc, dict) and "D1" in sc:
-            print(f"{rail:>5} rail: " + ", ".join(f"{b} corr {sc[b]['corr']:.4f} nrmse {sc[b]['nrmse']:.3f}"
-                                                  for b in ("D1", "short", "D2")))
+            print(f"{rail:>5} rail: " + ", ".join(f"{b} corr {sc[b]['corr']:.4f} nrmse {sc[b]['nrmse']:.3f} "
+                                                  f"gain {sc[b]['gain']:.3f}" for b in ("D1", "short", "D2")))
     defects = summary.get("defects") or []
     n_err = sum(d.get("level") == "ERROR" for d in defects)
     line = f"defects: {len(defects)} ({n_err} ERROR, {len(defects) - n_err} WARN)"

@@ -14,11 +14,14 @@ from dataclasses import dataclass, field
 
 from ..detection.defects import DetectorConfig
 from ..detection.quality import QualityConfig
+from ..model.sensor import SensorConfig
+from ..model.statespace import DISCRETISATIONS
 from .baselines import DintConfig
 from .dkf import DKFParams
 from .intake import IntakeConfig
 
 METHODS = ("dkf", "akf", "dint")
+HOLDS = tuple(d for d in DISCRETISATIONS if d != "zoh")    # the estimator's model: lagrange (default) or foh
 
 
 @dataclass
@@ -41,3 +44,5 @@ class EstimatorConfig:
     intake: IntakeConfig = field(default_factory=IntakeConfig)
     dint: DintConfig = field(default_factory=DintConfig)
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
+    discretisation: str = "lagrange"         # the model's input hold (model/statespace.py): lagrange or foh
+    sensor: SensorConfig = field(default_factory=SensorConfig)   # the accelerometers (model/sensor.py)

@@ -24,7 +24,7 @@ from typing import Any
 
 from ..io.settings import ParamSpec, SettingsError, check_mapping
 from ..io.yamlio import load_yaml_file
-from .config import METHODS, EstimatorConfig
+from .config import HOLDS, METHODS, EstimatorConfig
 
 _DEFAULTS = EstimatorConfig()
 
@@ -57,6 +57,12 @@ SETTINGS: tuple[ParamSpec, ...] = (
     _s("Qr", "dkf.Qr", "DKF measurement noise Q^r", "(m/s^2)^2", 1e-12, 1e6),
     _s("variant", "dkf.variant", "DKF form: 'consistent' (prediction, then the updates) or the chapter's "
        "'paper' ordering", choices=("consistent", "paper")),
+    _s("discretisation", "discretisation", "the model's input hold: lagrange (degree 5, exact on a smooth rail) "
+       "or the chapter's foh (9 % low at 1 kHz on a smooth rail)", choices=HOLDS),
+    _s("accel_lowpass_order", "sensor.lowpass_order", "order of the accelerometers' Butterworth anti-alias "
+       "low-pass; 0: none", "", 0, 10),
+    _s("accel_lowpass_Hz", "sensor.lowpass_Hz", "cut-off of the accelerometers' low-pass (below fs_Hz/2)", "Hz",
+       0.0, 25000.0),
     _s("dx_m", "dx_m", "chainage step of the published profile", "m", 0.001, 1.0),
     _s("highpass_wavelength_m", "highpass_wavelength_m", "cut-off wavelength of the drift high-pass; 0: off",
        "m", 0.0, 1e5),

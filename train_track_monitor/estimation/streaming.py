@@ -16,6 +16,27 @@ a restart the node maps the last samples with the odometry it has by then
 (extrapolated), so there node and ``estimate`` can differ by that
 extrapolation; everywhere else they agree to round-off.
 
+Start-up and restarts. Accelerations cannot observe the two integration
+constants of each wheel's profile (its height and slope where the filter
+starts): the steady filter map F has a double pole at z = 1 per wheel (the
+model's double zero at DC), so a cold start leaves an offset and a ramp,
+which the drift high-pass removes over its 1000 m but which any band
+analysis (scores, quality index, defects) sees as a step at the start, for
+about the band's longest wavelength; on top, the fast poles of F (τ ≈ 13 ms)
+decay in 5 τ. A point is therefore ``valid`` (``ProfileBlock.valid``,
+profile.csv, the message's ``valid`` field) from λ_max(D1) = 25 m plus the
+distance run in 5 τ after the first point of a (re)start; before, its σ is
+inflated to hypot(σ, |value|) (as uncertain as the value itself). Measured
+(continuous rail, S2-like, 20 m windows after a cold start): D1 correlation
+0.978, 0.997, 0.999 for 0–20, 10–30, 20–40 m. The one pole pair of F between
+(22.4 Hz, τ = 2.9 s) and the undamped wheelset modes keep a single wheel's
+cold start visible in the short band much longer (cold minus warm filter:
+15 µm of the band's 85 µm RMS, still 11 µm after 200 m), but in the fused
+profile the worst 50 m window of the short band is ≥ 0.999 from 20 m.
+
+The accelerometers' low-pass (model/sensor.py) delays what the filter sees by
+its group delay τ₀: each estimate is mapped at its sample's stamp minus τ₀.
+
 Acceleration-only estimates drift at long wavelengths (the sensitivity falls
 with ω²); the fused profile is passed through a causal 2nd-order Butterworth
 high-pass in chainage (default cut-off wavelength 1000 m, outside every
@@ -27,11 +48,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from ..detection.defects import DefectDetector
+from ..detection.filters import BANDS_M
 from ..detection.quality import QualityIndex
 from .baselines import AugmentedKalmanFilter, DoubleIntegration
 from .config import METHODS, EstimatorConfig
 from .dkf import SteadyStateDKF
 from .fusion import DriftHighpass, fuse_rail, fusion_weights
+from ..model.sensor import AccelLowpass
 from ..model.statespace import DiscreteModel
 from ..model.vehicle import Vehicle
 
@@ -50,6 +73,7 @@ class ProfileBlock:
     final_stamp_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     defects: list[dict] = field(default_factory=list)      # defects that became final with this block
     quality: list[dict] = field(default_factory=list)      # track-quality segments completed
+    valid: np.ndarray | None = None                        # False while the filter settles (None: all valid)
 
     @staticmethod
     def concat(blocks: list["ProfileBlock"]) -> "ProfileBlock":
@@ -60,7 +84,12 @@ class ProfileBlock:
                              ("x_m", "left_m", "right_m", "left_sigma_m", "right_sigma_m", "final_stamp_ns")))
         out.defects = [d for b in blocks for d in b.defects]
         out.quality = [q for b in blocks for q in b.quality]
+        out.valid = np.concatenate([b.valid_mask for b in blocks])
         return out
+
+    @property
+    def valid_mask(self) -> np.ndarray:
+        return np.ones(self.x_m.size, bool) if self.valid is None else self.valid
 
 
 def hermite_chainage(t_ns: np.ndarray, odom_t_ns: np.ndarray, odom_s_m: np.ndarray,
@@ -80,6 +109,18 @@ def hermite_chainage(t_ns: np.ndarray, odom_t_ns: np.ndarray, odom_s_m: np.ndarr
     return np.where(t < 0, odom_s_m[0] + odom_v_mps[0] * t, s)
 
 
+def fast_transient_s(filt, e_folds: float = 5.0, slow_s: float = 1.0) -> float:
+    """``e_folds`` time constants of the slowest decaying pole of the steady DKF's map F
+    among those faster than ``slow_s`` (module docstring: the poles beyond are the drift of
+    the integration constants and the marginal wheelset modes); 0 for the rivals."""
+    if not isinstance(filt, SteadyStateDKF):
+        return 0.0
+    mag = np.abs(np.linalg.eigvals(filt.F))
+    tau = np.where(mag > 0, -filt.m.dt / np.log(np.clip(mag, 1e-300, 1 - 1e-15)), 0.0)
+    fast = tau[tau < slow_s]
+    return float(e_folds * fast.max()) if fast.size else 0.0
+
+
 class StreamingEstimator:
     """Feed ``add_odometry`` and ``add_samples`` in any interleaving; read ``ProfileBlock``s."""
 
@@ -93,7 +134,10 @@ class StreamingEstimator:
         self.left = [j for j, r in enumerate(rails) if r == "left"]
         self.right = [j for j, r in enumerate(rails) if r == "right"]
         self.model = model
+        self.lowpass = AccelLowpass(self.cfg.sensor.lowpass_order, self.cfg.sensor.lowpass_Hz, 1.0 / model.dt)
+        self._lag_ns = int(round(self.lowpass.group_delay_s * 1e9))   # τ₀ (module docstring)
         self.filter = self._make_filter()
+        self.settle_s = fast_transient_s(self.filter)
         self.sigma_r = self.filter.sigma_p / self.kH
         self._w = fusion_weights(self.sigma_r)        # 1/σ² (fusion.py)
         self._odom: list[tuple[int, float, float]] = []
@@ -128,6 +172,7 @@ class StreamingEstimator:
         self._wr = np.zeros((0, n_wheels))           # roughness per wheel
         self._wv = np.zeros((0, n_wheels))           # 1 where the wheel's channel was measured
         self._next_i: int | None = None              # next grid index to emit
+        self._settled_x: float | None = None         # first chainage the (re)started filter has settled for
         self._drift = DriftHighpass(self.cfg.dx_m, self.cfg.highpass_wavelength_m)
         self.detector = DefectDetector(self.cfg.dx_m, self.cfg.detector) if self.cfg.detect else None
         self.quality = (QualityIndex(self.cfg.dx_m, self.cfg.quality.segment_m, margin_m=self.cfg.quality.margin_m)
@@ -197,10 +242,17 @@ class StreamingEstimator:
         """Estimates out of the DKF, in sample order, join the odometry queue."""
         k = p.shape[0]
         if k:
-            self._pending_t.append(self._dkf_t[:k])
+            self._pending_t.append(self._dkf_t[:k] - self._lag_ns)
             self._pending_r.append(p / self.kH)
             self._pending_v.append(self._dkf_v[:k])
             self._dkf_t, self._dkf_v = self._dkf_t[k:], self._dkf_v[k:]
+
+    def settle_distance_m(self) -> float:
+        """How far after a (re)start the profile is marked invalid (module docstring): the
+        longest wavelength of the D1 band plus the distance run while the filter's fast
+        transient decays (``settle_s``, at the latest odometry speed)."""
+        v = abs(self._odom[-1][2]) if self._odom else 0.0
+        return BANDS_M["D1"][1] + v * self.settle_s
 
     # ---------------------------------------------------------- internals
     def _map_pending(self, final: bool) -> list[ProfileBlock]:
@@ -237,7 +289,10 @@ class StreamingEstimator:
         fused = {rail: fuse_rail(r[:, cols], measured[:, cols], self.sigma_r[cols], self._w[cols])
                  for rail, cols in (("left", self.left), ("right", self.right))}
         left, right = self._drift.apply(fused["left"][0], fused["right"][0])
-        blk = ProfileBlock(x, left, right, fused["left"][1], fused["right"][1], self._final_stamps(x))
+        valid = x >= self._settled_x
+        sig = {rail: np.where(valid, fused[rail][1], np.hypot(fused[rail][1], z))   # unsettled: as uncertain
+               for rail, z in (("left", left), ("right", right))}                 # as the value itself
+        blk = ProfileBlock(x, left, right, sig["left"], sig["right"], self._final_stamps(x), valid=valid)
         if self.detector is not None:
             blk.defects = self.detector.add(x, blk.left_m, blk.right_m)
         if self.quality is not None:
@@ -254,6 +309,7 @@ class StreamingEstimator:
             return None
         if self._next_i is None:
             self._next_i = int(np.ceil(c[0].max() / dx))    # first point every wheel has seen
+            self._settled_x = self._next_i * dx + self.settle_distance_m()
         # final where every wheel has passed it (the last sample is ahead of it)
         last_i = int(np.floor(c[-1].min() / dx)) - (0 if final else 1)
         if last_i < self._next_i:

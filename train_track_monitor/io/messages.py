@@ -145,24 +145,37 @@ def decode_accel_block(msg: Any, channels: Sequence[str] = CHANNELS) -> AccelBlo
                       np.column_stack([cols[c] for c in channels]))
 
 
-def encode_profile(stamp: int, x_m: np.ndarray, y_m: np.ndarray, z_m: np.ndarray, sigma_m: np.ndarray) -> bytes:
-    """``roughness/profile`` and ``ground_truth/profile``: x, y (±half gauge), z, sigma."""
-    return encode_cloud(stamp, "track", {"x": x_m, "y": y_m, "z": z_m, "sigma": sigma_m})
+def encode_profile(stamp: int, x_m: np.ndarray, y_m: np.ndarray, z_m: np.ndarray, sigma_m: np.ndarray,
+                   valid: np.ndarray | None = None) -> bytes:
+    """``roughness/profile`` and ``ground_truth/profile``: x, y (±half gauge), z, sigma, and on
+    the estimate ``valid`` (1.0, or 0.0 while the filter settles after a (re)start; float64
+    like the other fields)."""
+    cols = {"x": x_m, "y": y_m, "z": z_m, "sigma": sigma_m}
+    if valid is not None:
+        cols["valid"] = np.asarray(valid, dtype=float)
+    return encode_cloud(stamp, "track", cols)
 
 
 def encode_rails(stamp: int, x_m: np.ndarray, left_m: np.ndarray, right_m: np.ndarray, half_gauge_m: float,
-                 left_sigma_m: np.ndarray | None = None, right_sigma_m: np.ndarray | None = None) -> bytes:
+                 left_sigma_m: np.ndarray | None = None, right_sigma_m: np.ndarray | None = None,
+                 valid: np.ndarray | None = None) -> bytes:
     """Both rails on one chainage grid as one profile message: the left rail's points at
-    y = +half gauge, then the right rail's at −half gauge (σ = 0 where not given: truth)."""
+    y = +half gauge, then the right rail's at −half gauge (σ = 0 where not given: truth;
+    ``valid`` per grid point, the same for both rails; no field where not given)."""
     n = x_m.size
     zeros = np.zeros(n)
     return encode_profile(stamp, np.r_[x_m, x_m], np.r_[np.full(n, half_gauge_m), np.full(n, -half_gauge_m)],
                           np.r_[left_m, right_m], np.r_[zeros if left_sigma_m is None else left_sigma_m,
-                                                        zeros if right_sigma_m is None else right_sigma_m])
+                                                        zeros if right_sigma_m is None else right_sigma_m],
+                          None if valid is None else np.r_[valid, valid])
 
 
 def decode_profile(msg: Any) -> dict[str, np.ndarray]:
-    return decode_cloud(msg, ["x", "y", "z", "sigma"])
+    """x, y, z, sigma and valid (bool; all True for a message without the field: older bags, truth)."""
+    has_valid = any(f.name == "valid" for f in msg.fields)
+    out = decode_cloud(msg, ["x", "y", "z", "sigma"] + (["valid"] if has_valid else []))
+    out["valid"] = out["valid"] > 0.5 if has_valid else np.ones(out["x"].size, bool)
+    return out
 
 
 # ------------------------------------------------------------------ Imu

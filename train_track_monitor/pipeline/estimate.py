@@ -57,8 +57,9 @@ def write_csv(path: Path, header: str, row_fmt: str, arr: np.ndarray) -> None:
 
 
 def write_profile_csv(path: Path, prof: ProfileBlock) -> None:
-    arr = np.column_stack([prof.x_m, prof.left_m, prof.right_m, prof.left_sigma_m, prof.right_sigma_m])
-    write_csv(path, "chainage_m,left_m,right_m,left_sigma_m,right_sigma_m", "%.6f,%.9e,%.9e,%.3e,%.3e", arr)
+    arr = np.column_stack([prof.x_m, prof.left_m, prof.right_m, prof.left_sigma_m, prof.right_sigma_m,
+                           prof.valid_mask])
+    write_csv(path, "chainage_m,left_m,right_m,left_sigma_m,right_sigma_m,valid", "%.6f,%.9e,%.9e,%.3e,%.3e,%d", arr)
 
 
 def write_defects_csv(path: Path, defects: list[dict]) -> None:
@@ -92,7 +93,7 @@ def write_estimate_bag(path: Path, blocks: list[ProfileBlock], half_gauge_m: flo
             if b.x_m.size:
                 last = st = int(b.final_stamp_ns.max())
                 bw.write(m.PROFILE_TOPIC, st, m.encode_rails(st, b.x_m, b.left_m, b.right_m, half_gauge_m,
-                                                             b.left_sigma_m, b.right_sigma_m))
+                                                             b.left_sigma_m, b.right_sigma_m, b.valid_mask))
             if b.defects:
                 bw.write(m.DEFECTS_TOPIC, last, m.encode_defects(last, b.defects))
 
@@ -108,7 +109,7 @@ def score_defects(rec: Recording, prof: ProfileBlock, margin_m: float) -> dict:
 
 def score_recording(rec: Recording, prof: ProfileBlock) -> dict:
     return {rail: score_profile(prof.x_m, getattr(prof, f"{rail}_m"), rec.truth_x_m,
-                                getattr(rec, f"truth_{rail}_m")) for rail in ("left", "right")}
+                                getattr(rec, f"truth_{rail}_m"), valid=prof.valid_mask) for rail in ("left", "right")}
 
 
 def run_estimate(bag: str, out: str, modes: int | None = 16, vehicle: str | None = None,
@@ -147,6 +148,7 @@ def run_estimate(bag: str, out: str, modes: int | None = 16, vehicle: str | None
         "estimator": info, "params_file": params, "notes": rec.notes,
         "truncated": rec.truncated, "seconds_lost": lost_s,
         "profile_points": int(prof.x_m.size),
+        "profile_points_invalid": int((~prof.valid_mask).sum()),   # while the filter settled after a (re)start
         "chainage_m": [float(prof.x_m[0]), float(prof.x_m[-1])] if prof.x_m.size else None,
         "timing": {"build_s": t_build, "estimate_s": t_run, "cores": _cores(),
                    # data seconds per wall second: > 1 is faster than real time (docs/interfaces.md)
