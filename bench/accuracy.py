@@ -31,10 +31,12 @@ import numpy as np
 
 from train_track_monitor.estimation.calibration import wheelset_mass_scale
 from train_track_monitor.estimation.dkf import SteadyStateDKF
+from train_track_monitor.estimation.settings import BY_NAME, config_from_values
 from train_track_monitor.estimation.setup import build_estimator
 from train_track_monitor.estimation.streaming import EstimatorConfig, ProfileBlock
 from train_track_monitor.evaluation.field_truth import continuous_rail_run
 from train_track_monitor.evaluation.scoring import score_profile
+from train_track_monitor.model import modal
 from train_track_monitor.model.vehicle import load_vehicle
 from train_track_monitor.pipeline.estimate import feed_recording
 from train_track_monitor.pipeline.recording import Recording
@@ -70,6 +72,13 @@ def _methods(name: str) -> list[str]:
     return out
 
 
+def _given(scn) -> tuple[dict, str | None]:
+    """What a field scenario tells the estimator (the field simulator's ``estimator_given``):
+    the settings the schema knows, and a track file; nothing for S0-S6."""
+    given = scn.estimator_given() if scn is not None and hasattr(scn, "estimator_given") else {}
+    return {k: v for k, v in given.items() if k in BY_NAME}, given.get("track") or None
+
+
 def _run(name: str, seed: int, duration: float):
     if name in FIELD_STANDINS:
         base, lowpass = FIELD_STANDINS[name]
@@ -90,11 +99,15 @@ def main() -> None:
     for name in names:
         scn = SCENARIOS.get(name)
         modes = None if scn is not None and scn.estimator_model == "full" else 16
+        settings, track = _given(scn)
+        on_track = {"track": track} if track else {}
+        if track and hasattr(modal, "default_modes"):
+            modes = modal.default_modes(track)
         for seed in range(1, args.seeds + 1):
             run, lowpass = _run(name, seed, args.duration)
             rec = Recording.from_run(run)
             for method in _methods(name):
-                cfg = EstimatorConfig(method=method.split("-")[0])
+                cfg = config_from_values(settings, EstimatorConfig(method=method.split("-")[0]))
                 if method == "dkf-foh":
                     cfg.discretisation = "foh"
                 if lowpass and method != "dkf-nolp":
@@ -102,7 +115,7 @@ def main() -> None:
                 if method == "dkf-cal":          # the wheelset mass fitted to the lateral mode in the data
                     cfg.calibration.wheelset_mass_scale = wheelset_mass_scale(load_vehicle(), run.accel, run.fs_Hz)[
                         "wheelset_mass_scale"]
-                veh, est, _ = build_estimator(None, modes, run.fs_Hz, cfg)
+                veh, est, _ = build_estimator(None, modes, run.fs_Hz, cfg, **on_track)
                 t0 = time.perf_counter()
                 prof = ProfileBlock.concat(feed_recording(rec, est))
                 speed = run.duration_s / (time.perf_counter() - t0)
