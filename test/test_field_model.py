@@ -125,6 +125,18 @@ def test_profile_message_valid_field_and_old_messages():
     assert "valid" not in [f.name for f in old.fields] and m.decode_profile(old)["valid"].all()
 
 
+def test_estimate_bag_and_csv_carry_the_flag(tmp_path):
+    from train_track_monitor.io.bags import read_bag
+    from train_track_monitor.pipeline.recording import read_profile_topic
+    bag = tmp_path / "bag"
+    write_run_bag(continuous_rail_run(SCENARIOS["S1"], seed=2, duration_s=3.0, rate=2), bag)
+    assert main(["estimate", str(bag), "--out", str(tmp_path / "o")]) == 0
+    csv = np.loadtxt(tmp_path / "o" / "profile.csv", delimiter=",", skiprows=1)
+    got = read_profile_topic(read_bag(tmp_path / "o" / "estimate_bag"))
+    np.testing.assert_array_equal(got["valid"], csv[:, 5] == 1)
+    assert not got["valid"][0] and got["valid"][-1]
+
+
 def test_scores_see_a_gain_error_and_a_bad_window():
     rng = np.random.default_rng(7)
     x = np.arange(0, 600, 0.04)

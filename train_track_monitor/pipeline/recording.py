@@ -233,16 +233,18 @@ def _imu_samples(raw: BagContents, notes: list[str]) -> tuple[np.ndarray, np.nda
 
 def read_profile_topic(raw: BagContents, topic: str = m.PROFILE_TOPIC) -> dict[str, np.ndarray]:
     """A profile topic of a bag (the estimator's, or the truth) as x, left, right, left_sigma, right_sigma
-    on the left rail's chainage (sorted, duplicates dropped)."""
+    and valid (False while the filter settled; all True without the field) on the left rail's chainage
+    (sorted, duplicates dropped)."""
     msgs = raw.of(topic)
     if not msgs:
         raise BagError(f"{raw.path}: no {topic} messages")
     cols = [m.decode_profile(m.deserialize(r.data, m.POINTCLOUD2)) for r in msgs]
-    x, y, z, sg = (np.concatenate([c[k] for c in cols]) for k in ("x", "y", "z", "sigma"))
+    x, y, z, sg, ok = (np.concatenate([c[k] for c in cols]) for k in ("x", "y", "z", "sigma", "valid"))
     out = {}
     for rail, side in (("left", y > 0), ("right", y < 0)):
         xs, o = np.unique(x[side], return_index=True)
-        out[rail] = (xs, z[side][o], sg[side][o])
+        out[rail] = (xs, z[side][o], sg[side][o], ok[side][o])
     xl = out["left"][0]
     return {"x": xl, "left": out["left"][1], "right": np.interp(xl, out["right"][0], out["right"][1]),
-            "left_sigma": out["left"][2], "right_sigma": np.interp(xl, out["right"][0], out["right"][2])}
+            "left_sigma": out["left"][2], "right_sigma": np.interp(xl, out["right"][0], out["right"][2]),
+            "valid": out["left"][3]}
