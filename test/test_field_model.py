@@ -17,7 +17,6 @@ from train_track_monitor.estimation.streaming import ProfileBlock
 from train_track_monitor.evaluation.field_truth import continuous_rail_run
 from train_track_monitor.evaluation.scoring import score_profile
 from train_track_monitor.io import messages as m
-from train_track_monitor.model.modal import reduced_model
 from train_track_monitor.model.sensor import AccelLowpass
 from train_track_monitor.model.statespace import discretise
 from train_track_monitor.pipeline.estimate import feed_recording

@@ -36,6 +36,7 @@ from .statespace import StateSpace
 @dataclass
 class SensorConfig:
     """The accelerometers as the estimator models them (params ``accel_lowpass_order``, ``accel_lowpass_Hz``)."""
+
     lowpass_order: int = 0           # Butterworth order; 0: no filter
     lowpass_Hz: float = 0.0          # its cut-off, below fs/2
 
