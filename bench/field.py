@@ -70,10 +70,8 @@ def main() -> None:
         run = simulate_scenario(scn, seed=args.seed, duration_s=args.duration)
         sim_s = time.perf_counter() - t0
         given = scn.estimator_given()
-        cfg = EstimatorConfig()
-        for key in ("accel_lowpass_order", "accel_lowpass_Hz"):     # the estimator's sensor model (F2), where known
-            if key in given and hasattr(cfg, key):
-                setattr(cfg, key, given[key])
+        # the estimator's sensor model (F2), where the scenario gives it: settings of the one schema
+        cfg = config_from_values({k: given[k] for k in ("accel_lowpass_order", "accel_lowpass_Hz") if k in given})
         prof, rtf = estimate(run, given["track"], cfg)
         report(name, "given " + (given["track"].replace("track_", "") or "rigid"), run, prof, rtf)
         if name in ("F4", "F5") and not args.no_calibrate:

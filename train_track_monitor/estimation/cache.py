@@ -180,17 +180,17 @@ def estimator_model(inputs: dict[str, Any], vehicle, modes: int | None, fs_Hz: f
     def build():
         full = continuous_model(vehicle)
         ss = full if modes is None else reduced_model(vehicle, full, modes)[0]
-        model = discretise(ss, 1.0 / fs_Hz, "foh")
+        model = discretise(ss, 1.0 / fs_Hz, cfg.discretisation)
         arrays = {f"model_{k}": getattr(model, k) for k in fields}
         if cfg.method == "dkf":
             arrays.update({f"gain_{k}": v for k, v in steady_state_gains(model, cfg.dkf).items()})
-        meta = {"states": ss.n_states, "dt": model.dt, "method": model.method}
+        meta = {"states": ss.n_states, "dt": model.dt, "method": model.method, "n_physical": model.n_physical}
         if with_fidelity:
             meta["fidelity"] = fidelity(full, ss)
         return arrays, meta
 
     arrays, meta = cached({**inputs, "vehicle": vehicle, "config": cfg, "with_fidelity": with_fidelity}, build)
     model = DiscreteModel(*(arrays[f"model_{k}"] for k in fields[:4]), meta["dt"], meta["method"],
-                          arrays["model_Gamma2"])
+                          arrays["model_Gamma2"], meta.get("n_physical"))
     gains = {k[5:]: v for k, v in arrays.items() if k.startswith("gain_")} or None
     return model, int(meta["states"]), gains, meta

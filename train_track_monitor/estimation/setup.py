@@ -4,6 +4,7 @@ from __future__ import annotations
 from dataclasses import asdict
 from pathlib import Path
 
+from ..model.sensor import AccelLowpass
 from ..model.track import TrackModel, coupled_vehicle, load_track
 from ..model.vehicle import Vehicle, build_vehicle, load_vehicle, load_vehicle_data, perturbed
 from . import cache
@@ -30,11 +31,13 @@ def estimator_track(track: TrackModel | str | Path | None, cfg: EstimatorConfig)
 def build_estimator(vehicle: Vehicle | str | Path | None = None, modes: int | None = 16, fs_Hz: float = 1000.0,
                     config: EstimatorConfig | None = None, track: TrackModel | str | Path | None = None
                     ) -> tuple[Vehicle, StreamingEstimator, dict]:
-    """The streaming estimator on the reduced (``modes``) or full (``modes=None``) FOH model of the
-    vehicle on ``track`` (model/track.py; None: the rigid track); the model and the DKF gains come
-    from the disk cache when these inputs built them before."""
+    """The streaming estimator on the reduced (``modes``) or full (``modes=None``) model of the
+    vehicle on ``track`` (model/track.py; None: the rigid track), discretised by
+    ``config.discretisation`` (lagrange or foh, model/statespace.py); the model and the DKF gains
+    come from the disk cache when these inputs built them before."""
     inputs = dict(locals())                    # every argument: the model cache's key (estimation/cache.py)
     cfg = config or EstimatorConfig()
+    lowpass = AccelLowpass(cfg.sensor.lowpass_order, cfg.sensor.lowpass_Hz, fs_Hz)   # bad values: ValueError
     if isinstance(vehicle, Vehicle):
         veh = vehicle
         if cfg.calibration.wheelset_mass_scale != 1.0:
@@ -51,7 +54,10 @@ def build_estimator(vehicle: Vehicle | str | Path | None = None, modes: int | No
     info = {"model": "full" if modes is None else f"reduced, {modes} modes", "states": n_states,
             "fs_Hz": fs_Hz, "method": cfg.method, "dkf": asdict(cfg.dkf), "dx_m": cfg.dx_m,
             "highpass_wavelength_m": cfg.highpass_wavelength_m, "vehicle": veh.name,
-            "wheelset_mass_scale": cfg.calibration.wheelset_mass_scale,
+            "wheelset_mass_scale": cfg.calibration.wheelset_mass_scale, "discretisation": cfg.discretisation,
+            "discrete_states": model.n_states,
+            "accel_lowpass": {"order": cfg.sensor.lowpass_order, "cutoff_Hz": cfg.sensor.lowpass_Hz,
+                              "delay_s": lowpass.group_delay_s},
             "track": tm.describe() if tm is not None else None}
     if tm is not None:
         info.update(track_stiffness_scale=cfg.calibration.track_stiffness_scale,

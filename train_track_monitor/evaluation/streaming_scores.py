@@ -161,6 +161,7 @@ class _BandSums:
         _, pt = third_octave_bands(ft, pt, band)
         return {"corr": float(cov / math.sqrt(var_e * var_t)),
                 "nrmse": float(math.sqrt(s["dd"] / n) / math.sqrt(s["tt"] / n)),
+                "gain": float(math.sqrt(var_e / var_t)),
                 "rms_true_mm": float(1e3 * math.sqrt(s["tt"] / n)),
                 "psd_ratio_db": {f"{lc:.3g}": float(10 * np.log10(a / b)) for lc, a, b in zip(lam, pe, pt)}}
 

@@ -22,7 +22,8 @@ from ..estimation.setup import build_estimator, load_params
 from ..estimation.streaming import ProfileBlock, StreamingEstimator
 from .recording import BagStream, Recording, StreamBatch, simulation_config
 from ..detection.quality import QualityConfig, QualityIndex
-from ..evaluation.scoring import match_defects
+from ..detection.filters import BANDS_M
+from ..evaluation.scoring import WINDOW_M, match_defects, worst_window
 from ..evaluation.streaming_scores import RailScore
 
 
@@ -101,7 +102,8 @@ def csv_rows(row_fmt: str, arr: np.ndarray) -> str:
     return ((row_fmt + "\n") * arr.shape[0]) % tuple(arr.ravel()) if arr.size else ""
 
 
-PROFILE_CSV = ("chainage_m,left_m,right_m,left_sigma_m,right_sigma_m", "%.6f,%.9e,%.9e,%.3e,%.3e")
+WINDOW_MAX_POINTS = 2_000_000    # ~80 km at dx = 0.04 m: the worst-window score keeps this much (~100 MB)
+PROFILE_CSV = ("chainage_m,left_m,right_m,left_sigma_m,right_sigma_m,valid", "%.6f,%.9e,%.9e,%.3e,%.3e,%d")
 TRUTH_CSV = ("chainage_m,left_m,right_m", "%.6f,%.9e,%.9e")
 DEFECTS_HEADER = "chainage_m,rail,kind,amplitude_mm,length_m,score"
 QUALITY_HEADER = "start_m,end_m,left_sd_mm,right_sd_mm,coverage,complete"
@@ -144,6 +146,8 @@ class EstimateOutputs:
         self.defects: list[dict] = []
         self.quality: list[dict] = []
         self.points = 0
+        self.points_invalid = 0
+        self._kept: list[tuple] | None = []      # joined points for the worst 50 m window (up to WINDOW_MAX_POINTS)
         self.first_x: float | None = None
         self.last_x: float | None = None
         # ground truth, joined to the profile once the truth read has passed it
@@ -160,12 +164,13 @@ class EstimateOutputs:
     def add(self, blocks: list[ProfileBlock]) -> None:
         for b in blocks:
             if b.x_m.size:
-                arr = np.column_stack([b.x_m, b.left_m, b.right_m, b.left_sigma_m, b.right_sigma_m])
+                arr = np.column_stack([b.x_m, b.left_m, b.right_m, b.left_sigma_m, b.right_sigma_m, b.valid_mask])
                 self._profile.write(csv_rows(PROFILE_CSV[1], arr))
                 self._last_stamp = st = int(b.final_stamp_ns.max())
                 self._bag.write(m.PROFILE_TOPIC, st, m.encode_rails(st, b.x_m, b.left_m, b.right_m, self.half_gauge,
-                                                                    b.left_sigma_m, b.right_sigma_m))
+                                                                    b.left_sigma_m, b.right_sigma_m, b.valid_mask))
                 self.points += b.x_m.size
+                self.points_invalid += int((~b.valid_mask).sum())
                 self.first_x = float(b.x_m[0]) if self.first_x is None else self.first_x
                 self.last_x = float(b.x_m[-1])
                 if self.truth or self._expect_truth:
@@ -210,6 +215,10 @@ class EstimateOutputs:
             self._truth_csv.write(csv_rows(TRUTH_CSV[1], np.column_stack([b.x_m, tl, tr])))
             self.scores["left"].add(b.x_m, b.left_m, tl)
             self.scores["right"].add(b.x_m, b.right_m, tr)
+            if self._kept is not None:
+                self._kept.append((b.x_m, b.left_m, b.right_m, b.valid_mask, tl, tr))
+                if sum(k[0].size for k in self._kept) > WINDOW_MAX_POINTS:
+                    self._kept = None                            # too long a run: no worst window (bounded memory)
             self.truth_quality.add(b.x_m, tl, tr)
         # truth no later profile point needs: all but the pair bracketing the oldest waiting point
         nxt = self._waiting[0].x_m[0] if self._waiting else (self.last_x if self.last_x is not None else -np.inf)
@@ -232,6 +241,7 @@ class EstimateOutputs:
         if self.points > 100:
             try:
                 out["scores"] = {rail: sc.result() for rail, sc in self.scores.items()}
+                self._worst_windows(out["scores"])
             except ValueError as exc:
                 out["scores"] = {"error": str(exc)}
             lo, hi = self.first_x + margin_m, self.last_x - margin_m
@@ -242,6 +252,18 @@ class EstimateOutputs:
             self.truth_quality.finish()
             out["track_quality_truth"] = self.truth_quality.segments
         return out
+
+    def _worst_windows(self, scores: dict) -> None:
+        """The worst 50 m window per rail and band (evaluation/scoring.worst_window), from the kept points."""
+        for rail, col in (("left", 1), ("right", 2)):
+            for name, band in BANDS_M.items():
+                if name not in scores[rail]:
+                    continue
+                if self._kept is None or band[1] > WINDOW_M:
+                    scores[rail][name]["worst_window"] = None
+                    continue
+                x, est, valid, truth = (np.concatenate([k[i] for k in self._kept]) for i in (0, col, 3, 3 + col))
+                scores[rail][name]["worst_window"] = worst_window(x, est, x, truth, band, valid)
 
     def abort(self) -> None:
         for f in (self._profile, self._defects, self._quality, self._truth_csv):
@@ -319,6 +341,7 @@ def run_estimate(bag: str, out: str, modes: int | None = 16, vehicle: str | None
         "estimator": info, "params_file": params, "notes": stream.notes,
         "truncated": stream.truncated, "seconds_lost": lost_s,
         "profile_points": outs.points,
+        "profile_points_invalid": outs.points_invalid,   # while the filter settled after a (re)start
         "chainage_m": [outs.first_x, outs.last_x] if outs.points else None,
         "timing": {"build_s": t_build, "estimate_s": t_run, "cores": _cores(),
                    # data seconds per wall second: > 1 is faster than real time (docs/interfaces.md)
