@@ -20,6 +20,7 @@ import numpy as np
 from train_track_monitor.detection.filters import BANDS_M, bandpass
 from train_track_monitor.estimation.calibration import track_scales
 from train_track_monitor.estimation.setup import build_estimator, estimator_track
+from train_track_monitor.estimation.settings import config_from_values
 from train_track_monitor.estimation.streaming import EstimatorConfig, ProfileBlock
 from train_track_monitor.evaluation.scoring import EDGE_M, match_defects, score_profile
 from train_track_monitor.model.modal import default_modes
