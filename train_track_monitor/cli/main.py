@@ -114,7 +114,8 @@ def _add_simulate(sub) -> None:
     p.add_argument("--vehicle", help="vehicle YAML (default: reference ICE3-type car)")
     p.add_argument("--input", choices=["block", "imu"], default="block", help="axle-box topic form")
     p.add_argument("--fs", type=_positive(), default=1000.0, help="sampling rate, Hz (default 1000)")
-    p.add_argument("--oversample", type=_positive(int), default=1, help="simulate at fs x N, then decimate")
+    p.add_argument("--oversample", type=_positive(int), default=None,
+                   help="simulate at fs x N, then decimate (default: the scenario's, 8: a continuous rail)")
     f = p.add_argument_group("field simulator (the F scenarios; any of these selects it)")
     f.add_argument("--track", help="flexible track YAML under each wheel (e.g. config/track_ballasted.yaml)")
     f.add_argument("--contact", choices=("linear", "hertz"), help="wheel-rail contact (default linear)")

@@ -27,7 +27,7 @@ def run_simulate(args: argparse.Namespace) -> int:
         raise UsageError(f"--welds must not be negative, got {args.welds}")
     speed = (args.speed, args.speed) if args.speed else args.speed_profile
     scn = field_options(scn, args)
-    if scn.simulator == "field" and args.oversample != 1:
+    if scn.simulator == "field" and args.oversample not in (None, 1):
         raise UsageError("--oversample is for the model simulator; the field simulator runs at --internal-rate")
     try:
         res = simulate_scenario(scn, seed=args.seed, duration_s=args.duration, vehicle_path=args.vehicle,

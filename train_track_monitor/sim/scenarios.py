@@ -44,6 +44,10 @@ class Scenario:
     duration_s: float = 10.0
     note: str = ""
     simulator: str = "model"                        # "model" (the estimator's structure) or "field"
+    # the model simulator runs at fs × oversample and decimates (zero-phase), so that the rail is continuous
+    # within a sample: at oversample 1 the rail is piecewise linear at fs, exactly the estimator's own FOH
+    # assumption (an inverse crime that hides the hold's 9 % gain error at 1 kHz; README, issue 12)
+    oversample: int = 8
     track: str = ""                                 # truth track YAML (config name or path); "" = rigid
     truth_track_scale: tuple[float, float] = (1.0, 1.0)   # (stiffness, damping) of the truth track
     contact: str = "linear"                         # "linear" or "hertz" (field simulator)
@@ -119,7 +123,7 @@ def scenario_setup(scn: Scenario, seed: int = 1, duration_s: float | None = None
 
 
 def simulate_scenario(scn: Scenario, seed: int = 1, duration_s: float | None = None,
-                      vehicle_path: str | None = None, fs_Hz: float = 1000.0, oversample: int = 1,
+                      vehicle_path: str | None = None, fs_Hz: float = 1000.0, oversample: int | None = None,
                       noise_rel: float | None = None, noise_sigma: float | None = None,
                       welds: int | None = None, defects: list[dict] | None = None,
                       spectrum: str = "low", speed_kmh: tuple[float, float] | None = None,
@@ -133,7 +137,8 @@ def simulate_scenario(scn: Scenario, seed: int = 1, duration_s: float | None = N
         return _simulate_field_scenario(scn, truth_vehicle, track, speed, s0, seed, fs_Hz,
                                         scn.noise_rel if noise_rel is None else noise_rel, noise_sigma,
                                         INTERNAL_HZ if internal_Hz is None else internal_Hz)
-    res = simulate(truth_vehicle, track, speed, fs_Hz=fs_Hz, oversample=oversample,
+    res = simulate(truth_vehicle, track, speed, fs_Hz=fs_Hz,
+                   oversample=scn.oversample if oversample is None else oversample,
                    noise_rel=scn.noise_rel if noise_rel is None else noise_rel,
                    noise_sigma_mps2=noise_sigma, seed=seed, start_chainage_m=s0)
     res.config.update({"scenario": scn.name, "estimator_model": scn.estimator_model,
