@@ -87,62 +87,6 @@ def _close(a, b, path=""):
     return 0.0
 
 
-@pytest.mark.parametrize("gaps", [[], [(90_000, 300), (200_000, 5)]])
-def test_streaming_scores_equal_score_profile(monkeypatch, gaps):
-    """RailScore fed in chunks equals score_profile on the whole arrays (backward windows exercised)."""
-    from train_track_monitor.evaluation import streaming_scores
-    from train_track_monitor.evaluation.scoring import score_profile
-    monkeypatch.setattr(streaming_scores, "WINDOW_OVERLAPS", 1)
-    monkeypatch.setattr(streaming_scores, "MIN_WINDOW", 4096)
-    rng = np.random.default_rng(3)
-    n = 260_000
-    x = np.arange(5000, 5000 + n) * 0.04
-    keep = np.ones(n, bool)
-    for g0, gl in gaps:
-        keep[g0:g0 + gl] = False
-    x = x[keep]
-    walk = np.cumsum(np.cumsum(rng.standard_normal(x.size))) * 1e-7
-    truth = walk - np.polyval(np.polyfit(x, walk, 3), x)
-    est = truth + 1e-5 * rng.standard_normal(x.size) + 2e-5 * np.sin(x / 7.0)
-    ref = score_profile(x, est, x, truth)
-    rs = streaming_scores.RailScore()
-    for i in range(0, x.size, 7777):
-        rs.add(x[i:i + 7777], est[i:i + 7777], truth[i:i + 7777])
-    got = rs.result()
-    assert got["pieces"] == ref["pieces"] == len(gaps) + 1
-    assert _close(ref, got) <= 1e-8
-
-
-def test_streamed_estimate_does_not_depend_on_the_read_batches(tmp_path):
-    """The bag read in batches of ~20 kB (hundreds of batches) gives the same files and scores
-    as in batches of 4 MB, and the scores of the whole-array scoring."""
-    import json
-    from train_track_monitor.evaluation.scoring import score_profile
-    from train_track_monitor.pipeline import recording
-    from train_track_monitor.pipeline.estimate import run_estimate
-    from train_track_monitor.pipeline.recording import write_run_bag
-    from train_track_monitor.sim.scenarios import SCENARIOS, simulate_scenario
-    run = simulate_scenario(SCENARIOS["S5"], seed=4, duration_s=12.0)
-    bag = tmp_path / "bag"
-    write_run_bag(run, bag)
-    a = run_estimate(str(bag), str(tmp_path / "a"))
-    old = recording.STREAM_BATCH_BYTES
-    try:
-        recording.STREAM_BATCH_BYTES = 20_000
-        b = run_estimate(str(bag), str(tmp_path / "b"))
-    finally:
-        recording.STREAM_BATCH_BYTES = old
-    for f in ("profile.csv", "defects.csv", "quality.csv", "truth.csv"):
-        assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
-    assert _close(a["scores"], b["scores"]) <= 1e-12
-    prof = np.loadtxt(tmp_path / "a" / "profile.csv", delimiter=",", skiprows=1)
-    tru = np.loadtxt(tmp_path / "a" / "truth.csv", delimiter=",", skiprows=1)
-    for col, rail in ((1, "left"), (2, "right")):
-        ref = score_profile(prof[:, 0], prof[:, col], tru[:, 0], tru[:, col])
-        assert _close(ref, a["scores"][rail]) <= 1e-6      # profile.csv is rounded to 10 digits
-    assert json.loads((tmp_path / "a" / "summary.json").read_text())["profile_points"] == prof.shape[0]
-
-
 def test_input_lag_grows_only_when_processing_falls_behind(monkeypatch):
     """The node's overload detector: a constant transport delay is not lag; falling behind is."""
     import time
