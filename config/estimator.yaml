@@ -35,3 +35,12 @@ estimator_node:
     quality_segment_m: 200.0                # segment length of the track quality index; 0: off [m]
     dint_highpass_Hz: 0.5                   # double integration only: its drift high-pass [Hz]
     calibration_file: estimator_params.yaml # ~/save_calibration writes the settings in use here
+    max_stamp_jump_s: 2.0                   # samples stamped further ahead are held until resync_samples rows confirm them [s]
+    resync_samples: 200                     # consecutive consistent rows that confirm a stamp jump, or a stream behind the last stamp [samples]
+    max_speed_mps: 150.0                    # odometry faster than this is rejected [m/s]
+    chainage_tolerance_m: 5.0               # odometry off its predecessor's s + v dt by more is an outlier [m]
+    relocalise_after: 5                     # consecutive consistent odometry messages that confirm a chainage jump [messages]
+    max_odom_gap_s: 10.0                    # odometry further apart is checked like a jump [s]
+    min_speed_mps: 2.0                      # slower is not mapped; motion resuming restarts the filter [m/s]
+    max_gap_mapped_m: 5.0                   # mapped samples further apart in chainage are not bridged [m]
+    max_unmapped_s: 30.0                    # samples waiting longer for odometry are dropped [s]

@@ -165,9 +165,9 @@ def test_estimate_bad_inputs(tmp_path, capsys, runs):
         bw.write(m.ODOM_TOPIC, 1, m.encode_odometry(1, 0.0, 40.0))
     assert main(["estimate", str(odom_only), "--out", str(tmp_path / "o2")]) == 2
     assert "no axle-box topics" in _err(capsys)
-    # fewer than 8 channels, and stamps going back
+    # fewer than 8 channels: refused; stamps going back: dropped and noted (as the node does)
     for name, cols, words in (("seven", m.CHANNELS[:7], "lacks field 'w4_right'"),
-                              ("back", m.CHANNELS, "not increasing")):
+                              ("back", m.CHANNELS, "step back or repeat")):
         path = tmp_path / name
         with BagWriter(path) as bw:
             bw.add_topic(m.ACCEL_TOPIC, m.POINTCLOUD2, qos())
@@ -176,8 +176,12 @@ def test_estimate_bad_inputs(tmp_path, capsys, runs):
                 data = {"t": np.arange(50) * 1e-3, **{c: np.zeros(50) for c in cols}}
                 bw.write(m.ACCEL_TOPIC, st, m.encode_cloud(st, "base_link", data))
                 bw.write(m.ODOM_TOPIC, st, m.encode_odometry(st, 40.0 * k, 40.0))
-        assert main(["estimate", str(path), "--out", str(tmp_path / ("o_" + name))]) == 2
-        assert words in _err(capsys)
+        if name == "seven":
+            assert main(["estimate", str(path), "--out", str(tmp_path / ("o_" + name))]) == 2
+            assert words in _err(capsys)
+        else:
+            assert main(["estimate", str(path), "--out", str(tmp_path / ("o_" + name))]) == 0
+            assert words in capsys.readouterr().out
 
 
 def test_estimate_nan_and_truncated(tmp_path, capsys, runs):

@@ -7,6 +7,7 @@ core modules; this file only parses, checks and prints.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from typing import Callable, Sequence
 
@@ -24,6 +25,8 @@ def _positive(kind: type = float) -> Callable[[str], float]:
             raise argparse.ArgumentTypeError(f"not a number: {text!r}") from exc
         if not val > 0:
             raise argparse.ArgumentTypeError(f"must be positive, got {text}")
+        if not math.isfinite(val):
+            raise argparse.ArgumentTypeError(f"must be finite, got {text}")
         return val
     conv.__name__ = kind.__name__
     return conv
@@ -53,6 +56,8 @@ def _non_negative(text: str) -> float:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from exc
     if val < 0 or val != val:
         raise argparse.ArgumentTypeError(f"must not be negative, got {text}")
+    if not math.isfinite(val):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text}")
     return val
 
 
@@ -61,8 +66,8 @@ def _speed_profile(text: str) -> tuple[float, float]:
         a, b = (float(x) for x in text.split(":"))
     except ValueError as exc:
         raise argparse.ArgumentTypeError(f"expected A:B in km/h, got {text!r}") from exc
-    if not (a > 0 and b > 0):
-        raise argparse.ArgumentTypeError(f"speeds must be positive, got {text}")
+    if not (a > 0 and b > 0 and math.isfinite(a) and math.isfinite(b)):
+        raise argparse.ArgumentTypeError(f"speeds must be positive and finite, got {text}")
     return a, b
 
 
@@ -71,10 +76,13 @@ def _defect(text: str) -> dict:
     if len(parts) != 5:
         raise argparse.ArgumentTypeError(f"expected KIND:RAIL:CHAINAGE_M:AMPLITUDE_MM:LENGTH_M, got {text!r}")
     try:
-        return {"kind": parts[0], "rail": parts[1], "chainage_m": float(parts[2]),
-                "amplitude_mm": float(parts[3]), "length_m": float(parts[4])}
+        d = {"kind": parts[0], "rail": parts[1], "chainage_m": float(parts[2]),
+             "amplitude_mm": float(parts[3]), "length_m": float(parts[4])}
     except ValueError as exc:
         raise argparse.ArgumentTypeError(f"bad number in defect {text!r}") from exc
+    if not all(math.isfinite(d[k]) for k in ("chainage_m", "amplitude_mm", "length_m")):
+        raise argparse.ArgumentTypeError(f"defect numbers must be finite, got {text!r}")
+    return d
 
 
 def _add_simulate(sub) -> None:
@@ -303,6 +311,8 @@ def _cmd_recover(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from exc
     note = f" (the tail was cut: {_cut_reason(raw.truncation_reason)})" if raw.truncated else ""
     print(f"recovered {n} messages on {len(raw.topics)} topics from {raw.path} -> {args.out}{note}")
+    for line in raw.notes + raw.damage_notes():
+        print(f"note: {line} (left out)" if line.startswith("bag damaged") else f"note: {line}")
     return 0
 
 

@@ -16,7 +16,7 @@ from ..detection.defects import DetectorConfig
 from ..detection.quality import QualityConfig
 from .baselines import DintConfig
 from .dkf import DKFParams
-from .intake import IntakeConfig
+from .intake import FaultLimits, IntakeConfig
 
 METHODS = ("dkf", "akf", "dint")
 
@@ -43,3 +43,4 @@ class EstimatorConfig:
     intake: IntakeConfig = field(default_factory=IntakeConfig)
     dint: DintConfig = field(default_factory=DintConfig)
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
+    limits: FaultLimits = field(default_factory=FaultLimits)   # what one message may do (both drivers)

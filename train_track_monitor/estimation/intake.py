@@ -25,6 +25,19 @@ NaN; ``late`` counts samples whose row was already released).
 ``GapRepair`` then interpolates short gaps and cuts the stream where the
 filter must restart; ``InputConditioner`` chains the two for both drivers.
 
+Stamps that cannot be right are not allowed to stop the stream
+(``FaultLimits``): samples stamped more than ``max_stamp_jump_s`` after the
+last accepted one are held back (``future``) until ``resync_samples`` rows
+continue from them (then they are a real jump: a long gap, the filter
+restarts) or the stream goes on from before them (then they are dropped);
+``resync_samples`` consecutive rows behind the last accepted one, increasing
+among themselves, mean that stamp was wrong or the source restarted: the
+intake resynchronises to them (``resyncs``). ``OdometryGate`` does the same
+for odometry, and also rejects non-finite values, implausible speeds and
+chainage jumps beyond speed × Δt plus a tolerance (outliers); a jump that
+persists for ``relocalise_after`` consistent messages is a re-localisation:
+the profile restarts at the new chainage.
+
 No rclpy here: the node only calls these and publishes the counters.
 """
 from __future__ import annotations
@@ -35,6 +48,21 @@ import numpy as np
 
 
 RECENT = 10000          # accepted stamps remembered to tell duplicates from out-of-order samples
+
+
+@dataclass
+class FaultLimits:
+    """Bounds on what one message may do; the same in the node and ``estimate``."""
+
+    max_stamp_jump_s: float = 2.0     # a stamp further ahead is held until the stream confirms it
+    resync_samples: int = 200         # consecutive consistent rows that confirm a stamp jump or a restart
+    max_speed_mps: float = 150.0      # odometry speed beyond this is not believed
+    chainage_tolerance_m: float = 5.0  # |s − (s_last + v Δt)| allowed beyond 10 % of v Δt and 1 m/s² Δt²
+    relocalise_after: int = 5         # consecutive consistent odometry messages that confirm a jump
+    max_odom_gap_s: float = 10.0      # odometry further apart is checked against the samples only
+    min_speed_mps: float = 2.0        # slower (standstill, creeping, reversing) is not mapped
+    max_gap_mapped_m: float = 5.0     # mapped samples further apart in chainage are not bridged
+    max_unmapped_s: float = 30.0      # samples waiting for odometry beyond this are dropped (oldest first)
 
 
 @dataclass
@@ -51,10 +79,18 @@ class IntakeCounters:
     late: int = 0              # Imu samples after their instant was released
     incomplete: int = 0        # Imu instants released with a channel missing
     silenced: int = 0          # values of silent channels treated as missing
+    future: int = 0            # rows stamped too far ahead and proven wrong by the stream
+    jumps: int = 0             # stamp jumps ahead confirmed by the stream
+    resyncs: int = 0           # streams behind the last stamp adopted (a wrong stamp, a source restart)
 
     @property
     def rejected(self) -> int:
-        return self.duplicated + self.out_of_order + self.nonfinite + self.late
+        return self.duplicated + self.out_of_order + self.nonfinite + self.late + self.future
+
+
+def _signature(a: np.ndarray) -> np.ndarray:
+    """A number per row that tells a repeated row from another row with the same stamp."""
+    return np.nan_to_num(a, nan=1e300, posinf=2e300, neginf=-2e300) @ (1.0 + np.arange(a.shape[1]) / 7.0)
 
 
 @dataclass
@@ -70,9 +106,15 @@ class SampleIntake:
     """Blocks of (stamps ns, L×n m/s²) in, a clean uniformly sampled stream out."""
 
     def __init__(self, fs_Hz: float, n_channels: int = 8, saturation_mps2: float = IntakeConfig.saturation_mps2,
-                 max_fill_s: float = IntakeConfig.max_fill_s, silent_s: float = IntakeConfig.silent_s):
+                 max_fill_s: float = IntakeConfig.max_fill_s, silent_s: float = IntakeConfig.silent_s,
+                 limits: FaultLimits | None = None):
         if not fs_Hz > 0:
             raise ValueError(f"sample rate must be positive, got {fs_Hz}")
+        self.limits = limits or FaultLimits()
+        self._held_t = np.zeros(0, np.int64)          # rows stamped too far ahead, waiting for confirmation
+        self._held_a = np.zeros((0, n_channels))
+        self._behind_t = np.zeros(0, np.int64)        # consecutive rows behind the last accepted one
+        self._behind_a = np.zeros((0, n_channels))
         self.dt_ns = 1e9 / fs_Hz
         self.n = n_channels
         self.saturation = saturation_mps2
@@ -83,6 +125,7 @@ class SampleIntake:
         self._alive_ns = np.full(n_channels, np.iinfo(np.int64).min // 2, dtype=np.int64)
         self._prev = np.full(n_channels, np.nan)
         self._recent = np.zeros(0, np.int64)        # the last accepted stamps (duplicate check)
+        self._recent_sig = np.zeros(0)              # and a signature of their values
 
     def silent_channels(self) -> list[int]:
         """Channels without a finite, changing value in the last ``silent_s`` of stream time."""
@@ -95,15 +138,87 @@ class SampleIntake:
         t = np.asarray(stamps_ns, dtype=np.int64)
         a = np.array(accel, dtype=float, copy=True).reshape(t.size, self.n)
         self.count.received += t.size
+        t, a = self._stamp_faults(t, a)
+        return self._accept(t, a)
+
+    def _consistent(self, t: np.ndarray) -> bool:
+        """Rows increasing at about the sample rate (no hole beyond max_fill_s): one stream."""
+        d = np.diff(t)
+        return bool(t.size and np.all(d > 0) and np.all(d <= max(self.max_fill_ns, 1.5 * self.dt_ns)))
+
+    def _stamp_faults(self, t: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rows the stream confirms (see the module docstring): future stamps held, a stream
+        behind the last stamp adopted once it has ``resync_samples`` consistent rows."""
+        if self.last_ns is None or t.size == 0:
+            return t, a
+        ahead = t > self.last_ns + self.limits.max_stamp_jump_s * 1e9
+        if not ahead.any() and not self._held_t.size and not self._behind_t.size and t[0] > self.last_ns:
+            return t, a                                        # the usual block
+        cuts = np.r_[0, np.flatnonzero(np.diff(ahead.astype(np.int8))) + 1, t.size]
+        parts = [self._ahead(t[i:j], a[i:j]) if ahead[i] else self._behind(t[i:j], a[i:j])
+                 for i, j in zip(cuts[:-1], cuts[1:])]
+        return np.concatenate([p[0] for p in parts]), np.vstack([p[1] for p in parts])
+
+    def _ahead(self, t: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rows far ahead of the last accepted stamp: held until ``resync_samples`` of them
+        continue each other (a real jump: passed on, a long gap follows)."""
+        R = self.limits.resync_samples
+        cand_t, cand_a = np.concatenate([self._held_t, t]), np.vstack([self._held_a, a])
+        if not self._consistent(cand_t):
+            cand_t, cand_a = t, a
+        if cand_t.size >= R and self._consistent(cand_t):
+            self.count.jumps += 1
+            self._held_t, self._held_a = self._held_t[:0], self._held_a[:0]
+            return cand_t, cand_a
+        self._held_t, self._held_a = cand_t[-R:], cand_a[-R:]
+        return t[:0], a[:0]
+
+    def _behind(self, t: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rows near the stream: they prove held rows wrong; ``resync_samples`` consecutive
+        rows behind the last accepted one (not repeats of accepted rows) are adopted."""
+        if self._held_t.size and np.any(t > self.last_ns):
+            self.count.future += self._held_t.size             # the stream went on from before them
+            self._held_t, self._held_a = self._held_t[:0], self._held_a[:0]
+        behind = (t <= self.last_ns) & ~self._repeats(t, a)
+        if not behind.any() or not behind[-1]:
+            self._behind_t, self._behind_a = self._behind_t[:0], self._behind_a[:0]
+            return t, a
+        run_t, run_a = np.concatenate([self._behind_t, t[behind]]), np.vstack([self._behind_a, a[behind]])
+        if not self._consistent(run_t):
+            run_t, run_a = t[behind], a[behind]
+            if not self._consistent(run_t):
+                self._behind_t, self._behind_a = self._behind_t[:0], self._behind_a[:0]
+                return t, a
+        if run_t.size < self.limits.resync_samples:
+            self._behind_t, self._behind_a = run_t, run_a
+            return t, a
+        # the last accepted stamp was wrong, or the source restarted: adopt the stream
+        self.count.out_of_order = max(0, self.count.out_of_order - (run_t.size - int(behind.sum())))
+        self._behind_t, self._behind_a = self._behind_t[:0], self._behind_a[:0]
+        self.count.resyncs += 1
+        self.last_ns = int(run_t[0]) - 1
+        self._recent, self._recent_sig = self._recent[:0], self._recent_sig[:0]
+        self._alive_ns[:] = run_t[0]                           # liveness starts again with the stream
+        return run_t, run_a
+
+    def _repeats(self, t: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """Rows that repeat an accepted row: the same stamp and the same values."""
+        if not self._recent.size:
+            return np.zeros(t.size, bool)
+        i = np.clip(np.searchsorted(self._recent, t), 0, self._recent.size - 1)
+        return (self._recent[i] == t) & (self._recent_sig[i] == _signature(a))
+
+    def _accept(self, t: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         # strictly increasing stamps, after the last accepted one: a stamp seen
         # before is a duplicate, any other stamp not after the latest is out of order
         before = np.concatenate([[self.last_ns if self.last_ns is not None else np.iinfo(np.int64).min], t[:-1]])
         keep = t > np.maximum.accumulate(before)
         if not keep.all():
-            dup = np.isin(t[~keep], self._recent) | np.isin(t[~keep], t[keep])
+            dup = self._repeats(t[~keep], a[~keep]) | np.isin(t[~keep], t[keep])
             self.count.duplicated += int(dup.sum())
             self.count.out_of_order += int((~dup).sum())
         self._recent = np.concatenate([self._recent, t[keep]])[-RECENT:]
+        self._recent_sig = np.concatenate([self._recent_sig, _signature(a[keep])])[-RECENT:]
         t, a = t[keep], a[keep]
         if t.size == 0:
             return t, a
@@ -281,7 +396,8 @@ class GapRepair:
         a[dead] = np.nan
         # segments: cut where the dead set changes or the stamps jump (a hole)
         prev_t = self._last_t
-        jump = np.diff(np.r_[prev_t if prev_t is not None else t[0], t]) > 1.5 * self.dt_ns
+        step = np.diff(np.r_[prev_t if prev_t is not None else t[0] - round(self.dt_ns), t])
+        jump = (step > 1.5 * self.dt_ns) | (step <= 0)      # a hole, or a resynchronised stream behind
         change = np.r_[np.any(dead[0] != self.dead), np.any(dead[1:] != dead[:-1], axis=1)]
         cuts = np.flatnonzero(jump | change)
         bounds = np.unique(np.r_[0, cuts, hold])
@@ -308,13 +424,15 @@ class InputConditioner:
     faulty input alike. ``add``/``finish`` give [(restart_before, stamps, accel)]."""
 
     def __init__(self, fs_Hz: float, n_channels: int = 8, saturation_mps2: float = IntakeConfig.saturation_mps2,
-                 max_fill_s: float = IntakeConfig.max_fill_s, silent_s: float = IntakeConfig.silent_s):
-        self.intake = SampleIntake(fs_Hz, n_channels, saturation_mps2, max_fill_s, silent_s)
+                 max_fill_s: float = IntakeConfig.max_fill_s, silent_s: float = IntakeConfig.silent_s,
+                 limits: FaultLimits | None = None):
+        self.intake = SampleIntake(fs_Hz, n_channels, saturation_mps2, max_fill_s, silent_s, limits)
         self.repair = GapRepair(fs_Hz, n_channels, max_fill=max(0, int(round(max_fill_s * fs_Hz))))
 
     @classmethod
-    def from_config(cls, fs_Hz: float, n_channels: int, cfg: IntakeConfig) -> "InputConditioner":
-        return cls(fs_Hz, n_channels, cfg.saturation_mps2, cfg.max_fill_s, cfg.silent_s)
+    def from_config(cls, fs_Hz: float, n_channels: int, cfg: IntakeConfig, limits: FaultLimits | None = None
+                    ) -> "InputConditioner":
+        return cls(fs_Hz, n_channels, cfg.saturation_mps2, cfg.max_fill_s, cfg.silent_s, limits)
 
     @property
     def count(self) -> IntakeCounters:
@@ -326,6 +444,117 @@ class InputConditioner:
 
     def finish(self) -> list[tuple[bool, np.ndarray, np.ndarray]]:
         return self.repair.finish()
+
+
+ODOM_ACCEPT, ODOM_REJECT, ODOM_ADOPT = "accept", "reject", "adopt"
+BEHIND_RUNS = 4          # a stream behind the last stamp needs this many times relocalise_after messages
+RECENT_ODOM = 1000       # believed odometry stamps remembered to tell repeats
+
+
+@dataclass
+class OdometryCounters:
+    received: int = 0
+    accepted: int = 0
+    nonfinite: int = 0          # NaN/Inf chainage or speed
+    implausible_speed: int = 0  # |v| beyond max_speed_mps
+    stale: int = 0              # stamp not after the last accepted one
+    jumps: int = 0              # chainage or stamp beyond the plausible range of the last one
+    relocalisations: int = 0    # a jump confirmed by the following messages: the profile restarts
+    last_reason: str = ""
+
+    @property
+    def rejected(self) -> int:
+        return self.nonfinite + self.implausible_speed + self.stale + self.jumps
+
+
+class OdometryGate:
+    """Which odometry messages to believe (see the module docstring).
+
+    ``check(stamp, s, v)`` gives (verdict, messages): ``accept`` [this one],
+    ``reject`` [], or ``adopt`` [the confirming run]: the stream moved (a
+    re-localisation, a wrong earlier stamp, a source restart) and the profile
+    restarts at the new chainage with these messages."""
+
+    def __init__(self, limits: FaultLimits | None = None):
+        self.limits = limits or FaultLimits()
+        self.count = OdometryCounters()
+        self.last: tuple[int, float, float] | None = None
+        self._run: list[tuple[int, float, float]] = []     # consecutive rejected but self-consistent
+        self._behind: list[tuple[int, float, float]] = []  # consecutive ones behind the last, self-consistent
+        self._recent: dict[int, float] = {}                # believed stamps → chainage (repeats)
+
+    def plausible(self, a: tuple[int, float, float], b: tuple[int, float, float]) -> str:
+        """'' if message b can follow a, else why not."""
+        lim = self.limits
+        dt = (b[0] - a[0]) * 1e-9
+        if dt <= 0:
+            return "stamp not after the last one"
+        if dt > lim.max_odom_gap_s:
+            return f"stamp {dt:.3g} s after the last one"
+        ds = b[1] - (a[1] + 0.5 * (a[2] + b[2]) * dt)
+        tol = lim.chainage_tolerance_m + 0.1 * abs(a[2]) * dt + 1.0 * dt * dt
+        return "" if abs(ds) <= tol else f"chainage jump of {ds:+.3g} m"
+
+    def check(self, stamp_ns: int, chainage_m: float, speed_mps: float
+              ) -> tuple[str, list[tuple[int, float, float]]]:
+        c = self.count
+        c.received += 1
+        if not (np.isfinite(chainage_m) and np.isfinite(speed_mps)):
+            c.nonfinite += 1
+            c.last_reason = "chainage or speed not finite"
+            return ODOM_REJECT, []
+        if abs(speed_mps) > self.limits.max_speed_mps:
+            c.implausible_speed += 1
+            c.last_reason = f"speed {speed_mps:.4g} m/s beyond {self.limits.max_speed_mps:g} m/s"
+            return ODOM_REJECT, []
+        msg = (int(stamp_ns), float(chainage_m), float(speed_mps))
+        why = "" if self.last is None else self.plausible(self.last, msg)
+        if not why:
+            self.last = msg
+            self._run.clear()
+            self._behind.clear()
+            self._remember([msg])
+            c.accepted += 1
+            return ODOM_ACCEPT, [msg]
+        if msg[0] <= self.last[0] and (msg[0] == self.last[0] or not self.plausible(msg, self.last)):
+            c.stale += 1                 # a repeat, or a late message of the same stream
+            c.last_reason = "stamp not after the last one"
+            if self._recent.get(msg[0]) == msg[1]:
+                return ODOM_REJECT, []   # a repeat of a believed message
+            # many consecutive ones, continuing each other: the source restarted behind the last stamp
+            if self._behind and self.plausible(self._behind[-1], msg):
+                self._behind.clear()
+            self._behind.append(msg)
+            if len(self._behind) < BEHIND_RUNS * self.limits.relocalise_after:
+                return ODOM_REJECT, []
+            run, self._behind = self._behind, []
+            c.stale -= min(c.stale, len(run))
+            return self._adopt(run)
+        c.jumps += 1
+        c.last_reason = why
+        if self._run and self.plausible(self._run[-1], msg):
+            self._run.clear()
+        self._run.append(msg)
+        if len(self._run) < self.limits.relocalise_after:
+            return ODOM_REJECT, []
+        run, self._run = self._run, []
+        c.jumps -= min(c.jumps, len(run))                  # confirmed: they were not outliers
+        return self._adopt(run)
+
+    def _adopt(self, run: list[tuple[int, float, float]]) -> tuple[str, list[tuple[int, float, float]]]:
+        self.count.accepted += len(run)
+        self.count.relocalisations += 1
+        self.last = run[-1]
+        self._run, self._behind = [], []
+        self._recent = {}
+        self._remember(run)
+        return ODOM_ADOPT, run
+
+    def _remember(self, msgs: list[tuple[int, float, float]]) -> None:
+        for t, s_, _ in msgs:
+            self._recent[t] = s_
+        while len(self._recent) > RECENT_ODOM:
+            self._recent.pop(next(iter(self._recent)))
 
 
 def drive(est, segments: list[tuple[bool, np.ndarray, np.ndarray]]) -> list:

@@ -85,6 +85,23 @@ SETTINGS: tuple[ParamSpec, ...] = (
        0.0, 10000.0),
     _s("dint_highpass_Hz", "dint.highpass_Hz", "double integration only: its drift high-pass", "Hz",
        0.01, 100.0),
+    # fault limits (intake.FaultLimits): what one message may do, in the node and in estimate
+    _s("max_stamp_jump_s", "limits.max_stamp_jump_s", "samples stamped further ahead are held until "
+       "resync_samples rows confirm them", "s", 0.05, 3600.0),
+    _s("resync_samples", "limits.resync_samples", "consecutive consistent rows that confirm a stamp jump, or a "
+       "stream behind the last stamp (a wrong stamp, a source restart)", "samples", 10, 100000),
+    _s("max_speed_mps", "limits.max_speed_mps", "odometry faster than this is rejected", "m/s", 1.0, 200.0),
+    _s("chainage_tolerance_m", "limits.chainage_tolerance_m", "odometry off its predecessor's s + v dt by more "
+       "(plus 10 % of v dt and 1 m/s^2 dt^2) is an outlier", "m", 0.1, 1000.0),
+    _s("relocalise_after", "limits.relocalise_after", "consecutive consistent odometry messages that confirm "
+       "a chainage jump: the profile restarts there", "messages", 2, 1000),
+    _s("max_odom_gap_s", "limits.max_odom_gap_s", "odometry further apart is checked like a jump", "s", 0.1, 600.0),
+    _s("min_speed_mps", "limits.min_speed_mps", "slower (standstill, creeping) is not mapped; motion resuming "
+       "restarts the filter", "m/s", 0.0, 50.0),
+    _s("max_gap_mapped_m", "limits.max_gap_mapped_m", "mapped samples further apart in chainage are not bridged",
+       "m", 0.1, 1000.0),
+    _s("max_unmapped_s", "limits.max_unmapped_s", "samples waiting longer for odometry are dropped (bounds memory)",
+       "s", 1.0, 600.0),
 )
 BY_NAME = {s.name: s for s in SETTINGS}
 

@@ -16,6 +16,14 @@ a restart the node maps the last samples with the odometry it has by then
 (extrapolated), so there node and ``estimate`` can differ by that
 extrapolation; everywhere else they agree to round-off.
 
+Allocation is bounded by ``intake.FaultLimits``: samples waiting for
+odometry beyond ``max_unmapped_s`` are dropped (oldest first); samples slower
+than ``min_speed_mps`` (standstill) or not ahead of the furthest chainage
+mapped (reversing) are not mapped; mapped samples further apart than
+``max_gap_mapped_m`` are not bridged (the profile closes and starts afresh
+after the gap, as after ``relocalise``), so one emission never spans more
+than the chainage the train can cover.
+
 Acceleration-only estimates drift at long wavelengths (the sensitivity falls
 with ω²); the fused profile is passed through a causal 2nd-order Butterworth
 high-pass in chainage (default cut-off wavelength 1000 m, outside every
@@ -97,10 +105,18 @@ class StreamingEstimator:
         self.sigma_r = self.filter.sigma_p / self.kH
         self._w = fusion_weights(self.sigma_r)        # 1/σ² (fusion.py)
         self._odom: list[tuple[int, float, float]] = []
+        self._frame_ns: int | None = None
+        self._s_max: float | None = None             # furthest leading chainage mapped (reversing check)
+        self._moving = False                         # the last odometry at or above min_speed_mps
+        self._resume_ns: int | None = None           # where motion resumed: the filter restarts there
+        self.standstill_restarts = 0
         self._reset_stream()
         self.restarts = 0
+        self.relocalisations = 0
         self.samples_in = 0
         self.samples_skipped = 0
+        self.unmapped = {"slow": 0, "reversing": 0, "before_odometry": 0, "waited_too_long": 0}
+        self.chainage_gaps = 0
 
     def _make_filter(self):
         """The input estimator: p_k (N) per wheel from y_k (push / flush / sigma_p)."""
@@ -123,6 +139,11 @@ class StreamingEstimator:
         self._pending_t: list[np.ndarray] = []      # estimates waiting for odometry
         self._pending_r: list[np.ndarray] = []
         self._pending_v: list[np.ndarray] = []      # and whether each wheel's channel was measured
+        self._reset_mapping()
+
+    def _reset_mapping(self) -> None:
+        """A new profile stretch: mapping, fusion, high-pass, detector, quality index."""
+        n_wheels = len(self.delay)
         self._wt = np.zeros(0, np.int64)             # mapped samples: stamps
         self._wc = np.zeros((0, n_wheels))           # chainage per wheel
         self._wr = np.zeros((0, n_wheels))           # roughness per wheel
@@ -141,6 +162,35 @@ class StreamingEstimator:
         self._reset_stream()
         self.restarts += 1
         return out
+
+    def relocalise(self, odom: list[tuple[int, float, float]]) -> list[ProfileBlock]:
+        """The odometry moved to another chainage or time (a confirmed re-localisation, a
+        wrong earlier stamp, a source restart; ``intake.OdometryGate``): close the profile
+        in the old frame with the samples before the new messages, then map the rest in
+        the new frame from a fresh grid. The filter keeps running."""
+        # the samples stamped before the new messages stay in the old frame; after a step back in
+        # time (the new messages stamped before the old ones) every sample so far does
+        stepped_back = bool(self._odom) and odom[0][0] <= self._odom[-1][0]
+        if stepped_back:
+            self._take(self.filter.flush())
+        out = self._map_pending(final=True, before_ns=None if stepped_back else odom[0][0]) + self._close_stretch()
+        self._reset_mapping()
+        self._s_max = None
+        self._odom = [tuple(o) for o in odom]
+        self._frame_ns = odom[0][0]                  # samples before it belong to the old frame
+        self.relocalisations += 1
+        return out + self._map_pending(final=False)
+
+    def _close_stretch(self) -> list[ProfileBlock]:
+        """Judge the last defects and quality segments of the current stretch."""
+        tail_d = self.detector.finish() if self.detector is not None else []
+        tail_q = self.quality.finish() if self.quality is not None else []
+        if not (tail_d or tail_q):
+            return []
+        z = np.zeros(0)
+        blk = ProfileBlock(z, z, z, z, z, np.zeros(0, np.int64))
+        blk.defects, blk.quality = tail_d, tail_q
+        return [blk]
 
     # ------------------------------------------------------------ inputs
     def add_odometry(self, stamp_ns: int, chainage_m: float, speed_mps: float) -> list[ProfileBlock]:
@@ -166,10 +216,24 @@ class StreamingEstimator:
         if self._odom and stamp_ns <= self._odom[-1][0]:
             return False
         self._odom.append((int(stamp_ns), float(chainage_m), float(speed_mps)))
+        moving = abs(speed_mps) >= self.cfg.limits.min_speed_mps
+        if moving and not self._moving and len(self._odom) > 1:
+            self._resume_ns = int(stamp_ns)          # the filter saw only noise while stopped
+        self._moving = moving
         return True
 
     def add_samples(self, stamps_ns: np.ndarray, accel: np.ndarray) -> list[ProfileBlock]:
         """A block of samples (L stamps, L×8 m/s²); NaN rows skip their updates."""
+        stamps_ns = np.asarray(stamps_ns, dtype=np.int64)
+        if self._resume_ns is not None and stamps_ns.size and stamps_ns[-1] >= self._resume_ns:
+            # motion resumed after a standstill (or a reversal): the filter restarts cold there
+            k = int(np.searchsorted(stamps_ns, self._resume_ns))
+            self._resume_ns = None
+            out = self.add_samples(stamps_ns[:k], accel[:k]) if k else []
+            out += self.restart()
+            self.restarts -= 1
+            self.standstill_restarts += 1
+            return out + self.add_samples(stamps_ns[k:], accel[k:])
         accel = np.asarray(accel, dtype=float)
         self.samples_in += accel.shape[0]
         self.samples_skipped += int((~np.all(np.isfinite(accel), axis=1)).sum())
@@ -182,16 +246,7 @@ class StreamingEstimator:
         """End of data: map what waits (extrapolating odometry), emit the rest, and
         judge the last defects and quality segments."""
         self._take(self.filter.flush())
-        out = self._map_pending(final=True)
-        tail_d = self.detector.finish() if self.detector is not None else []
-        tail_q = self.quality.finish() if self.quality is not None else []
-        if tail_d or tail_q:
-            if not out:
-                z = np.zeros(0)
-                out = [ProfileBlock(z, z, z, z, z, np.zeros(0, np.int64))]
-            out[-1].defects += tail_d
-            out[-1].quality += tail_q
-        return out
+        return self._map_pending(final=True) + self._close_stretch()
 
     def _take(self, p: np.ndarray) -> None:
         """Estimates out of the DKF, in sample order, join the odometry queue."""
@@ -201,9 +256,23 @@ class StreamingEstimator:
             self._pending_r.append(p / self.kH)
             self._pending_v.append(self._dkf_v[:k])
             self._dkf_t, self._dkf_v = self._dkf_t[k:], self._dkf_v[k:]
+            self._bound_pending()
+
+    def _bound_pending(self) -> None:
+        """Samples waiting for odometry longer than ``max_unmapped_s`` are dropped, oldest first."""
+        if len(self._pending_t) > 1:
+            self._pending_t = [np.concatenate(self._pending_t)]
+            self._pending_r = [np.vstack(self._pending_r)]
+            self._pending_v = [np.vstack(self._pending_v)]
+        t = self._pending_t[0]
+        old = t < t[-1] - self.cfg.limits.max_unmapped_s * 1e9
+        if old.any():
+            self.unmapped["waited_too_long"] += int(old.sum())
+            self._pending_t, self._pending_r, self._pending_v = [t[~old]], [self._pending_r[0][~old]], \
+                [self._pending_v[0][~old]]
 
     # ---------------------------------------------------------- internals
-    def _map_pending(self, final: bool) -> list[ProfileBlock]:
+    def _map_pending(self, final: bool, before_ns: int | None = None) -> list[ProfileBlock]:
         if not self._pending_t or not self._odom:
             return []
         t = np.concatenate(self._pending_t)
@@ -212,21 +281,51 @@ class StreamingEstimator:
         od = np.array(self._odom, dtype=object)
         ot, os_, ov = od[:, 0].astype(np.int64), od[:, 1].astype(float), od[:, 2].astype(float)
         ready = np.ones(t.size, bool) if final else t <= ot[-1]
+        if before_ns is not None:
+            ready &= t < before_ns
         if not ready.any():
             return []
-        s = hermite_chainage(t[ready], ot, os_, ov)
-        self._wt = np.concatenate([self._wt, t[ready]])
-        self._wc = np.vstack([self._wc, s[:, None] - self.delay[None, :]])
-        self._wr = np.vstack([self._wr, r[ready]])
-        self._wv = np.vstack([self._wv, v[ready]])
         self._pending_t = [t[~ready]] if (~ready).any() else []
         self._pending_r = [r[~ready]] if (~ready).any() else []
         self._pending_v = [v[~ready]] if (~ready).any() else []
-        # samples arrive in stamp order: odometry before the last mapped sample
-        # (but the one bracketing it) is no longer needed
-        first = max(0, int(np.searchsorted(ot, t[ready][-1], side="right")) - 2)
-        self._odom = self._odom[first:]
-        return self._emit(final)
+        t, r, v = t[ready], r[ready], v[ready]
+        lim = self.cfg.limits
+        s = hermite_chainage(t, ot, os_, ov)
+        # what cannot be mapped: long before the odometry (a stream that restarted behind it),
+        # standstill and creeping (the model's band is not excited), reversing (chainage mapped already)
+        early = t < ot[0] - lim.max_stamp_jump_s * 1e9
+        if self._frame_ns is not None:
+            early |= t < self._frame_ns
+        slow = np.abs(np.interp(t, ot, ov)) < lim.min_speed_mps
+        prev = -np.inf if self._s_max is None else self._s_max
+        ahead = s > np.maximum.accumulate(np.r_[prev, s[:-1]])
+        keep = ~early & ~slow & ahead
+        self.unmapped["before_odometry"] += int(early.sum())
+        self.unmapped["slow"] += int((~early & slow).sum())
+        self.unmapped["reversing"] += int((~early & ~slow & ~ahead).sum())
+        t, r, v, s = t[keep], r[keep], v[keep], s[keep]
+        if t.size:
+            # samples processed in stamp order: odometry before the last one mapped (but the
+            # one bracketing it) is no longer needed
+            first = max(0, int(np.searchsorted(ot, t[-1], side="right")) - 2)
+            self._odom = self._odom[first:]
+        out: list[ProfileBlock] = []
+        # a chainage gap wider than max_gap_mapped_m is not bridged: close the stretch, start afresh
+        gaps = np.flatnonzero(np.diff(np.r_[prev if np.isfinite(prev) else s[:1], s]) > lim.max_gap_mapped_m)
+        bounds = np.r_[0, gaps, t.size]
+        for j, (lo, hi) in enumerate(zip(bounds[:-1], bounds[1:])):
+            if j > 0:
+                out += self._emit(True) + self._close_stretch()
+                self._reset_mapping()
+                self._s_max = None
+                self.chainage_gaps += 1
+            if hi > lo:
+                self._wt = np.concatenate([self._wt, t[lo:hi]])
+                self._wc = np.vstack([self._wc, s[lo:hi, None] - self.delay[None, :]])
+                self._wr = np.vstack([self._wr, r[lo:hi]])
+                self._wv = np.vstack([self._wv, v[lo:hi]])
+                self._s_max = float(s[hi - 1])
+        return out + self._emit(final)
 
     def _emit(self, final: bool) -> list[ProfileBlock]:
         """Profile points that became final: grid, wheels, fusion, high-pass, detection, quality."""
@@ -258,6 +357,11 @@ class StreamingEstimator:
         last_i = int(np.floor(c[-1].min() / dx)) - (0 if final else 1)
         if last_i < self._next_i:
             return None
+        lim = self.cfg.limits
+        most = int((lim.max_speed_mps * lim.max_unmapped_s + lim.max_gap_mapped_m) / dx)
+        if last_i - self._next_i > most:                # not reached through _map_pending: a last bound
+            self._next_i = last_i - most
+            self.chainage_gaps += 1
         return np.arange(self._next_i, last_i + 1) * dx
 
     def _wheels_at(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -1,25 +1,31 @@
-"""rosbag2 MCAP bags: writing (rosbags) and reading back to numpy.
+"""rosbag2 MCAP bags: writing (rosbags, with CRCs) and reading back to numpy.
 
 Bags are rosbag2 folders (``metadata.yaml`` + one ``.mcap``, zstd chunks)
 that ``ros2 bag``, ``rosbags`` and the ``mcap`` + ``mcap-ros2-support``
 readers all read. A bag is written into a hidden temporary folder beside the
 target and renamed into place on success, so a crash never leaves a
-half-written bag under the final name.
+half-written bag under the final name. Every chunk carries the CRC-32 of its
+uncompressed records, the end of data the CRC of the data section (message
+indexes included) and the footer the CRC of the summary (rosbags alone
+writes 0 for all three; ``BagWriter`` fills them in).
 
-A complete bag is read through its index (``rosbags``); a bag whose tail is
-missing (a crash, a copy cut short) goes record by record through the
-``mcap`` stream reader instead and yields everything up to the last complete
-chunk, and says so (``BagContents.truncated``); ``recover_bag`` rewrites that
-as a complete bag.
+Reading goes through ``mcap_scan.scan``: chunk by chunk, each checked on its
+own (CRC where written, sizes, framing, channels, time range). A damaged
+chunk is skipped and reported with the seconds it held
+(``BagContents.damage``); a bag whose tail is missing (a crash, a copy cut
+short) yields everything up to the last complete chunk and says so
+(``BagContents.truncated``); ``recover_bag`` rewrites what is readable as a
+complete bag.
 """
 from __future__ import annotations
 
 import shutil
 import tempfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator
 
+from . import mcap_scan
 from .messages import is_latched, typestore
 
 
@@ -51,6 +57,8 @@ class BagWriter:
         self.path = Path(path)
         if self.path.exists() and not overwrite:
             raise BagError(f"{self.path} exists (use --overwrite to replace it)")
+        if self.path.exists():
+            check_replaceable(self.path)
         parent = self.path.parent
         if not parent.is_dir():
             raise BagError(f"folder {parent} does not exist")
@@ -63,7 +71,26 @@ class BagWriter:
         self._writer = Writer(self._tmp / self.path.name, version=9, storage_plugin=StoragePlugin.MCAP)
         self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         self._writer.open()
+        self._add_chunk_crcs()
         self._conns: dict[str, object] = {}
+
+    def _add_chunk_crcs(self) -> None:
+        """Every chunk rosbags closes (ours at CHUNK_BYTES, its own at 1 MiB, the last at
+        close) gets the CRC-32 of its uncompressed records, written into its header."""
+        storage = getattr(self._writer, "storage", None)
+        close_chunk = getattr(storage, "close_chunk", None)
+        if close_chunk is None:
+            return
+
+        def close_with_crc() -> None:
+            crc = zlib.crc32(storage.chunk.bio.getbuffer())
+            close_chunk()
+            at = mcap_scan.chunk_crc_offset(storage.chunks[-1].getbuffer())
+            end = storage.bio.tell()
+            storage.bio.seek(at)
+            storage.bio.write(crc.to_bytes(4, "little"))
+            storage.bio.seek(end)
+        storage.close_chunk = close_with_crc
 
     def add_topic(self, topic: str, msgtype: str, offered_qos=None) -> None:
         self._conns[topic] = self._writer.add_connection(
@@ -101,10 +128,23 @@ class BagWriter:
 
     def close(self) -> None:
         self._writer.close()
+        for f in (self._tmp / self.path.name).glob("*.mcap"):
+            mcap_scan.finish_crcs(f)
         if self.path.exists():
             shutil.rmtree(self.path)
         (self._tmp / self.path.name).rename(self.path)
         shutil.rmtree(self._tmp, ignore_errors=True)
+
+    def abandon(self) -> None:
+        """Stop writing after a failed write: close the file without a summary and keep the
+        partial folder (what was flushed before is there for ``recover_bag``)."""
+        storage = getattr(self._writer, "storage", None)
+        bio = getattr(storage, "bio", None)
+        try:
+            if bio is not None:
+                bio.close()
+        except OSError:
+            pass                                          # the buffered tail is lost; the flushed data stay
 
     def abort(self) -> None:
         try:
@@ -121,6 +161,20 @@ class BagWriter:
             self.close()
         else:
             self.abort()
+
+
+def check_replaceable(path: Path) -> None:
+    """A path ``--overwrite`` may replace: a bag folder (metadata.yaml and .mcap files, nothing
+    else) or an empty folder. Anything else is the user's and stays: BagError."""
+    if not path.is_dir():
+        raise BagError(f"{path} is a file, not a bag: not replaced")
+    names = [f.name for f in path.iterdir()]
+    if not names:
+        return                                            # an empty folder holds nothing to lose
+    others = [n for n in names if n != "metadata.yaml" and not n.endswith(".mcap")]
+    if "metadata.yaml" not in names or not any(n.endswith(".mcap") for n in names) or others:
+        what = f"it holds {', '.join(sorted(others)[:3])}" if others else "no metadata.yaml and .mcap"
+        raise BagError(f"{path} is not a bag ({what}): not replaced")
 
 
 @dataclass
@@ -140,9 +194,16 @@ class BagContents:
     topics: dict[str, str] = field(default_factory=dict)   # topic → type
     truncated: bool = False
     truncation_reason: str = ""
+    damage: list[mcap_scan.Damage] = field(default_factory=list)   # chunks skipped, with their log time
+    notes: list[str] = field(default_factory=list)
     file_size: int = 0
     _index: dict | None = field(default=None, repr=False, compare=False)
     _indexed: int = field(default=0, repr=False, compare=False)
+
+    def damage_notes(self) -> list[str]:
+        """One line per damaged stretch, its span in seconds from the first message read."""
+        t0 = min((msg.log_time_ns for msg in self.messages), default=None)
+        return [f"bag damaged: {d.describe(t0)}" for d in self.damage]
 
     def of(self, topic: str) -> list[RawMessage]:
         """The messages of one topic, in file order (indexed on first use)."""
@@ -154,8 +215,9 @@ class BagContents:
         return self._index.get(topic, [])
 
 
-def mcap_files(path: str | Path) -> list[Path]:
-    """The .mcap files of a rosbag2 folder (from metadata.yaml where readable)."""
+def mcap_files(path: str | Path, notes: list[str] | None = None) -> list[Path]:
+    """The .mcap files of a rosbag2 folder (from metadata.yaml where readable; an
+    unreadable one is noted and the folder's .mcap files are read instead)."""
     p = Path(path)
     if p.is_file() and p.suffix == ".mcap":
         return [p]
@@ -164,13 +226,18 @@ def mcap_files(path: str | Path) -> list[Path]:
     files: list[Path] = []
     meta = p / "metadata.yaml"
     if meta.is_file():
+        from .yamlio import load_yaml
         try:
-            from .yamlio import load_yaml
             info = load_yaml(meta.read_text())["rosbag2_bagfile_information"]
             if info.get("storage_identifier", "mcap") != "mcap":
                 raise BagError(f"{p}: storage {info.get('storage_identifier')!r}, only mcap is read")
-            files = [p / f for f in info.get("relative_file_paths", [])]
-        except (KeyError, TypeError, AttributeError):
+            files = [p / str(f) for f in info.get("relative_file_paths", [])]
+        except BagError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - YAML syntax, wrong structure: the .mcap describes itself
+            if notes is not None:
+                notes.append(f"{meta} is unreadable ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__}); "
+                             f"read the folder's .mcap files")
             files = []
     if not files:
         files = sorted(p.glob("*.mcap"))
@@ -180,63 +247,31 @@ def mcap_files(path: str | Path) -> list[Path]:
     return files
 
 
-def iter_records(path: Path) -> Iterator:
-    from mcap.stream_reader import StreamReader
-    with open(path, "rb") as fh:
-        yield from StreamReader(fh, skip_magic=False, emit_chunks=False).records
-
-
 def read_bag(path: str | Path) -> BagContents:
-    """Every message of a bag, tolerating a truncated tail.
-
-    A complete bag is read through its index by ``rosbags`` (fast); where that
-    fails (a cut file has no summary) the files are streamed record by record
-    and whatever was complete is kept.
-    """
-    files = mcap_files(path)
-    if (Path(path) / "metadata.yaml").is_file():
+    """Every intact message of a bag, in file order; damaged chunks skipped and
+    listed (``damage``), a cut tail noted (``truncated``)."""
+    out = BagContents(Path(path))
+    for f in mcap_files(path, out.notes):
         try:
-            return _read_indexed(Path(path), files)
-        except Exception:  # noqa: BLE001 - truncated or odd: the streaming reader decides
-            pass
-    return _read_streamed(Path(path), files)
-
-
-def _read_indexed(path: Path, files: list[Path]) -> BagContents:
-    from rosbags.rosbag2 import Reader
-    out = BagContents(path)
-    out.file_size = sum(f.stat().st_size for f in files)
-    with Reader(path) as reader:
-        for c in reader.connections:
-            out.topics[c.topic] = c.msgtype
-        out.messages = [RawMessage(c.topic, c.msgtype, ts, data) for c, ts, data in reader.messages()]
-    return out
-
-
-def _read_streamed(path: Path, files: list[Path]) -> BagContents:
-    from mcap.records import Channel, Message, Schema
-    out = BagContents(path)
-    for f in files:
-        out.file_size += f.stat().st_size
-        schemas: dict[int, str] = {}
-        channels: dict[int, tuple[str, str]] = {}
+            buf = f.read_bytes()
+        except OSError as exc:
+            raise BagError(f"{f}: {exc.strerror}") from exc
+        out.file_size += len(buf)
         try:
-            for rec in iter_records(f):
-                if isinstance(rec, Schema):
-                    schemas[rec.id] = rec.name
-                elif isinstance(rec, Channel):
-                    channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ""))
-                    out.topics[rec.topic] = schemas.get(rec.schema_id, "")
-                elif isinstance(rec, Message):
-                    topic, msgtype = channels[rec.channel_id]
-                    out.messages.append(RawMessage(topic, msgtype, rec.log_time, rec.data))
-        except Exception as exc:  # noqa: BLE001 - a cut or corrupt tail: keep what was read
-            if isinstance(exc, OSError):
-                raise BagError(f"{f}: {exc}") from exc
-            if not out.messages and not channels:
-                raise BagError(f"{f} is not an MCAP file ({type(exc).__name__}: {exc})") from exc
-            out.truncated = True
-            out.truncation_reason = f"{type(exc).__name__}: {exc}"
+            res = mcap_scan.scan(buf, f.name)
+        except mcap_scan.FormatError as exc:
+            raise BagError(str(exc)) from exc
+        if not res.messages and not res.channels:
+            raise BagError(f"{f} holds no readable MCAP records"
+                           + (f" ({res.truncation_reason})" if res.truncated else ""))
+        names = res.channels
+        for ch in names.values():
+            out.topics.setdefault(ch[0], ch[1])
+        out.messages += [RawMessage(names[cid][0], names[cid][1], t, data) for cid, t, data in res.messages]
+        out.damage += res.damage
+        out.notes += res.notes
+        if res.truncated:
+            out.truncated, out.truncation_reason = True, res.truncation_reason
     return out
 
 
@@ -260,7 +295,7 @@ def recover_bag(source: str | Path, out: str | Path, overwrite: bool = False) ->
         if not cands:
             raise BagError(f"{src}: no bag and no unfinished recording of it")
         src = cands[0]
-    raw = _read_streamed(src, mcap_files(src))
+    raw = read_bag(src)
     if not raw.messages:
         raise BagError(f"{src}: nothing readable to recover")
     with BagWriter(out, overwrite=overwrite) as bw:

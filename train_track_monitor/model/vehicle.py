@@ -191,9 +191,16 @@ class _Checker:
         return obj
 
 
+MAX_VEHICLE_FILE_BYTES = 1_000_000
+MAX_BODIES = 100
+
+
 def load_vehicle_data(path: str | Path | None = None) -> tuple[dict, str]:
     """Read a vehicle YAML file (default: the reference ICE3-type car)."""
     p = Path(path) if path is not None else config_path(DEFAULT_VEHICLE_FILE)
+    size = p.stat().st_size if p.is_file() else 0
+    if size > MAX_VEHICLE_FILE_BYTES:                   # bound the model before reading it
+        raise VehicleError(f"{p}: {size} bytes, more than a vehicle file may hold ({MAX_VEHICLE_FILE_BYTES} bytes)")
     return load_yaml_file(p, "vehicle file", VehicleError), str(p)
 
 
@@ -250,6 +257,8 @@ def build_vehicle(data: Any, source: str = "<vehicle>") -> Vehicle:
     ck = _Checker(source)
     top = ck.keys(data, "top", "top level")
     bodies = ck.items(top["bodies"], "bodies", "")
+    if len(bodies) > MAX_BODIES:                        # the eigen-analysis grows as (6 x bodies)^3
+        ck.fail("bodies", f"{len(bodies)} bodies, more than the {MAX_BODIES} a model may have")
     names: list[str] = []
     cg: list[np.ndarray] = []
     masses: list[float] = []

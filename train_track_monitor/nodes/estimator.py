@@ -4,12 +4,17 @@ A thin shell around the same ``StreamingEstimator`` that ``estimate`` runs
 offline: messages arrive as serialized CDR (``raw=True``), are decoded with
 ``io/messages.py``, aligned by stamp in the Imu form (``ImuAligner``) and
 conditioned by the same ``InputConditioner`` as offline (order, holes, NaN,
-saturation, dead and silent channels, restarts).
+saturation, dead and silent channels, restarts); odometry passes the same
+``OdometryGate`` (outliers rejected, confirmed jumps re-localise the profile).
+Allocation is bounded by ``FaultLimits`` (node parameters); an exception in
+a callback is logged, counted and reported as ERROR on /diagnostics, the
+stream restarts and the node keeps running.
 Profiles go out on ``roughness/profile`` as they become final; the state of
 the input and of the filter goes out on ``/diagnostics`` every second.
 """
 from __future__ import annotations
 
+import functools
 import os
 import time
 from collections import deque
@@ -25,7 +30,7 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from ..io import cdr, messages as m
-from ..estimation.intake import ImuAligner, InputConditioner, drive
+from ..estimation.intake import ODOM_ACCEPT, ODOM_REJECT, ImuAligner, InputConditioner, OdometryGate, drive
 from ..estimation.setup import build_estimator
 from ..estimation.settings import SETTINGS, config_from_values, write_params
 from ..estimation.streaming import ProfileBlock
@@ -59,6 +64,26 @@ class LatencyHistogram:
         return float(np.searchsorted(np.cumsum(self.counts), q / 100 * n))
 
 
+def _guarded(callback):
+    """A callback that never takes the node down: an exception is counted, logged once per
+    kind, reported on /diagnostics, and the stream restarts cold."""
+    @functools.wraps(callback)
+    def wrapper(self, *args):
+        try:
+            return callback(self, *args)
+        except Exception as exc:  # noqa: BLE001 - the node stays in service
+            self.internal_errors += 1
+            reason = f"{callback.__name__}: {type(exc).__name__}: {exc}"[:200]
+            if reason != self.last_internal_error:
+                self.get_logger().error(f"internal error, stream restarted: {reason}")
+            self.last_internal_error = reason
+            try:
+                self.est.restart()
+            except Exception:  # noqa: BLE001
+                pass
+    return wrapper
+
+
 class EstimatorNode(Node):
     """The estimator as a plain node: model, publishers and subscriptions at construction.
 
@@ -88,7 +113,8 @@ class EstimatorNode(Node):
         if list(self.vehicle.sensor_names) != list(m.CHANNELS):
             raise ValueError(f"vehicle sensors {self.vehicle.sensor_names} are not the channels {list(m.CHANNELS)}")
         self.half_gauge = self.vehicle.half_gauge_m
-        self.cond = InputConditioner.from_config(self.p["fs_Hz"], len(m.CHANNELS), cfg.intake)
+        self.cond = InputConditioner.from_config(self.p["fs_Hz"], len(m.CHANNELS), cfg.intake, cfg.limits)
+        self.gate = OdometryGate(cfg.limits)
         self.intake = self.cond.intake
         self.aligner = ImuAligner(len(m.CHANNELS), self.p["imu_timeout_s"])
         # counters beyond the intake's
@@ -99,6 +125,9 @@ class EstimatorNode(Node):
         self.odom_rejected = 0
         self.last_odom_stamp: int | None = None
         self.last_odom_wall = None
+        self.last_odom_rejected_wall = None              # the latest odometry message not believed
+        self.internal_errors = 0
+        self.last_internal_error = ""
         self.last_sample_wall = None
         self._last_imu_wall = None
         self.points_published = 0
@@ -187,6 +216,7 @@ class EstimatorNode(Node):
             self.get_logger().warning(f"rejected: {reason}")
         self.last_reason = reason
 
+    @_guarded
     def _on_block(self, data: bytes) -> None:
         t0 = time.perf_counter()
         try:
@@ -203,6 +233,7 @@ class EstimatorNode(Node):
         self._feed(stamps, blk.accel)
         self.proc_s += time.perf_counter() - t0
 
+    @_guarded
     def _on_imu(self, j: int, data: bytes) -> None:
         t0 = time.perf_counter()
         fast = self._imu_layout[j].read(data)           # the usual message: two struct reads
@@ -224,6 +255,7 @@ class EstimatorNode(Node):
         self._last_imu_wall = time.monotonic()
         self.proc_s += time.perf_counter() - t0
 
+    @_guarded
     def _drain_imu(self) -> None:
         t0 = time.perf_counter()
         # the newest instants wait for newer stamps; when none come (end of data,
@@ -236,6 +268,7 @@ class EstimatorNode(Node):
             self._feed(st, rows)
         self.proc_s += time.perf_counter() - t0
 
+    @_guarded
     def _on_odom(self, data: bytes) -> None:
         t0 = time.perf_counter()
         try:
@@ -243,20 +276,26 @@ class EstimatorNode(Node):
             if msg.header.frame_id != "track":
                 raise m.MessageError(f"wrong frame: odom in '{msg.header.frame_id}', expected 'track'")
             stamp, s, v = m.decode_odometry(msg)
-            if not (np.isfinite(s) and np.isfinite(v)):
-                raise m.MessageError("odom: chainage or speed not finite")
         except Exception as exc:  # noqa: BLE001
             self.odom_rejected += 1
+            self.last_odom_rejected_wall = time.monotonic()
             self._reject(f"odom: {exc}")
             return
-        if self.last_odom_stamp is not None and stamp <= self.last_odom_stamp:
+        verdict, msgs = self.gate.check(stamp, s, v)
+        if verdict == ODOM_REJECT:
             self.odom_rejected += 1
-            self._reject("odom: stamp not after the last one")
+            self.last_odom_rejected_wall = time.monotonic()
+            self._reject(f"odom: {self.gate.count.last_reason}")
             return
-        self.odom_received += 1
-        self.last_odom_stamp = stamp
+        self.odom_received += len(msgs)
+        self.last_odom_stamp = self.gate.last[0]
         self.last_odom_wall = time.monotonic()
-        self._publish(self.est.add_odometry(stamp, s, v))
+        if verdict == ODOM_ACCEPT:
+            self._publish(self.est.add_odometry(*msgs[0]))
+        else:
+            self.get_logger().warning(f"odometry moved to {msgs[-1][1]:.1f} m ({len(msgs)} consistent messages "
+                                      f"after {self.gate.count.last_reason}): the profile restarts there")
+            self._publish(self.est.relocalise(msgs))
         self.proc_s += time.perf_counter() - t0
 
     def _feed(self, stamps: np.ndarray, accel: np.ndarray) -> None:
@@ -296,18 +335,27 @@ class EstimatorNode(Node):
             self.blocks_published += 1
 
     def odom_absent(self) -> bool:
-        """No odometry while samples come, or odometry more than odom_timeout_s behind them
-        (in stream time, or in wall time while samples keep arriving)."""
+        """No odometry believed while samples come: none yet; none for odom_timeout_s of wall
+        time while samples keep arriving; or the samples more than odom_timeout_s ahead of it in
+        stream time with none believed for a tenth of that (wall). A burst of samples ahead of
+        their odometry, or a future stamp (rejected), is not absence."""
         if self.intake.last_ns is None:
             return self.last_odom_stamp is None
         if self.last_odom_stamp is None:
             return True
         timeout = self.p["odom_timeout_s"]
-        if (self.intake.last_ns - self.last_odom_stamp) * 1e-9 > timeout:
-            return True
         now = time.monotonic()
-        samples_flowing = now - self.last_sample_wall <= timeout
-        return samples_flowing and now - self.last_odom_wall > timeout
+        quiet = now - self.last_odom_wall
+        if (self.intake.last_ns - self.last_odom_stamp) * 1e-9 > timeout and quiet > 0.1 * timeout:
+            return True
+        return now - self.last_sample_wall <= timeout and quiet > timeout
+
+    def odom_rejected_now(self) -> bool:
+        """Odometry arrives but is not believed: messages rejected since the last believed one,
+        the latest within odom_timeout_s."""
+        w = self.last_odom_rejected_wall
+        return (w is not None and (self.last_odom_wall is None or w > self.last_odom_wall)
+                and time.monotonic() - w <= self.p["odom_timeout_s"])
 
     def _period_nis(self) -> float:
         """Mean NIS per output over the samples since the last call (NaN if none)."""
@@ -347,27 +395,52 @@ class EstimatorNode(Node):
             "latency_p50_ms_all": self._latency_all.percentile(50),
             "latency_p95_ms_all": self._latency_all.percentile(95),
             "latency_max_ms_all": self._latency_all.max_ms,
+            **self.fault_values(),
         }
+
+    def fault_values(self) -> dict:
+        """What the fault handling did (FaultLimits): the same counters ``estimate`` writes."""
+        c, g, e = self.intake.count, self.gate.count, self.est
+        return {"samples_future": c.future, "stamp_jumps": c.jumps, "stamp_resyncs": c.resyncs,
+                "odom_nonfinite": g.nonfinite, "odom_implausible_speed": g.implausible_speed,
+                "odom_stale": g.stale, "odom_outliers": g.jumps, "relocalisations": e.relocalisations,
+                "standstill_restarts": e.standstill_restarts, "chainage_gaps": e.chainage_gaps,
+                **{f"samples_unmapped_{k}": n for k, n in e.unmapped.items()},
+                "internal_errors": self.internal_errors, "last_internal_error": self.last_internal_error}
 
     def _statuses(self) -> list:
         """This period's statuses (the estimator's, and the latest quality segment); starts the next period."""
         v = self.status_values()
         c = self.intake.count
         counts = (c.rejected, c.missing, c.saturated, c.long_gaps, c.incomplete, self.rejected_messages,
-                  self.cond.repair.interpolated, self.est.restarts)
+                  self.cond.repair.interpolated, self.est.restarts, c.resyncs, c.jumps, self.gate.count.rejected,
+                  self.est.relocalisations, self.internal_errors)
+        last = self._last_counts or (0,) * len(counts)
         new_faults = self._last_counts is not None and counts != self._last_counts
-        self._last_counts = counts
+        new_errors = counts[-1] > last[-1]
+        unmapped = (self.est.unmapped["slow"], self.est.unmapped["reversing"])
+        last_unmapped = getattr(self, "_last_unmapped", unmapped)
+        self._last_counts, self._last_unmapped = counts, unmapped
         idle_s = time.monotonic() - self.last_sample_wall if self.last_sample_wall is not None else None
         if c.received == 0:
             level, msg = "WARN", "no axle-box input yet"
         elif idle_s > max(1.0, self.p["odom_timeout_s"]):
             level, msg = "WARN", f"no axle-box input for {idle_s:.1f} s"
+        elif new_errors:
+            level, msg = "ERROR", f"internal error, stream restarted: {self.last_internal_error}"
+        elif v["odom_absent"] and self.odom_rejected_now():
+            level, msg = "ERROR", (f"odometry rejected ({self.gate.count.last_reason or self.last_reason}): "
+                                   f"no profile published until it is believed again")
         elif v["odom_absent"]:
             level, msg = "ERROR", "odometry absent: no profile published until it returns"
         elif v["silent_channels"]:
             level, msg = "WARN", f"silent channel(s): {v['silent_channels']}"
         elif new_faults:
             level, msg = "WARN", f"input faults in the last period ({self.last_reason or 'samples cleaned'})"
+        elif unmapped[0] > last_unmapped[0]:
+            level, msg = "OK", f"standing still (below {self.p['min_speed_mps']:g} m/s): profile paused"
+        elif unmapped[1] > last_unmapped[1]:
+            level, msg = "OK", "reversing over mapped chainage: profile paused until the train passes it again"
         else:
             level, msg = "OK", f"estimating, {v['input_rate_Hz']:.0f} samples/s"
         statuses = [m.status(level, STATUS_NAME, msg, "axle_box", v)]

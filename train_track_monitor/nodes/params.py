@@ -10,6 +10,7 @@ from typing import Any
 
 from ..estimation.settings import MODEL_SETTINGS, SETTINGS
 from ..io.settings import ParamSpec
+from ..pipeline.simulate import FS_RANGE_HZ, SPEED_RANGE_KMH
 from ..sim.scenarios import SCENARIOS
 
 
@@ -34,9 +35,9 @@ SIMULATOR = (
     ParamSpec("scenario", "S2", "synthesise: the evaluation scenario preset", choices=tuple(SCENARIOS)),
     ParamSpec("duration_s", 60.0, "synthesise: length of the run", "s", 1.0, 86400.0),
     ParamSpec("seed", 1, "synthesise: random seed of rails and noise", "", 0, 2**31 - 1),
-    ParamSpec("speed_kmh", 0.0, "synthesise: constant speed; 0: the scenario's", "km/h", 0.0, 400.0),
+    ParamSpec("speed_kmh", 0.0, "synthesise: constant speed; 0: the scenario's", "km/h", 0.0, SPEED_RANGE_KMH[1]),
     ParamSpec("vehicle", "", "synthesise: vehicle YAML; empty: the reference car"),
-    ParamSpec("fs_Hz", 1000.0, "synthesise: sample rate (the estimator's fs_Hz must match)", "Hz", 100.0, 20000.0),
+    ParamSpec("fs_Hz", 1000.0, "synthesise: sample rate (the estimator's fs_Hz must match)", "Hz", *FS_RANGE_HZ),
     ParamSpec("input", "block", "synthesise: publish blocks or the eight Imu topics", choices=("block", "imu")),
     ParamSpec("block_len", 20, "synthesise: samples per axle_box/accel block (20: 50 Hz at 1 kHz)", "samples", 1,
               10000),

@@ -8,6 +8,10 @@ time as log time. The bag grows in a hidden ``.NAME.*.partial`` folder and
 is renamed into place on a clean shutdown (Ctrl-C, SIGTERM); the open chunk
 is closed every ``flush_period_s``, so after a SIGKILL everything up to the
 last flush can be recovered with ``train-track-monitor recover NAME``.
+
+A write that fails (a full disk, a lost device) stops the recording cleanly:
+ERROR on /diagnostics with the one-line reason, no traceback, and what was
+flushed before stays in the ``.partial`` folder for ``recover``.
 """
 from __future__ import annotations
 
@@ -36,14 +40,17 @@ class RecorderNode(Node):
         self._subs = {}
         self._wanted = {self.resolve_topic_name(t): t for t in self.p["topics"]}
         self._closed = False
+        self.failed = ""                                  # why the recording stopped, if it did
         self.create_timer(self.p["discovery_period_s"], self._discover)
-        self.create_timer(self.p["flush_period_s"], self.bag.flush)
+        self.create_timer(self.p["flush_period_s"], self._flush)
         Diagnostics(self, self._statuses)
         self.get_logger().info(f"recording {len(self._wanted)} topics to {path} "
                                f"(growing in {self.bag.partial_path.parent})")
         self._discover()
 
     def _discover(self) -> None:
+        if self.failed:
+            return
         for full, types in self.get_topic_names_and_types():
             name = self._wanted.get(full)
             if name is None or name in self._subs or not types:
@@ -66,27 +73,56 @@ class RecorderNode(Node):
         level = "WARN" if missing else "OK"
         msg = f"recording {len(self._subs)} of {len(self._wanted)} topics" + (
             f"; not on the graph yet: {', '.join(missing)}" if missing else "")
+        if self.failed:
+            level, msg = "ERROR", f"recording stopped: {self.failed}"
+            values["stopped"] = self.failed
         return [m.status(level, "train_track_monitor/recorder", msg, str(self.path), values)]
 
     def _write(self, topic: str, data: bytes) -> None:
-        if self._closed:
+        if self._closed or self.failed:
             return
-        self.bag.write(topic, time.time_ns(), data)
+        try:
+            self.bag.write(topic, time.time_ns(), data)
+        except OSError as exc:
+            self._fail(exc)
+            return
         self.count[topic] += 1
+
+    def _flush(self) -> None:
+        if self._closed or self.failed:
+            return
+        try:
+            self.bag.flush()
+        except OSError as exc:
+            self._fail(exc)
+
+    def _fail(self, exc: OSError) -> None:
+        """Stop recording: keep what was flushed (the partial folder), report why."""
+        self.failed = (f"cannot write {self.bag.partial_path}: {exc.strerror or exc}; what was flushed is kept: "
+                       f"train-track-monitor recover {self.path}")
+        self.bag.abandon()
+        self.get_logger().error(self.failed)
 
     def close(self) -> None:
         """Finish the bag (metadata, summary) and move it into place."""
         if self._closed:
             return
         self._closed = True
-        try:
-            self.bag.close()
-        except OSError as exc:     # the partial folder was removed (or its disk went away) while recording
-            self.bag.abort()
+        if not self.failed:
+            try:
+                self.bag.close()
+            except OSError as exc:     # the partial folder was removed, or its disk filled or went away
+                self.exit_code = 1
+                kept = self.bag.partial_path.is_dir()
+                self.bag.abandon() if kept else self.bag.abort()
+                tail = (f"what was flushed is kept: train-track-monitor recover {self.path}" if kept else
+                        "the recording is lost")
+                print(f"[recorder_node] error: cannot finish {self.path}: {exc.strerror or exc} "
+                      f"({getattr(exc, 'filename', None) or self.bag.partial_path}); {tail}", file=sys.stderr)
+                return
+        if self.failed:                # a write failed while recording: reported then, the flushed data kept
             self.exit_code = 1
-            print(f"[recorder_node] error: cannot finish {self.path}: {exc.strerror or exc} "
-                  f"({getattr(exc, 'filename', None) or self.bag.partial_path}); the recording is lost",
-                  file=sys.stderr)
+            print(f"[recorder_node] error: {self.failed}", file=sys.stderr)
             return
         msg = f"wrote {self.path}: " + ", ".join(f"{t} {n}" for t, n in self.count.items())
         if self.context.ok():

@@ -16,7 +16,8 @@ from .. import __version__
 from ..io import messages as m
 from ..io.bags import BagWriter, qos
 from .outputs import output_folder
-from ..estimation.intake import InputConditioner, drive
+from ..estimation.intake import ODOM_ACCEPT, ODOM_ADOPT, InputConditioner, OdometryGate, drive
+from ..estimation.settings import spec_of
 from ..estimation.setup import build_estimator, load_params
 from ..estimation.streaming import ProfileBlock, StreamingEstimator
 from .recording import Recording, load_recording, simulation_config
@@ -26,28 +27,65 @@ from ..evaluation.scoring import match_defects, score_profile
 
 def feed_recording(rec: Recording, est: StreamingEstimator, block: int = 500, progress=None) -> list[ProfileBlock]:
     """Drive the streaming estimator with a recording: odometry and sample
-    blocks in stamp order, as the node receives them, through the same
-    ``InputConditioner`` as the node (holes, NaN, saturation, dead channels)."""
+    blocks in file order, each odometry message before the first block that
+    reaches its stamp, as the node receives them, through the same
+    ``InputConditioner`` and ``OdometryGate`` as the node (holes, NaN,
+    saturation, dead channels; odometry outliers, re-localisations)."""
     c = est.cfg
-    cond = InputConditioner.from_config(rec.fs_Hz, rec.accel.shape[1], c.intake)
+    cond = InputConditioner.from_config(rec.fs_Hz, rec.accel.shape[1], c.intake, c.limits)
+    gate = OdometryGate(c.limits)
+    ot, os_, ov = rec.odom_stamps_ns, rec.odom_chainage_m, rec.odom_speed_mps
     out: list[ProfileBlock] = []
-    oi = 0
+    pos = [0]
+
+    def odometry_up_to(reach: int, end: int) -> list[ProfileBlock]:
+        oi = oj = pos[0]
+        while oj < end and ot[oj] <= reach:           # file order, even where stamps step back
+            oj += 1
+        pos[0] = oj
+        got, accepted = [], []
+        for msg in zip(ot[oi:oj].tolist(), os_[oi:oj].tolist(), ov[oi:oj].tolist()):
+            verdict, msgs = gate.check(*msg)
+            if verdict == ODOM_ACCEPT:
+                accepted += msgs
+            elif verdict == ODOM_ADOPT:
+                got += _add_odometry(est, accepted) + est.relocalise(msgs)
+                accepted = []
+        return got + _add_odometry(est, accepted)
+
     n = rec.stamps_ns.size
-    for b0 in range(0, n, block):
-        b1 = min(n, b0 + block)
-        oj = int(np.searchsorted(rec.odom_stamps_ns, rec.stamps_ns[b1 - 1], side="right"))
-        if oj > oi:
-            out += est.add_odometry_many(rec.odom_stamps_ns[oi:oj], rec.odom_chainage_m[oi:oj],
-                                         rec.odom_speed_mps[oi:oj])
-            oi = oj
-        out += drive(est, cond.add(rec.stamps_ns[b0:b1], rec.accel[b0:b1]))
-        if progress is not None:
-            progress(b1, n)
-    out += est.add_odometry_many(rec.odom_stamps_ns[oi:], rec.odom_chainage_m[oi:], rec.odom_speed_mps[oi:])
+    # where the clock stepped back in both streams alike (a clock step, a source restart), each
+    # stretch of samples goes with its own stretch of odometry
+    steps, odom_steps = _steps_back(rec.stamps_ns), _steps_back(ot)
+    ends = zip(np.r_[steps, n], np.r_[odom_steps, ot.size]) if steps.size == odom_steps.size \
+        else [(n, ot.size)]
+    b0 = 0
+    for s_end, o_end in ends:
+        for b0 in range(b0, s_end, block):
+            b1 = min(s_end, b0 + block)
+            out += odometry_up_to(int(rec.stamps_ns[b0:b1].max()), o_end)
+            out += drive(est, cond.add(rec.stamps_ns[b0:b1], rec.accel[b0:b1]))
+            if progress is not None:
+                progress(b1, n)
+        out += odometry_up_to(np.iinfo(np.int64).max, o_end)
+        b0 = s_end
     out += drive(est, cond.finish())
     out += est.finish()
     est.conditioner = cond
+    est.odometry_gate = gate
     return [b for b in out if b.x_m.size or b.defects or b.quality]
+
+
+def _steps_back(stamps_ns: np.ndarray, min_s: float = 0.5) -> np.ndarray:
+    """Indices where stamps step back by more than min_s (not a late or repeated block)."""
+    return np.flatnonzero(np.diff(stamps_ns) < -min_s * 1e9) + 1
+
+
+def _add_odometry(est: StreamingEstimator, msgs: list[tuple[int, float, float]]) -> list[ProfileBlock]:
+    if not msgs:
+        return []
+    st, s_, v = (np.array(col) for col in zip(*msgs))
+    return est.add_odometry_many(st.astype(np.int64), s_, v)
 
 
 def write_csv(path: Path, header: str, row_fmt: str, arr: np.ndarray) -> None:
@@ -132,6 +170,8 @@ def run_estimate(bag: str, out: str, modes: int | None = 16, vehicle: str | None
     blocks = feed_recording(rec, est, progress=progress)
     t_run = time.perf_counter() - t0 - t_build
     prof = ProfileBlock.concat(blocks)
+    faults = _faults(est)
+    rec.notes += poor_data_notes(rec, prof)
     out_dir.mkdir(parents=True, exist_ok=True)
     write_profile_csv(out_dir / "profile.csv", prof)
     defects = prof.defects
@@ -147,8 +187,8 @@ def run_estimate(bag: str, out: str, modes: int | None = 16, vehicle: str | None
     summary = {
         "train_track_monitor": __version__, "python": platform.python_version(), "numpy": np.__version__,
         "bag": str(bag), "input": rec.input_form, "duration_s": rec.duration_s, "fs_Hz": rec.fs_Hz,
-        "samples": int(rec.stamps_ns.size), "input_faults": _faults(est),
-        "estimator": info, "params_file": params, "notes": rec.notes,
+        "samples": int(rec.stamps_ns.size), "input_faults": faults,
+        "estimator": info, "params_file": params, "notes": rec.notes + fault_notes(faults, rec.fs_Hz),
         "truncated": rec.truncated, "seconds_lost": lost_s,
         "profile_points": int(prof.x_m.size),
         "chainage_m": [float(prof.x_m[0]), float(prof.x_m[-1])] if prof.x_m.size else None,
@@ -184,9 +224,56 @@ def _faults(est: StreamingEstimator) -> dict:
     if cond is None:
         return {}
     c = cond.count
+    g = est.odometry_gate.count
     return {"rows_nonfinite": c.nonfinite, "values_saturated": c.saturated, "values_silenced": c.silenced,
             "samples_interpolated": cond.repair.interpolated, "holes_filled": c.gaps, "long_gaps": c.long_gaps,
-            "filter_restarts": est.restarts, "rows_with_a_dead_channel": est.samples_skipped}
+            "filter_restarts": est.restarts, "rows_with_a_dead_channel": est.samples_skipped,
+            "samples_duplicated": c.duplicated, "samples_out_of_order": c.out_of_order,
+            "samples_future": c.future, "stamp_resyncs": c.resyncs, "stamp_jumps": c.jumps,
+            "odom_nonfinite": g.nonfinite, "odom_implausible_speed": g.implausible_speed, "odom_stale": g.stale,
+            "odom_outliers": g.jumps, "relocalisations": est.relocalisations, "chainage_gaps": est.chainage_gaps,
+            "standstill_restarts": est.standstill_restarts,
+            **{f"samples_unmapped_{k}": v for k, v in est.unmapped.items()}}
+
+
+def poor_data_notes(rec: Recording, prof: ProfileBlock) -> list[str]:
+    """Where the data cannot give a meaningful profile, say so."""
+    notes = []
+    fs = spec_of("fs_Hz")
+    if not fs.low <= rec.fs_Hz <= fs.high:
+        notes.append(f"the data are too poor: sampled at {rec.fs_Hz:.3g} Hz, outside the {fs.low:g}-{fs.high:g} Hz "
+                     f"the estimator is made for (the node refuses it); the profile is not meaningful")
+    if not prof.x_m.size:
+        notes.append("no profile: the data are too short, too slow or too sparse for a single final point")
+    return notes
+
+
+def fault_notes(faults: dict, fs_Hz: float) -> list[str]:
+    """One line per kind of fault that was dropped or worked around (what the node counts)."""
+    f = faults
+    notes = []
+    if f.get("samples_duplicated") or f.get("samples_out_of_order"):
+        notes.append(f"{f['samples_duplicated']} duplicated and {f['samples_out_of_order']} out-of-order "
+                     f"axle-box samples dropped")
+    if f.get("samples_future"):
+        notes.append(f"{f['samples_future']} axle-box samples stamped too far ahead dropped")
+    if f.get("stamp_resyncs"):
+        notes.append(f"axle-box stamps stepped back {f['stamp_resyncs']} time(s): resynchronised, filter restarted")
+    odom = {k: f.get(f"odom_{k}", 0) for k in ("nonfinite", "implausible_speed", "stale", "outliers")}
+    if any(odom.values()):
+        notes.append("odometry dropped: " + ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in odom.items() if v))
+    if f.get("relocalisations"):
+        notes.append(f"odometry moved {f['relocalisations']} time(s) (a confirmed chainage jump, clock step or "
+                     f"source restart): the profile restarts at each")
+    if f.get("standstill_restarts"):
+        notes.append(f"motion resumed {f['standstill_restarts']} time(s) after a standstill or reversal: "
+                     f"the filter restarts there")
+    for kind, what in (("slow", "below the minimum speed (standstill)"), ("reversing", "reversing"),
+                       ("before_odometry", "before the odometry"), ("waited_too_long", "waiting too long for odometry")):
+        n = f.get(f"samples_unmapped_{kind}", 0)
+        if n:
+            notes.append(f"{n} samples ({n / fs_Hz:.1f} s) {what}: not mapped to the profile")
+    return notes
 
 
 def _json(o):

@@ -130,6 +130,7 @@ class Recording:
     truth_right_m: np.ndarray | None = None
     truth_defects: list[dict] = field(default_factory=list)
     truncated: bool = False
+    damaged: bool = False               # chunks of the bag were damaged and skipped (notes say where)
     notes: list[str] = field(default_factory=list)
     messages: BagContents | None = None
 
@@ -179,11 +180,12 @@ def load_recording(path: str | Path) -> Recording:
     """Read a bag of either input form; raises BagError with a one-line reason."""
     raw = read_bag(path)
     notes: list[str] = []
+    notes += raw.notes + raw.damage_notes()
     if raw.truncated:
         notes.append(f"bag is truncated ({raw.truncation_reason}); read what was complete")
     if m.ACCEL_TOPIC in raw.topics:
         form = "block"
-        stamps, accel = _block_samples(raw)
+        stamps, accel = _block_samples(raw, notes)
     elif any(m.imu_topic(c) in raw.topics for c in m.CHANNELS):
         form = "imu"
         stamps, accel = _imu_samples(raw, notes)
@@ -192,9 +194,8 @@ def load_recording(path: str | Path) -> Recording:
                        f"topics: {', '.join(sorted(raw.topics)) or 'none'}")
     if stamps.size < 2:
         raise BagError(f"{path}: fewer than 2 axle-box samples")
-    if np.any(np.diff(stamps) <= 0):
-        bad = int(np.sum(np.diff(stamps) <= 0))
-        raise BagError(f"{path}: axle-box stamps are not increasing ({bad} steps back or repeated)")
+    if np.any(np.diff(stamps) <= 0):           # dropped and counted by the intake, as the node does
+        notes.append(f"axle-box stamps step back or repeat {int(np.sum(np.diff(stamps) <= 0))} time(s)")
     bad = ~np.isfinite(accel)
     if bad.any():
         notes.append(f"{int(bad.sum())} NaN/Inf samples: runs up to 10 ms are interpolated, a longer one "
@@ -202,9 +203,9 @@ def load_recording(path: str | Path) -> Recording:
     odom = raw.of(m.ODOM_TOPIC)
     if not odom:
         raise BagError(f"{path}: no odometry ({m.ODOM_TOPIC}): chainage and speed are unknown")
-    ost, os_, ov = cdr.decode_odometry_batch([r.data for r in odom])
+    ost, os_, ov = _odometry(raw, notes)
     rec = Recording(Path(path), form, stamps, accel, ost, os_, ov, truncated=raw.truncated, notes=notes,
-                    messages=raw)
+                    messages=raw, damaged=bool(raw.damage))
     if raw.of(m.TRUTH_PROFILE_TOPIC):
         truth = read_profile_topic(raw, m.TRUTH_PROFILE_TOPIC)
         rec.truth_x_m, rec.truth_left_m, rec.truth_right_m = truth["x"], truth["left"], truth["right"]
@@ -213,16 +214,53 @@ def load_recording(path: str | Path) -> Recording:
     return rec
 
 
-def _block_samples(raw: BagContents) -> tuple[np.ndarray, np.ndarray]:
+def _block_samples(raw: BagContents, notes: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    """The samples of the block messages; a message that does not decode, or whose sample
+    times are not finite and increasing, is dropped (as the node rejects it) and noted;
+    if none decodes the bag is refused with the first reason."""
     msgs = raw.of(m.ACCEL_TOPIC)
     if not msgs:
         return np.zeros(0, np.int64), np.zeros((0, 8))
     try:
         blocks = cdr.decode_accel_blocks([r.data for r in msgs])
-    except m.MessageError as exc:
-        raise BagError(f"{raw.path}: {m.ACCEL_TOPIC}: {exc} (8 channels {', '.join(m.CHANNELS)} needed)") from exc
-    st = [b.stamp_ns + np.round(b.t_s * 1e9).astype(np.int64) for b in blocks]
-    return np.concatenate(st), np.vstack([b.accel for b in blocks])
+    except Exception:  # noqa: BLE001 - one bad message: decode them one by one
+        blocks, first = [], None
+        for r in msgs:
+            try:
+                blocks += cdr.decode_accel_blocks([r.data])
+            except Exception as exc:  # noqa: BLE001 - damaged or foreign: dropped below
+                first = first or exc
+        if not blocks:
+            raise BagError(f"{raw.path}: {m.ACCEL_TOPIC}: {first} (8 channels {', '.join(m.CHANNELS)} needed)") \
+                from first
+    good = [b for b in blocks if np.all(np.isfinite(b.t_s)) and np.all(np.diff(b.t_s) > 0)]
+    if len(good) < len(msgs):
+        notes.append(f"{len(msgs) - len(good)} of {len(msgs)} {m.ACCEL_TOPIC} messages undecodable or with bad "
+                     f"sample times (damaged?): dropped")
+    if not good:
+        return np.zeros(0, np.int64), np.zeros((0, 8))
+    st = [b.stamp_ns + np.round(b.t_s * 1e9).astype(np.int64) for b in good]
+    return np.concatenate(st), np.vstack([b.accel for b in good])
+
+
+def _odometry(raw: BagContents, notes: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Stamps, chainage and speed of the odometry; undecodable messages dropped and noted."""
+    datas = [r.data for r in raw.of(m.ODOM_TOPIC)]
+    try:
+        return cdr.decode_odometry_batch(datas)
+    except Exception:  # noqa: BLE001 - one bad message: decode them one by one
+        rows = []
+        for d in datas:
+            try:
+                rows.append(m.decode_odometry(m.deserialize(d, m.ODOMETRY)))
+            except Exception:  # noqa: BLE001 - damaged: dropped
+                pass
+        notes.append(f"{len(datas) - len(rows)} of {len(datas)} {m.ODOM_TOPIC} messages undecodable (damaged?): "
+                     f"dropped")
+        if not rows:
+            raise BagError(f"{raw.path}: no decodable odometry ({m.ODOM_TOPIC})") from None
+        st, s_, v = zip(*rows)
+        return np.array(st, np.int64), np.array(s_, float), np.array(v, float)
 
 
 def _imu_samples(raw: BagContents, notes: list[str]) -> tuple[np.ndarray, np.ndarray]:

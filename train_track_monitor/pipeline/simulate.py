@@ -8,12 +8,26 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io.bags import BagError
+from ..io.bags import BagError, check_replaceable
 from .errors import UsageError
 from .progress import Progress
 from .recording import write_run_bag
 from ..sim.scenarios import SCENARIOS, Scenario, simulate_scenario
+from ..sim.field import INTERNAL_HZ
 from ..sim.simulation import KMH
+
+
+FS_RANGE_HZ = (100.0, 20000.0)      # the model's band needs >= 100 Hz; the node's simulator range too
+SPEED_RANGE_KMH = (1.0, 400.0)
+MAX_SIM_STEPS = 8_000_000           # fs x oversample x duration: ~300 bytes each while simulating (~2.4 GB)
+
+
+def check_run_size(duration_s: float, fs_Hz: float, oversample: int) -> None:
+    """Refuse a run that exceeds the stated memory bound, before anything is allocated."""
+    steps = duration_s * fs_Hz * oversample
+    if not steps <= MAX_SIM_STEPS:
+        raise UsageError(f"{duration_s:g} s at {fs_Hz:g} Hz x {oversample} is {steps:.3g} simulation steps, more "
+                         f"than the {MAX_SIM_STEPS:.0e} this command holds in memory (~300 bytes each)")
 
 
 def run_simulate(args: argparse.Namespace) -> int:
@@ -21,14 +35,29 @@ def run_simulate(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not args.overwrite:
         raise UsageError(f"{out} exists (use --overwrite to replace it)")
+    if out.exists():
+        try:
+            check_replaceable(out)
+        except BagError as exc:
+            raise UsageError(str(exc)) from exc
     if not out.parent.is_dir():
         raise UsageError(f"folder {out.parent} does not exist")
     if args.welds is not None and args.welds < 0:
         raise UsageError(f"--welds must not be negative, got {args.welds}")
+    if not FS_RANGE_HZ[0] <= args.fs <= FS_RANGE_HZ[1]:
+        raise UsageError(f"--fs {args.fs:g} Hz is outside {FS_RANGE_HZ[0]:g}-{FS_RANGE_HZ[1]:g} Hz")
     speed = (args.speed, args.speed) if args.speed else args.speed_profile
     scn = field_options(scn, args)
     if scn.simulator == "field" and args.oversample != 1:
         raise UsageError("--oversample is for the model simulator; the field simulator runs at --internal-rate")
+    for v in speed or scn.speed_kmh:
+        if not SPEED_RANGE_KMH[0] <= v <= SPEED_RANGE_KMH[1]:
+            raise UsageError(f"speed {v:g} km/h is outside {SPEED_RANGE_KMH[0]:g}-{SPEED_RANGE_KMH[1]:g} km/h")
+    duration = args.duration if args.duration is not None else scn.duration_s
+    if scn.simulator == "field":
+        check_run_size(duration, args.internal_rate or INTERNAL_HZ, 1)
+    else:
+        check_run_size(duration, args.fs, args.oversample)
     try:
         res = simulate_scenario(scn, seed=args.seed, duration_s=args.duration, vehicle_path=args.vehicle,
                                 fs_Hz=args.fs, oversample=args.oversample, noise_rel=args.noise_rel,

@@ -1,0 +1,405 @@
+"""A damage-tolerant MCAP reader: every intact chunk, and a list of what was damaged.
+
+An MCAP file is read record by record from its bytes. Each chunk is checked
+on its own: its header and compressed size must be consistent, the data must
+decompress to the stated size, its ``uncompressed_crc`` must match (where the
+writer wrote one; ``bags.BagWriter`` does, rosbags alone writes 0), and its
+records must parse, refer to known channels and lie in the chunk's time range.
+A chunk that fails any check is *damaged*: none of its messages are used,
+the span of log time it held is reported (from the summary's chunk index
+where the summary is intact, else from its neighbours), and reading goes on
+with the next chunk. A record framing destroyed by the damage is skipped to
+the next chunk the summary lists, or, without a summary, to the next bytes
+that parse as a chunk. A file that ends inside a record, or without its end
+of data, is *truncated*: what was complete is kept.
+
+The data section CRC (``DataEnd``) covers everything outside the chunks as
+well (message indexes, metadata); the summary CRC (``Footer``) covers the
+chunk index. A summary that fails its CRC is not used.
+
+Allocation is bounded: a chunk stating more than ``MAX_CHUNK_BYTES``
+uncompressed is damaged, not decompressed.
+"""
+from __future__ import annotations
+
+import struct
+import zlib
+from dataclasses import dataclass, field
+
+MAGIC = b"\x89MCAP0\r\n"
+MAX_CHUNK_BYTES = 1 << 30
+OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
+OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_STATISTICS, OP_DATA_END = 0x07, 0x08, 0x0B, 0x0F
+KNOWN_OPS = frozenset(range(0x01, 0x11))
+COMPRESSIONS = ("", "zstd", "lz4")
+FOOTER_BYTES = 1 + 8 + 20
+
+
+class FormatError(ValueError):
+    """Bytes that do not parse as the record they should be."""
+
+
+@dataclass
+class Damage:
+    """A stretch of a file that could not be used, and the log time it held."""
+
+    file: str
+    offset: int                 # byte offset of the damaged record
+    reason: str
+    start_ns: int | None = None  # log time lost (from the chunk index, else the neighbours)
+    end_ns: int | None = None
+
+    def describe(self, t0_ns: int | None = None) -> str:
+        if self.start_ns is None and self.end_ns is None:
+            span = "an unknown span"
+        elif self.end_ns is None:
+            span = "from " + (f"{(self.start_ns - t0_ns) * 1e-9:.2f} s" if t0_ns is not None else
+                              f"log time {self.start_ns} ns") + " to the end"
+        elif self.start_ns is None:
+            span = "up to " + (f"{(self.end_ns - t0_ns) * 1e-9:.2f} s" if t0_ns is not None else
+                               f"log time {self.end_ns} ns")
+        elif t0_ns is None:
+            span = f"log time {self.start_ns}-{self.end_ns} ns"
+        else:
+            span = f"{(self.start_ns - t0_ns) * 1e-9:.2f}-{(self.end_ns - t0_ns) * 1e-9:.2f} s"
+        return f"{self.file} byte {self.offset}: {self.reason}; {span} lost"
+
+
+@dataclass
+class ScanResult:
+    schemas: dict[int, str] = field(default_factory=dict)               # id → type name
+    channels: dict[int, tuple[str, str]] = field(default_factory=dict)  # id → (topic, type)
+    messages: list[tuple[int, int, bytes]] = field(default_factory=list)  # (channel id, log time, data)
+    damage: list[Damage] = field(default_factory=list)
+    truncated: bool = False
+    truncation_reason: str = ""
+    notes: list[str] = field(default_factory=list)
+    crc_checked_chunks: int = 0
+    chunks: int = 0
+    summary_message_count: int | None = None
+
+
+class _Cursor:
+    """Little-endian reads from a bytes-like object, bounds-checked."""
+
+    def __init__(self, buf, pos: int = 0, end: int | None = None):
+        self.buf, self.pos, self.end = buf, pos, len(buf) if end is None else end
+
+    def take(self, n: int):
+        if n < 0 or self.pos + n > self.end:
+            raise FormatError(f"record ends early ({n} bytes wanted, {self.end - self.pos} left)")
+        out = self.buf[self.pos:self.pos + n]
+        self.pos += n
+        return out
+
+    def u16(self) -> int:
+        return struct.unpack("<H", self.take(2))[0]
+
+    def u32(self) -> int:
+        return struct.unpack("<I", self.take(4))[0]
+
+    def u64(self) -> int:
+        return struct.unpack("<Q", self.take(8))[0]
+
+    def text(self) -> str:
+        try:
+            return bytes(self.take(self.u32())).decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise FormatError("a string is not UTF-8") from exc
+
+    def skip_sized(self) -> None:
+        self.take(self.u32())
+
+
+def _schema(c: _Cursor) -> tuple[int, str]:
+    sid, name = c.u16(), c.text()
+    c.text()                 # encoding
+    c.skip_sized()           # data
+    return sid, name
+
+
+def _channel(c: _Cursor) -> tuple[int, int, str]:
+    cid, sid, topic = c.u16(), c.u16(), c.text()
+    c.text()                 # message encoding
+    c.skip_sized()           # metadata map
+    return cid, sid, topic
+
+
+def _decompress(compression: str, data, size: int) -> bytes:
+    if compression == "":
+        return bytes(data)
+    if compression == "zstd":
+        import zstandard
+        try:
+            return zstandard.ZstdDecompressor().decompress(bytes(data), max_output_size=size)
+        except zstandard.ZstdError as exc:
+            raise FormatError(f"zstd data do not decompress ({exc})") from exc
+    import lz4.frame
+    try:
+        return lz4.frame.decompress(bytes(data))
+    except RuntimeError as exc:
+        raise FormatError(f"lz4 data do not decompress ({exc})") from exc
+
+
+@dataclass
+class _Summary:
+    chunk_spans: dict[int, tuple[int, int, int]]   # chunk offset → (length, start ns, end ns)
+    schemas: dict[int, str]
+    channels: dict[int, tuple[int, str]]
+    summary_start: int
+    message_count: int | None
+
+
+def _summary(buf, name: str, notes: list[str]) -> _Summary | None:
+    """The summary section through the footer, or None (absent, or failing its CRC)."""
+    n = len(buf)
+    if n < 8 + FOOTER_BYTES + 8 or bytes(buf[-8:]) != MAGIC:
+        return None
+    fpos = n - 8 - FOOTER_BYTES
+    c = _Cursor(buf, fpos)
+    if c.take(1)[0] != OP_FOOTER or c.u64() != 20:
+        return None
+    summary_start, summary_offset_start, crc = c.u64(), c.u64(), c.u32()
+    if summary_start == 0:
+        return None
+    if not 8 <= summary_start <= fpos:
+        notes.append(f"{name}: footer damaged (summary start {summary_start}); the chunk index is not used")
+        return None
+    if crc and zlib.crc32(buf[summary_start:fpos + 1 + 8 + 16]) != crc:
+        notes.append(f"{name}: summary fails its CRC; the chunk index is not used")
+        return None
+    end = summary_offset_start if summary_start < summary_offset_start <= fpos else fpos
+    out = _Summary({}, {}, {}, summary_start, None)
+    c = _Cursor(buf, summary_start, end)
+    try:
+        while c.pos < end:
+            op, length = c.take(1)[0], c.u64()
+            body = _Cursor(buf, c.pos, c.pos + length)
+            c.take(length)
+            if op == OP_SCHEMA:
+                sid, tname = _schema(body)
+                out.schemas[sid] = tname
+            elif op == OP_CHANNEL:
+                cid, sid, topic = _channel(body)
+                out.channels[cid] = (sid, topic)
+            elif op == OP_CHUNK_INDEX:
+                t0, t1, off, ln = body.u64(), body.u64(), body.u64(), body.u64()
+                out.chunk_spans[off] = (ln, t0, t1)
+            elif op == OP_STATISTICS:
+                out.message_count = body.u64()
+    except FormatError as exc:
+        notes.append(f"{name}: summary unreadable ({exc}); the chunk index is not used")
+        return None
+    return out
+
+
+def _plausible_chunk(buf, pos: int) -> bool:
+    """Whether a chunk record starts at ``pos`` (used to find the next one after damage)."""
+    c = _Cursor(buf, pos)
+    try:
+        if c.take(1)[0] != OP_CHUNK:
+            return False
+        length = c.u64()
+        end = pos + 9 + length
+        if end > len(buf):
+            return False
+        t0, t1, usize, _ = c.u64(), c.u64(), c.u64(), c.u32()
+        clen = c.u32()
+        if clen > 8 or bytes(c.take(clen)).decode("ascii", "replace") not in COMPRESSIONS or t0 > t1:
+            return False
+        if c.pos + 8 + c.u64() != end or usize > MAX_CHUNK_BYTES:
+            return False
+        return end == len(buf) or buf[end] in KNOWN_OPS
+    except FormatError:
+        return False
+
+
+def _next_chunk(buf, after: int, limit: int, summary: _Summary | None) -> int | None:
+    """Offset of the next chunk after a damaged record (from the index, else by searching)."""
+    if summary is not None:
+        later = [o for o in summary.chunk_spans if o > after]
+        return min(later) if later else None
+    pos = after
+    while True:
+        pos = buf.find(bytes([OP_CHUNK]), pos + 1, limit)
+        if pos < 0:
+            return None
+        if _plausible_chunk(buf, pos):
+            return pos
+
+
+def scan(buf, name: str) -> ScanResult:
+    """Every intact message of an MCAP file's bytes, and what was damaged or cut."""
+    out = ScanResult()
+    if bytes(buf[:8]) != MAGIC:
+        raise FormatError(f"{name} is not an MCAP file (no magic)")
+    summary = _summary(buf, name, out.notes)
+    if summary is not None:
+        out.schemas.update(summary.schemas)
+        out.channels.update({cid: (topic, summary.schemas.get(sid, "")) for cid, (sid, topic) in
+                             summary.channels.items()})
+        out.summary_message_count = summary.message_count
+    n = len(buf)
+    limit = summary.summary_start if summary is not None else n
+    pending: list[Damage] = []          # damage whose end is the next good message
+    last_good: int | None = None
+    pos, ended = 8, False
+
+    def damaged(offset: int, reason: str, span: tuple[int, int] | None) -> None:
+        d = Damage(name, offset, reason)
+        if span is not None:
+            d.start_ns, d.end_ns = span
+        else:
+            d.start_ns = last_good
+            pending.append(d)
+        out.damage.append(d)
+
+    def commit(msgs: list[tuple[int, int, bytes]]) -> None:
+        nonlocal last_good
+        if not msgs:
+            return
+        for d in pending:
+            d.end_ns = msgs[0][1]
+        pending.clear()
+        out.messages.extend(msgs)
+        last_good = msgs[-1][1]
+
+    while pos < limit:
+        if pos + 9 > n:
+            out.truncated, out.truncation_reason = True, f"the file ends inside a record header at byte {pos}"
+            break
+        op = buf[pos]
+        length = struct.unpack_from("<Q", buf, pos + 1)[0]
+        end = pos + 9 + length
+        if op not in KNOWN_OPS or end > n:
+            nxt = _next_chunk(buf, pos, limit, summary)
+            if nxt is None and op in KNOWN_OPS and summary is None:
+                out.truncated = True
+                out.truncation_reason = f"the file ends inside a record at byte {pos} ({end - n} bytes missing)"
+                break
+            span = summary.chunk_spans.get(pos) if summary is not None else None
+            if summary is not None and span is None:
+                out.notes.append(f"{name}: unreadable record at byte {pos} outside the chunks (a message "
+                                 f"index): skipped, no messages lost")
+            else:
+                damaged(pos, f"unreadable record (opcode {op:#x}, length {length})",
+                        span[1:] if span is not None else None)
+            if nxt is None:
+                break
+            pos = nxt
+            continue
+        if op == OP_CHUNK:
+            out.chunks += 1
+            span = summary.chunk_spans.get(pos) if summary is not None else None
+            try:
+                msgs, checked = _chunk(buf, pos + 9, end, out)
+                out.crc_checked_chunks += checked
+                commit(msgs)
+            except FormatError as exc:
+                damaged(pos, f"chunk damaged ({exc})", span[1:] if span is not None else None)
+        elif op in (OP_SCHEMA, OP_CHANNEL, OP_MESSAGE):
+            try:
+                msgs = _records(buf, pos, end, out, None)
+                commit(msgs)
+            except FormatError as exc:
+                damaged(pos, f"record damaged ({exc})", None)
+        elif op == OP_DATA_END:
+            crc = struct.unpack_from("<I", buf, pos + 9)[0] if length >= 4 else 0
+            if crc and zlib.crc32(buf[:pos]) != crc and not out.damage:
+                unchecked = out.chunks - out.crc_checked_chunks
+                out.notes.append(f"{name}: the data section fails its CRC, but every chunk passed its own: "
+                                 f"the damage is in a message index or the metadata, not in the messages"
+                                 if not unchecked else
+                                 f"{name}: the data section fails its CRC; {unchecked} chunks without a CRC "
+                                 f"cannot be checked and may hold damaged messages")
+            ended = True
+            break
+        elif op == OP_FOOTER:
+            ended = True
+            break
+        pos = end
+    if not ended and not out.truncated:
+        out.truncated, out.truncation_reason = True, "no end-of-data record (the writer did not finish)"
+    return out                          # damage still pending: lost from its start to the end
+
+
+def _chunk(buf, start: int, end: int, out: ScanResult) -> tuple[list[tuple[int, int, bytes]], int]:
+    """The messages of one chunk, all or nothing; and 1 if its CRC was checked."""
+    c = _Cursor(buf, start, end)
+    t0, t1, usize, crc = c.u64(), c.u64(), c.u64(), c.u32()
+    comp = c.text()
+    if comp not in COMPRESSIONS:
+        raise FormatError(f"unknown compression {comp[:16]!r}")
+    if usize > MAX_CHUNK_BYTES:
+        raise FormatError(f"states {usize} bytes uncompressed, more than the {MAX_CHUNK_BYTES} read")
+    data = c.take(c.u64())
+    if c.pos != end:
+        raise FormatError("sizes in the chunk header disagree with its length")
+    raw = _decompress(comp, data, usize)
+    if len(raw) != usize:
+        raise FormatError(f"decompresses to {len(raw)} bytes, the header says {usize}")
+    if crc and zlib.crc32(raw) != crc:
+        raise FormatError("CRC mismatch")
+    return _records(raw, 0, len(raw), out, (t0, t1)), int(crc != 0)
+
+
+def _records(buf, pos: int, end: int, out: ScanResult, window: tuple[int, int] | None
+             ) -> list[tuple[int, int, bytes]]:
+    """Schema, channel and message records in buf[pos:end]. Schemas and channels are
+    committed at once (a later chunk needs them); messages are returned."""
+    msgs: list[tuple[int, int, bytes]] = []
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[int, str]] = {}
+    c = _Cursor(buf, pos, end)
+    while c.pos < end:
+        op, length = c.take(1)[0], c.u64()
+        body = _Cursor(buf, c.pos, c.pos + length)
+        c.take(length)
+        if op == OP_MESSAGE:
+            cid, _, log_time = body.u16(), body.u32(), body.u64()
+            body.u64()                                       # publish time
+            if cid not in out.channels and cid not in channels:
+                raise FormatError(f"a message on unknown channel {cid}")
+            if window is not None and not window[0] <= log_time <= window[1]:
+                raise FormatError("a message outside the chunk's time range")
+            msgs.append((cid, log_time, bytes(body.buf[body.pos:body.end])))
+        elif op == OP_SCHEMA:
+            sid, name = _schema(body)
+            schemas[sid] = name
+        elif op == OP_CHANNEL:
+            cid, sid, topic = _channel(body)
+            channels[cid] = (sid, topic)
+        elif op not in KNOWN_OPS:
+            raise FormatError(f"unknown record opcode {op:#x}")
+    out.schemas.update(schemas)
+    for cid, (sid, topic) in channels.items():
+        out.channels[cid] = (topic, out.schemas.get(sid, ""))
+    return msgs
+
+
+def chunk_crc_offset(chunk_index_record: bytes) -> int:
+    """Where the uncompressed_crc of a chunk lies, from the chunk's index record body
+    (message_start_time, message_end_time, chunk_start_offset, …): start + opcode,
+    length and three u64 fields."""
+    chunk_start = struct.unpack_from("<Q", chunk_index_record, 16)[0]
+    return chunk_start + 1 + 8 + 24
+
+
+def finish_crcs(path) -> None:
+    """Write the data-section CRC (DataEnd) and the summary CRC (Footer) of a complete
+    MCAP file in place (rosbags writes both as 0)."""
+    with open(path, "r+b") as fh:
+        buf = fh.read()
+        n = len(buf)
+        fpos = n - 8 - FOOTER_BYTES
+        if n < 8 + FOOTER_BYTES + 8 or buf[fpos] != OP_FOOTER:
+            raise FormatError(f"{path}: no footer to complete")
+        summary_start = struct.unpack_from("<Q", buf, fpos + 9)[0]
+        de = summary_start - 13                            # DataEnd: opcode, length 4, crc
+        if buf[de] != OP_DATA_END or struct.unpack_from("<Q", buf, de + 1)[0] != 4:
+            raise FormatError(f"{path}: no data-end record before the summary")
+        fh.seek(de + 9)
+        fh.write(struct.pack("<I", zlib.crc32(buf[:de])))
+        summary = bytearray(buf[summary_start:fpos + 1 + 8 + 16])
+        fh.seek(fpos + 1 + 8 + 16)
+        fh.write(struct.pack("<I", zlib.crc32(summary)))
