@@ -104,13 +104,13 @@ def _estimate(capsys, bag, out, words=()):
 
 
 @pytest.mark.parametrize("text, words", [
-    ("Qv: 0", "Qv = 0.0 is below its minimum"),
-    ("defect_threshold: 0", "defect_threshold = 0.0 is below its minimum"),
-    ("saturation_mps2: 0", "saturation_mps2 = 0.0 is below its minimum"),
+    ("Qv: 0", "Qv = 0 is below its minimum"),
+    ("defect_threshold: 0", "defect_threshold = 0 is below its minimum"),
+    ("saturation_mps2: 0", "saturation_mps2 = 0 is below its minimum"),
     ("highpass_wavelength_m: .nan", "must be finite"),
     ("dx_m: 1.0e-7", "dx_m = 1e-07 is below its minimum"),
-    ("estimator: 5", "'estimator' must be a mapping"),
-    ("estimator: [1, 2]", "'estimator' must be a mapping"),
+    ("estimator: 5", "expected a mapping of settings, got int"),
+    ("estimator: [1, 2]", "expected a mapping of settings, got list"),
     ("max_speed_mps: 1.0e+9", "max_speed_mps = 1000000000.0 is above its maximum"),
 ])
 def test_params_file_takes_the_nodes_ranges(clean, tmp_path, capsys, text, words):

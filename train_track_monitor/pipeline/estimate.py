@@ -17,7 +17,7 @@ from ..io import messages as m
 from ..io.bags import BagWriter, qos
 from .outputs import output_folder
 from ..estimation.intake import ODOM_ACCEPT, ODOM_ADOPT, InputConditioner, OdometryGate, drive
-from ..estimation.settings import spec_of
+from ..estimation.settings import MODEL
 from ..estimation.setup import build_estimator, load_params
 from ..estimation.streaming import ProfileBlock, StreamingEstimator
 from .recording import Recording, load_recording, simulation_config
@@ -239,7 +239,7 @@ def _faults(est: StreamingEstimator) -> dict:
 def poor_data_notes(rec: Recording, prof: ProfileBlock) -> list[str]:
     """Where the data cannot give a meaningful profile, say so."""
     notes = []
-    fs = spec_of("fs_Hz")
+    fs = MODEL["fs_Hz"]
     if not fs.low <= rec.fs_Hz <= fs.high:
         notes.append(f"the data are too poor: sampled at {rec.fs_Hz:.3g} Hz, outside the {fs.low:g}-{fs.high:g} Hz "
                      f"the estimator is made for (the node refuses it); the profile is not meaningful")
