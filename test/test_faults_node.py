@@ -204,3 +204,33 @@ def test_recorder_on_a_full_disk_stops_cleanly_and_keeps_what_was_flushed(tmp_pa
     assert main(["recover", str(tmp_path / "b"), "--out", str(tmp_path / "recovered")]) == 0
     got = len(read_bag(tmp_path / "recovered").of("odom"))
     assert 0.5 * written <= got <= written
+
+
+def test_imu_sample_stamped_an_hour_ahead_does_not_break_the_alignment(runs):
+    from faultdata import items as _  # noqa: F401 - the Imu form is built here
+    from train_track_monitor.pipeline.recording import run_messages
+    msgs = [(t, ty, d) for _, batch in run_messages(runs[4], "imu", 50) for t, _, d in batch
+            for ty in [m.IMU if t.endswith("/imu") else m.ODOMETRY if t == m.ODOM_TOPIC else None] if ty]
+    k = [i for i, x in enumerate(msgs) if x[1] == m.IMU][16000]          # 2 s in
+    bad = m.deserialize(msgs[k][2], m.IMU)
+    bad.header.stamp.sec += 3600
+    msgs[k] = (msgs[k][0], m.IMU, m.serialize(bad))
+    with ros_context() as (ctx, ex, nodes):
+        est = EstimatorNode(context=ctx, parameter_overrides=params(input="imu", imu_qos_depth=20000,
+                                                                    diagnostics_period_s=0.2))
+        probe = Probe(ctx, {m.PROFILE_TOPIC: m.POINTCLOUD2})
+        nodes += [est, probe.node]
+        for n in nodes:
+            ex.add_node(n)
+        for i, (topic, ty, data) in enumerate(msgs):
+            probe.publish(topic, ty, data)
+            if i == 0:
+                spin_until(ex, lambda: probe.pubs[topic].get_subscription_count() > 0, 5.0)
+            if i % 200 == 0:
+                for _ in range(250):
+                    ex.spin_once(timeout_sec=0.0)
+        spin_until(ex, lambda: False, 1.0)
+        v = est.status_values()
+    # without the hold every later instant would go out incomplete (~3000); a few do when the loaded test stalls
+    assert v["samples_future"] == 1 and v["instants_incomplete"] < 100 and v["internal_errors"] == 0
+    assert v["samples_accepted"] >= 4900 and v["profile_points"] > 2000

@@ -284,11 +284,36 @@ class ImuAligner:
     _newest_ns: int | None = None
     late: int = 0
     incomplete: int = 0
+    max_jump_s: float = FaultLimits.max_stamp_jump_s   # a stamp further ahead of the newest is held back
+    resync: int = FaultLimits.resync_samples            # instants of a stream ahead or behind that confirm it
+    future: int = 0                                     # samples stamped too far ahead, dropped
+    resyncs: int = 0
+    _odd: list = field(default_factory=list)            # consecutive samples far ahead or behind
 
     def add(self, channel: int, stamp_ns: int, value: float) -> None:
-        if self._released_ns is not None and stamp_ns <= self._released_ns:
-            self.late += 1
+        ahead = self._newest_ns is not None and stamp_ns > self._newest_ns + self.max_jump_s * 1e9
+        behind = self._released_ns is not None and stamp_ns <= self._released_ns
+        if ahead or behind:
+            # one wrong stamp must not hold the alignment (or stop it): such samples wait until
+            # resync x channels of them continue each other (a jump, a restarted source)
+            if self._odd and not (0 < stamp_ns - self._odd[-1][1] <= self.max_jump_s * 1e9 or
+                                  stamp_ns == self._odd[-1][1]):
+                self._odd.clear()
+            self._odd.append((channel, stamp_ns, value))
+            if len(self._odd) < self.resync * self.n_channels:
+                if ahead:
+                    self.future += 1
+                else:
+                    self.late += 1
+                return
+            odd, self._odd = self._odd, []
+            self._rows.clear()
+            self._newest_ns = self._released_ns = None
+            self.resyncs += 1
+            for c, st, v in odd:
+                self.add(c, st, v)
             return
+        self._odd.clear()
         row = self._rows.get(stamp_ns)
         if row is None:
             row = self._rows[stamp_ns] = [np.full(self.n_channels, np.nan), np.zeros(self.n_channels, bool)]

@@ -116,7 +116,8 @@ class EstimatorNode(Node):
         self.cond = InputConditioner.from_config(self.p["fs_Hz"], len(m.CHANNELS), cfg.intake, cfg.limits)
         self.gate = OdometryGate(cfg.limits)
         self.intake = self.cond.intake
-        self.aligner = ImuAligner(len(m.CHANNELS), self.p["imu_timeout_s"])
+        self.aligner = ImuAligner(len(m.CHANNELS), self.p["imu_timeout_s"], max_jump_s=cfg.limits.max_stamp_jump_s,
+                                  resync=cfg.limits.resync_samples)
         # counters beyond the intake's
         self.rejected_messages = 0
         self.reject_reasons: dict[str, int] = {}
@@ -401,7 +402,8 @@ class EstimatorNode(Node):
     def fault_values(self) -> dict:
         """What the fault handling did (FaultLimits): the same counters ``estimate`` writes."""
         c, g, e = self.intake.count, self.gate.count, self.est
-        return {"samples_future": c.future, "stamp_jumps": c.jumps, "stamp_resyncs": c.resyncs,
+        return {"samples_future": c.future + self.aligner.future, "stamp_jumps": c.jumps,
+                "stamp_resyncs": c.resyncs + self.aligner.resyncs,
                 "odom_nonfinite": g.nonfinite, "odom_implausible_speed": g.implausible_speed,
                 "odom_stale": g.stale, "odom_outliers": g.jumps, "relocalisations": e.relocalisations,
                 "standstill_restarts": e.standstill_restarts, "chainage_gaps": e.chainage_gaps,
