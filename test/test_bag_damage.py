@@ -77,7 +77,9 @@ def test_estimate_skips_a_damaged_chunk_and_names_its_seconds(bag, where, capsys
     out = capsys.readouterr().out
     t0 = summary.statistics.message_start_time
     lo, hi = (c.message_start_time - t0) * 1e-9, (c.message_end_time - t0) * 1e-9
-    notes = json.loads((root / f"est_{where}" / "summary.json").read_text())["notes"]
+    summary = json.loads((root / f"est_{where}" / "summary.json").read_text())
+    notes = summary["notes"]
+    assert summary["damaged"]
     damage = [n for n in notes if n.startswith("bag damaged")]
     assert len(damage) == 1 and f"{lo:.2f}-{hi:.2f} s lost" in damage[0] and "bag damaged" in out
     assert _rows(root / f"est_{where}") >= 0.8 * _rows(root / "clean")

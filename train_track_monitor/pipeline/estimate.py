@@ -189,7 +189,7 @@ def run_estimate(bag: str, out: str, modes: int | None = 16, vehicle: str | None
         "bag": str(bag), "input": rec.input_form, "duration_s": rec.duration_s, "fs_Hz": rec.fs_Hz,
         "samples": int(rec.stamps_ns.size), "input_faults": faults,
         "estimator": info, "params_file": params, "notes": rec.notes + fault_notes(faults, rec.fs_Hz),
-        "truncated": rec.truncated, "seconds_lost": lost_s,
+        "truncated": rec.truncated, "seconds_lost": lost_s, "damaged": rec.damaged,
         "profile_points": int(prof.x_m.size),
         "chainage_m": [float(prof.x_m[0]), float(prof.x_m[-1])] if prof.x_m.size else None,
         "timing": {"build_s": t_build, "estimate_s": t_run, "cores": _cores(),
@@ -257,6 +257,9 @@ def fault_notes(faults: dict, fs_Hz: float) -> list[str]:
                      f"axle-box samples dropped")
     if f.get("samples_future"):
         notes.append(f"{f['samples_future']} axle-box samples stamped too far ahead dropped")
+    if f.get("stamp_jumps"):
+        notes.append(f"axle-box stamps jumped ahead {f['stamp_jumps']} time(s), confirmed by the stream: "
+                     f"a long gap each, the filter restarts")
     if f.get("stamp_resyncs"):
         notes.append(f"axle-box stamps stepped back {f['stamp_resyncs']} time(s): resynchronised, filter restarted")
     odom = {k: f.get(f"odom_{k}", 0) for k in ("nonfinite", "implausible_speed", "stale", "outliers")}
