@@ -40,7 +40,7 @@ estimator_node:
     max_speed_mps: 150.0                    # odometry faster than this is rejected [m/s]
     chainage_tolerance_m: 5.0               # odometry off its predecessor's s + v dt by more is an outlier [m]
     relocalise_after: 5                     # consecutive consistent odometry messages that confirm a chainage jump [messages]
-    max_odom_gap_s: 10.0                    # odometry further apart is checked like a jump [s]
+    max_odom_gap_s: 60.0                    # odometry further apart is checked like a jump [s]
     min_speed_mps: 2.0                      # slower is not mapped; motion resuming restarts the filter [m/s]
     max_gap_mapped_m: 5.0                   # mapped samples further apart in chainage are not bridged [m]
     max_unmapped_s: 30.0                    # samples waiting longer for odometry are dropped [s]

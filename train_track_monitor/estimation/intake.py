@@ -59,7 +59,7 @@ class FaultLimits:
     max_speed_mps: float = 150.0      # odometry speed beyond this is not believed
     chainage_tolerance_m: float = 5.0  # |s − (s_last + v Δt)| allowed beyond 10 % of v Δt and 1 m/s² Δt²
     relocalise_after: int = 5         # consecutive consistent odometry messages that confirm a jump
-    max_odom_gap_s: float = 10.0      # odometry further apart is checked against the samples only
+    max_odom_gap_s: float = 60.0      # odometry further apart is a jump (the dt^2 tolerance means little beyond)
     min_speed_mps: float = 2.0        # slower (standstill, creeping, reversing) is not mapped
     max_gap_mapped_m: float = 5.0     # mapped samples further apart in chainage are not bridged
     max_unmapped_s: float = 30.0      # samples waiting for odometry beyond this are dropped (oldest first)

@@ -291,11 +291,10 @@ class StreamingEstimator:
         t, r, v = t[ready], r[ready], v[ready]
         lim = self.cfg.limits
         s = hermite_chainage(t, ot, os_, ov)
-        # what cannot be mapped: long before the odometry (a stream that restarted behind it),
-        # standstill and creeping (the model's band is not excited), reversing (chainage mapped already)
-        early = t < ot[0] - lim.max_stamp_jump_s * 1e9
-        if self._frame_ns is not None:
-            early |= t < self._frame_ns
+        # what is not mapped: samples of an old frame (before a relocalisation), standstill and
+        # creeping (the model's band is not excited), reversing (chainage mapped already; this also
+        # drops a restarted stream's samples until the odometry follows it)
+        early = t < self._frame_ns if self._frame_ns is not None else np.zeros(t.size, bool)
         slow = np.abs(np.interp(t, ot, ov)) < lim.min_speed_mps
         prev = -np.inf if self._s_max is None else self._s_max
         ahead = s > np.maximum.accumulate(np.r_[prev, s[:-1]])
