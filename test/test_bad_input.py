@@ -5,8 +5,6 @@ Runs in-process (``cli.main``): a traceback would be an exception here and fail 
 from __future__ import annotations
 
 import json
-from pathlib import Path
-
 import numpy as np
 import pytest
 

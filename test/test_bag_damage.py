@@ -146,8 +146,8 @@ def test_bags_without_crcs_still_read_and_damage_is_not_blamed_on_the_data(bag, 
     # without a CRC most flipped bytes in a zstd payload decode to slightly wrong values (not detectable);
     # whatever they decode to, estimate goes on and blames no data fault on them
     for k, frac in enumerate((0.3, 0.5, 0.7, 0.97)):
-        dmg = _damaged_copy(plain, root / f"plain_dmg{k}", lambda b: _flip(b, c.chunk_start_offset
-                                                                          + int(c.chunk_length * frac), 2))
+        at = c.chunk_start_offset + int(c.chunk_length * frac)
+        dmg = _damaged_copy(plain, root / f"plain_dmg{k}", lambda b: _flip(b, at, 2))
         capsys.readouterr()
         assert main(["estimate", str(dmg), "--out", str(root / f"plain_est{k}")]) == 0
         io = capsys.readouterr()

@@ -185,7 +185,7 @@ def test_recorder_on_a_full_disk_stops_cleanly_and_keeps_what_was_flushed(tmp_pa
     with ros_context() as (ctx, ex, nodes):
         sim = SimulatorNode(context=ctx, parameter_overrides=params(duration_s=3.0, start_delay_s=0.0))
         rec = RecorderNode(context=ctx, parameter_overrides=params(bag=str(tmp_path / "b"), topics=["odom"],
-                                                                    flush_period_s=0.1))
+                                                                   flush_period_s=0.1))
         probe = Probe(ctx, {m.DIAGNOSTICS_TOPIC: m.DIAGNOSTIC_ARRAY})
         nodes += [sim, rec, probe.node]
         for n in nodes:
@@ -207,7 +207,6 @@ def test_recorder_on_a_full_disk_stops_cleanly_and_keeps_what_was_flushed(tmp_pa
 
 
 def test_imu_sample_stamped_an_hour_ahead_does_not_break_the_alignment(runs):
-    from faultdata import items as _  # noqa: F401 - the Imu form is built here
     from train_track_monitor.pipeline.recording import run_messages
     msgs = [(t, ty, d) for _, batch in run_messages(runs[4], "imu", 50) for t, _, d in batch
             for ty in [m.IMU if t.endswith("/imu") else m.ODOMETRY if t == m.ODOM_TOPIC else None] if ty]

@@ -272,7 +272,8 @@ def fault_notes(faults: dict, fs_Hz: float) -> list[str]:
         notes.append(f"motion resumed {f['standstill_restarts']} time(s) after a standstill or reversal: "
                      f"the filter restarts there")
     for kind, what in (("slow", "below the minimum speed (standstill)"), ("reversing", "reversing"),
-                       ("before_odometry", "before the odometry"), ("waited_too_long", "waiting too long for odometry")):
+                       ("before_odometry", "before the odometry"),
+                       ("waited_too_long", "waiting too long for odometry")):
         n = f.get(f"samples_unmapped_{kind}", 0)
         if n:
             notes.append(f"{n} samples ({n / fs_Hz:.1f} s) {what}: not mapped to the profile")
