@@ -38,7 +38,7 @@ estimator_node:
     max_stamp_jump_s: 2.0                   # samples stamped further ahead are held until resync_samples rows confirm them [s]
     resync_samples: 200                     # consecutive consistent rows that confirm a stamp jump, or a stream behind the last stamp [samples]
     max_speed_mps: 150.0                    # odometry faster than this is rejected [m/s]
-    chainage_tolerance_m: 5.0               # odometry off its predecessor's s + v dt by more is an outlier [m]
+    chainage_tolerance_m: 5.0               # odometry further than this off its predecessor's s + v dt is an outlier [m]
     relocalise_after: 5                     # consecutive consistent odometry messages that confirm a chainage jump [messages]
     max_odom_gap_s: 60.0                    # odometry further apart is checked like a jump [s]
     min_speed_mps: 2.0                      # slower is not mapped; motion resuming restarts the filter [m/s]
