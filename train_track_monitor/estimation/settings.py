@@ -91,8 +91,8 @@ SETTINGS: tuple[ParamSpec, ...] = (
     _s("resync_samples", "limits.resync_samples", "consecutive consistent rows that confirm a stamp jump, or a "
        "stream behind the last stamp (a wrong stamp, a source restart)", "samples", 10, 100000),
     _s("max_speed_mps", "limits.max_speed_mps", "odometry faster than this is rejected", "m/s", 1.0, 200.0),
-    _s("chainage_tolerance_m", "limits.chainage_tolerance_m", "odometry further than this off its predecessor's s + v dt "
-       "(plus 10 % of v dt and 1 m/s^2 dt^2) is an outlier", "m", 0.1, 1000.0),
+    _s("chainage_tolerance_m", "limits.chainage_tolerance_m", "odometry further than this off its "
+       "predecessor's s + v dt (plus 10 % of v dt and 1 m/s^2 dt^2) is an outlier", "m", 0.1, 1000.0),
     _s("relocalise_after", "limits.relocalise_after", "consecutive consistent odometry messages that confirm "
        "a chainage jump: the profile restarts there", "messages", 2, 1000),
     _s("max_odom_gap_s", "limits.max_odom_gap_s", "odometry further apart is checked like a jump", "s", 0.1, 600.0),
