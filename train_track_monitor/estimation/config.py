@@ -18,7 +18,7 @@ from ..model.sensor import SensorConfig
 from ..model.statespace import DISCRETISATIONS
 from .baselines import DintConfig
 from .dkf import DKFParams
-from .intake import IntakeConfig
+from .intake import FaultLimits, IntakeConfig
 
 METHODS = ("dkf", "akf", "dint")
 HOLDS = tuple(d for d in DISCRETISATIONS if d != "zoh")    # the estimator's model: lagrange (default) or foh
@@ -48,3 +48,4 @@ class EstimatorConfig:
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     discretisation: str = "lagrange"         # the model's input hold (model/statespace.py): lagrange or foh
     sensor: SensorConfig = field(default_factory=SensorConfig)   # the accelerometers (model/sensor.py)
+    limits: FaultLimits = field(default_factory=FaultLimits)   # what one message may do (both drivers)
