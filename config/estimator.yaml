@@ -11,6 +11,7 @@ estimator_node:
     imu_timeout_s: 0.05                     # Imu form: an instant is released this long after newer stamps, complete or not [s]
     odom_timeout_s: 0.5                     # odometry older than this (stream time) is absent: ERROR, no profile [s]
     accel_qos_depth: 100                    # keep-last depth of the axle_box/accel subscription [messages]
+    odom_qos_depth: 100                     # keep-last depth of the odom subscription [messages]
     imu_qos_depth: 1000                     # keep-last depth of each Imu subscription [messages]
     imu_best_effort: false                  # Imu subscriptions best effort instead of reliable
     diagnostics_period_s: 1.0               # period of /diagnostics [s]
@@ -34,4 +35,5 @@ estimator_node:
     defect_separation_m: 1.0                # one defect is reported per this distance [m]
     quality_segment_m: 200.0                # segment length of the track quality index; 0: off [m]
     dint_highpass_Hz: 0.5                   # double integration only: its drift high-pass [Hz]
+    channel_gains: [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]   # relative sensitivity of each channel, w1_left..w4_right (tune --calibrate); divided out before the filter
     calibration_file: estimator_params.yaml # ~/save_calibration writes the settings in use here

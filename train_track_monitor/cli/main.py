@@ -110,6 +110,7 @@ def _add_simulate(sub) -> None:
     f.add_argument("--accel-bias", type=_non_negative, help="per-channel bias, +-m/s^2")
     f.add_argument("--internal-rate", type=_positive(), help="internal rate of the truth, Hz (default 16000)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing bag")
+    _fault_args(p)
     p.set_defaults(func=_cmd_simulate)
 
 
@@ -122,6 +123,35 @@ def _lowpass(text: str) -> tuple[int, float]:
     if order < 0 or hz <= 0 or len(parts) != 2:
         raise argparse.ArgumentTypeError(f"expected ORDER >= 0 and HZ > 0, got {text!r}")
     return order, hz
+
+
+def _pair(kinds: tuple, text_help: str):
+    def conv(text: str):
+        parts = text.split(":")
+        try:
+            if len(parts) != len(kinds):
+                raise ValueError
+            return tuple(k(x) for k, x in zip(kinds, parts))
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(f"expected {text_help}, got {text!r}") from exc
+    conv.__name__ = text_help
+    return conv
+
+
+def _fault_args(p) -> None:
+    """Odometry and channel faults of ``simulate`` (sim/faults.py); they replace the scenario's."""
+    g = p.add_argument_group("measurement faults (sim/faults.py; T1-T4 preset them)")
+    g.add_argument("--odom-scale", type=float, metavar="E", help="odometry scale error (0.01: reads 1 %% fast)")
+    g.add_argument("--odom-slide", type=_pair((float, float, float), "T:DURATION:DEPTH"), action="append",
+                   metavar="T:DUR:DEPTH", help="a wheel slide from T s lasting DUR s, peak relative speed "
+                   "deficit DEPTH (negative: a slip); repeatable")
+    g.add_argument("--odom-fix-every", type=_non_negative, metavar="M", help="a position fix every M metres "
+                   "(pose.covariance[0] small); 0: at the start only")
+    for name, what in (("gain", "CH:G sensitivity factor (0.92: 8 %% low)"),
+                       ("drift", "CH:D relative gain change over the run"),
+                       ("stuck", "CH:T channel stuck from T s")):
+        g.add_argument(f"--channel-{name}", type=_pair((str, float), "CH:VALUE"), action="append",
+                       metavar="CH:X", help=f"{what}; CH is w1_left..w4_right; repeatable")
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:

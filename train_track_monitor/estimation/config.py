@@ -15,8 +15,11 @@ from dataclasses import dataclass, field
 from ..detection.defects import DetectorConfig
 from ..detection.quality import QualityConfig
 from .baselines import DintConfig
+from .chainage import ChainageConfig
 from .dkf import DKFParams
+from .health import HealthConfig
 from .intake import IntakeConfig
+from .uncertainty import UncertaintyConfig
 
 METHODS = ("dkf", "akf", "dint")
 
@@ -28,6 +31,8 @@ class CalibrationConfig:
     wheelset_mass_scale: float = 1.0
     track_stiffness_scale: float = 1.0       # of the given track file's k_t (tune --calibrate --track)
     track_damping_scale: float = 1.0         # of its c_t
+    # relative sensitivity of each channel, w1_left..w4_right (health.py); divided out before the filter
+    channel_gains: list = field(default_factory=lambda: [1.0] * 8)
 
 
 @dataclass
@@ -43,3 +48,6 @@ class EstimatorConfig:
     intake: IntakeConfig = field(default_factory=IntakeConfig)
     dint: DintConfig = field(default_factory=DintConfig)
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
+    chainage: ChainageConfig = field(default_factory=ChainageConfig)        # odometry checked by the wheelbase
+    health: HealthConfig = field(default_factory=HealthConfig)              # sensor health
+    uncertainty: UncertaintyConfig = field(default_factory=UncertaintyConfig)   # the published σ

@@ -85,6 +85,8 @@ SETTINGS: tuple[ParamSpec, ...] = (
        0.0, 10000.0),
     _s("dint_highpass_Hz", "dint.highpass_Hz", "double integration only: its drift high-pass", "Hz",
        0.01, 100.0),
+    _s("channel_gains", "calibration.channel_gains", "relative sensitivity of each channel, w1_left..w4_right "
+       "(tune --calibrate); divided out before the filter", "", 0.5, 2.0),
 )
 BY_NAME = {s.name: s for s in SETTINGS}
 

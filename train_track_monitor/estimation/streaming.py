@@ -29,6 +29,9 @@ import numpy as np
 from ..detection.defects import DefectDetector
 from ..detection.quality import QualityIndex
 from .baselines import AugmentedKalmanFilter, DoubleIntegration
+from .chainage import ChainageFusion
+from .health import SensorHealth
+from .uncertainty import BandSigma
 from .config import METHODS, EstimatorConfig
 from .dkf import SteadyStateDKF
 from .fusion import DriftHighpass, fuse_rail, fusion_weights
@@ -97,6 +100,17 @@ class StreamingEstimator:
         self.sigma_r = self.filter.sigma_p / self.kH
         self._w = fusion_weights(self.sigma_r)        # 1/σ² (fusion.py)
         self._odom: list[tuple[int, float, float]] = []
+        # the odometry is corrected by the data before it maps anything (chainage.py)
+        self.chain = ChainageFusion(self.delay, rails, 1.0 / model.dt, self.cfg.chainage) if self.cfg.chainage.enabled else None
+        # suspect channels leave the fusion (health.py); σ in the scored band (uncertainty.py)
+        self.health = SensorHealth(vehicle.sensor_names, rails, self.cfg.dx_m, self.cfg.intake.saturation_mps2,
+                                   self.cfg.health) if self.cfg.health.enabled else None
+        self.band_sigma = BandSigma(self.cfg.dx_m, {"left": self.left, "right": self.right},
+                                    self.cfg.uncertainty) if self.cfg.uncertainty.enabled else None
+        g = np.asarray(self.cfg.calibration.channel_gains, float)
+        if g.shape != (len(rails),) or not np.all(g > 0):
+            raise ValueError(f"channel_gains must be {len(rails)} positive numbers, got {list(g)}")
+        self._gains = g if np.any(g != 1.0) else None      # calibrated relative sensitivities
         self._reset_stream()
         self.restarts = 0
         self.samples_in = 0
@@ -118,6 +132,14 @@ class StreamingEstimator:
         detector, quality index (odometry, counters and the filter's gains stay)."""
         n_wheels = len(self.delay)
         self.filter.reset()
+        if self.chain is not None:
+            self.chain.reset_signals()
+        if self.health is not None:
+            self.health._prev = None                     # the filter's restart is not a profile step
+        if self.band_sigma is not None:
+            self.band_sigma.reset()
+        self._vw_last: dict[str, np.ndarray] = {}        # the fusion weights of the last point, per rail
+        self._offset: dict[str, float] = {}
         self._dkf_t = np.zeros(0, np.int64)          # stamps of samples inside the filter's block buffer
         self._dkf_v = np.zeros((0, n_wheels), bool)
         self._pending_t: list[np.ndarray] = []      # estimates waiting for odometry
@@ -143,9 +165,15 @@ class StreamingEstimator:
         return out
 
     # ------------------------------------------------------------ inputs
-    def add_odometry(self, stamp_ns: int, chainage_m: float, speed_mps: float) -> list[ProfileBlock]:
-        """One odometry message (chainage of the leading wheelset m, speed m/s)."""
-        if not self._append_odom(stamp_ns, chainage_m, speed_mps):
+    def add_odometry(self, stamp_ns: int, chainage_m: float, speed_mps: float, variance_m2: float = 0.0
+                     ) -> list[ProfileBlock]:
+        """One odometry message (chainage of the leading wheelset m, speed m/s, pose.covariance[0] m²)."""
+        if self.chain is not None:
+            released = self.chain.add_odometry(stamp_ns, chainage_m, speed_mps, variance_m2)
+            if not any([self._append_odom(*o) for o in released]):
+                return []
+            stamp_ns = self._odom[-1][0]
+        elif not self._append_odom(stamp_ns, chainage_m, speed_mps):
             return []  # stale or repeated odometry: ignored (the node counts it)
         # mapping and fusion run when samples arrive (add_samples); here only when
         # samples are waiting for this very message (odometry behind the samples)
@@ -153,12 +181,17 @@ class StreamingEstimator:
             return self._map_pending(final=False)
         return []
 
-    def add_odometry_many(self, stamps_ns: np.ndarray, chainage_m: np.ndarray, speed_mps: np.ndarray
-                          ) -> list[ProfileBlock]:
+    def add_odometry_many(self, stamps_ns: np.ndarray, chainage_m: np.ndarray, speed_mps: np.ndarray,
+                          variance_m2: np.ndarray | None = None) -> list[ProfileBlock]:
         """Several odometry messages at once, for an offline driver that gives the samples
         right after: the next ``add_samples`` (or ``finish``) maps what they cover."""
-        for st, s_, v in zip(stamps_ns.tolist(), chainage_m.tolist(), speed_mps.tolist()):
-            self._append_odom(st, s_, v)
+        var = np.zeros(len(stamps_ns)) if variance_m2 is None else np.asarray(variance_m2, float)
+        for st, s_, v, c in zip(stamps_ns.tolist(), chainage_m.tolist(), speed_mps.tolist(), var.tolist()):
+            if self.chain is None:
+                self._append_odom(st, s_, v)
+            else:
+                for o in self.chain.add_odometry(st, s_, v, c):
+                    self._append_odom(*o)
         return []
 
     def _append_odom(self, stamp_ns: int, chainage_m: float, speed_mps: float) -> bool:
@@ -171,6 +204,10 @@ class StreamingEstimator:
     def add_samples(self, stamps_ns: np.ndarray, accel: np.ndarray) -> list[ProfileBlock]:
         """A block of samples (L stamps, L×8 m/s²); NaN rows skip their updates."""
         accel = np.asarray(accel, dtype=float)
+        if self.health is not None:
+            self.health.add_raw(accel)
+        if self._gains is not None:
+            accel = accel / self._gains                  # calibrated relative sensitivities
         self.samples_in += accel.shape[0]
         self.samples_skipped += int((~np.all(np.isfinite(accel), axis=1)).sum())
         self._dkf_t = np.concatenate([self._dkf_t, np.asarray(stamps_ns, dtype=np.int64)])
@@ -182,6 +219,9 @@ class StreamingEstimator:
         """End of data: map what waits (extrapolating odometry), emit the rest, and
         judge the last defects and quality segments."""
         self._take(self.filter.flush())
+        if self.chain is not None:
+            for o in self.chain.flush():
+                self._append_odom(*o)
         out = self._map_pending(final=True)
         tail_d = self.detector.finish() if self.detector is not None else []
         tail_q = self.quality.finish() if self.quality is not None else []
@@ -200,6 +240,9 @@ class StreamingEstimator:
             self._pending_t.append(self._dkf_t[:k])
             self._pending_r.append(p / self.kH)
             self._pending_v.append(self._dkf_v[:k])
+            if self.chain is not None:                   # the wheels' estimates also feed the ruler
+                for o in self.chain.add_signals(self._dkf_t[:k], self._pending_r[-1], self._dkf_v[:k]):
+                    self._append_odom(*o)
             self._dkf_t, self._dkf_v = self._dkf_t[k:], self._dkf_v[k:]
 
     # ---------------------------------------------------------- internals
@@ -234,8 +277,16 @@ class StreamingEstimator:
         if x is None:
             return []
         r, measured = self._wheels_at(x)
-        fused = {rail: fuse_rail(r[:, cols], measured[:, cols], self.sigma_r[cols], self._w[cols])
-                 for rail, cols in (("left", self.left), ("right", self.right))}
+        if self.health is not None:                      # a suspect channel's wheel leaves its rail's fusion
+            measured = measured & (self.health.fusion_weights(x, r, measured) > 0)
+        fused = {}
+        for rail, cols in (("left", self.left), ("right", self.right)):
+            mean, sigma = fuse_rail(r[:, cols], measured[:, cols], self.sigma_r[cols], self._w[cols])
+            vw = measured[:, cols] * self._w[cols]
+            vw[vw.sum(axis=1) == 0] = self._w[cols]
+            if self.band_sigma is not None:              # σ in the scored band (uncertainty.py)
+                sigma = self.band_sigma.sigma(rail, r[:, cols], vw, mean, x)
+            fused[rail] = (mean + self._level_offset(rail, r[:, cols], vw), sigma)
         left, right = self._drift.apply(fused["left"][0], fused["right"][0])
         blk = ProfileBlock(x, left, right, fused["left"][1], fused["right"][1], self._final_stamps(x))
         if self.detector is not None:
@@ -245,6 +296,24 @@ class StreamingEstimator:
         self._next_i = int(round(x[-1] / self.cfg.dx_m)) + 1
         self._trim(x[-1])
         return [blk]
+
+    def _level_offset(self, rail: str, r: np.ndarray, vw: np.ndarray) -> np.ndarray:
+        """Keep the fused profile continuous where a rail's fusion weights change (a channel that
+        dies or is judged suspect leaves, or comes back).
+
+        Each wheel's estimate carries its own long-wavelength drift (cm over a run, removed by
+        the high-pass afterwards); a change of the weights would turn the drifts' difference into
+        a step, which rings in every band. At each change the level is carried over: the offset
+        grows by the fused value with the old weights minus the one with the new, at that point."""
+        wn = vw / vw.sum(axis=1, keepdims=True)
+        prev = np.vstack([self._vw_last.get(rail, wn[:1]), wn[:-1]])
+        self._vw_last[rail] = wn[-1:].copy()
+        jump = ((prev - wn) * r).sum(axis=1)                 # old-weight minus new-weight fusion at each point
+        jump[np.all(np.abs(prev - wn) < 1e-12, axis=1)] = 0.0
+        off = self._offset.get(rail, 0.0) + np.cumsum(jump)
+        if off.size:
+            self._offset[rail] = float(off[-1])
+        return off
 
     def _grid(self, final: bool) -> np.ndarray | None:
         """Grid points (m) that every wheel has passed and that were not emitted yet."""

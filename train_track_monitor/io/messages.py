@@ -179,9 +179,10 @@ def encode_imu(stamp: int, channel: str, accel_z: float, variance: float = 0.0) 
 
 
 # ------------------------------------------------------------- Odometry
-def encode_odometry(stamp: int, chainage_m: float, speed_mps: float) -> bytes:
+def encode_odometry(stamp: int, chainage_m: float, speed_mps: float, position_variance_m2: float = 0.0) -> bytes:
     g = "geometry_msgs/msg/"
     cov = np.zeros(36)
+    cov[0] = position_variance_m2                      # chainage variance: small at a position fix
     pose = T(g + "PoseWithCovariance")(
         pose=T(g + "Pose")(position=T(g + "Point")(x=float(chainage_m), y=0.0, z=0.0),
                            orientation=T(g + "Quaternion")(x=0.0, y=0.0, z=0.0, w=1.0)), covariance=cov)
@@ -191,6 +192,11 @@ def encode_odometry(stamp: int, chainage_m: float, speed_mps: float) -> bytes:
         covariance=cov.copy())
     msg = T(ODOMETRY)(header=header(stamp, "track"), child_frame_id="base_link", pose=pose, twist=twist)
     return serialize(msg)
+
+
+def decode_odometry_variance_batch(datas: list[bytes | memoryview]) -> np.ndarray:
+    """pose.covariance[0] (chainage variance, m²) of many Odometry messages."""
+    return np.array([float(deserialize(d, ODOMETRY).pose.covariance[0]) for d in datas])
 
 
 def decode_odometry(msg: Any) -> tuple[int, float, float]:

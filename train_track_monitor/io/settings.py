@@ -44,6 +44,13 @@ class ParamSpec:
         elif kind is str:
             if not isinstance(value, str):
                 return f"{self.name} must be a string, got {value!r}"
+        elif kind is list and self.default and isinstance(self.default[0], float):
+            if (not isinstance(value, (list, tuple)) or len(value) != len(self.default)
+                    or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                               and (self.low is None or v >= self.low) and (self.high is None or v <= self.high)
+                               for v in value)):
+                return (f"{self.name} must be {len(self.default)} numbers in [{self.low:g}, {self.high:g}], "
+                        f"got {value!r}")
         elif kind is list:
             if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
                 return f"{self.name} must be a list of strings, got {value!r}"

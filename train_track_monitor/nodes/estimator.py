@@ -37,6 +37,8 @@ from .usage import usage
 
 STATUS_NAME = "train_track_monitor/estimator"
 QUALITY_NAME = "train_track_monitor/track_quality"   # the latest 200 m segment (detection/quality.py)
+CHAINAGE_NAME = "train_track_monitor/chainage"       # the odometry checked by the wheelbase (chainage.py)
+SENSORS_NAME = "train_track_monitor/sensors"         # per-channel health (health.py)
 
 
 class LatencyHistogram:
@@ -138,7 +140,8 @@ class EstimatorNode(Node):
                 self.inputs.append(self.create_subscription(Imu, m.imu_topic(c), lambda d, j=j: self._on_imu(j, d),
                                                             q, raw=True))
             self.inputs.append(self.create_timer(0.02, self._drain_imu))
-        self.inputs.append(self.create_subscription(Odometry, m.ODOM_TOPIC, self._on_odom, qos_profile(100), raw=True))
+        self.inputs.append(self.create_subscription(Odometry, m.ODOM_TOPIC, self._on_odom,
+                                                       qos_profile(self.p["odom_qos_depth"]), raw=True))
         self.get_logger().info(f"estimating from {self.p['input']} input at {self.p['fs_Hz']:g} Hz, "
                                f"{self.info['model']} ({self.info['states']} states)")
 
@@ -256,7 +259,7 @@ class EstimatorNode(Node):
         self.odom_received += 1
         self.last_odom_stamp = stamp
         self.last_odom_wall = time.monotonic()
-        self._publish(self.est.add_odometry(stamp, s, v))
+        self._publish(self.est.add_odometry(stamp, s, v, float(msg.pose.covariance[0])))
         self.proc_s += time.perf_counter() - t0
 
     def _feed(self, stamps: np.ndarray, accel: np.ndarray) -> None:
@@ -371,6 +374,7 @@ class EstimatorNode(Node):
         else:
             level, msg = "OK", f"estimating, {v['input_rate_Hz']:.0f} samples/s"
         statuses = [m.status(level, STATUS_NAME, msg, "axle_box", v)]
+        statuses += self._trust_statuses()
         if self.quality_segments:
             q = self.quality_segments[-1]
             statuses.append(m.status("OK", QUALITY_NAME,
@@ -381,6 +385,47 @@ class EstimatorNode(Node):
         self._period_start = time.monotonic()
         self._period_samples = 0
         return statuses
+
+    def _trust_statuses(self) -> list:
+        """The odometry checked by the wheelbase (estimation/chainage.py): its scale error, WARN above
+        the limit, and the slides and slips the data contradicted."""
+        ch = self.est.chain
+        if ch is None:
+            return []
+        sm = ch.summary()
+        eps = sm["odometry_scale_error"]
+        vals = {k: v for k, v in sm.items() if k != "slides"}
+        vals["slides_and_slips"] = len(sm["slides"])
+        if not np.isfinite(eps):
+            level, text = "OK", "odometry scale not measured yet"
+        elif sm["warn"]:
+            level, text = "WARN", (f"odometry scale error {100 * eps:+.2f} % (limit "
+                                   f"{100 * ch.cfg.warn_scale:.1f} %): chainage corrected by the wheelbase")
+        else:
+            level, text = "OK", f"odometry scale error {100 * eps:+.3f} %"
+        if sm["slides"]:
+            text += f"; {len(sm['slides'])} slide(s)/slip(s) overruled"
+        return [m.status(level, CHAINAGE_NAME, text, "odom", vals)] + self._sensor_statuses()
+
+    def _sensor_statuses(self) -> list:
+        """Sensor health (estimation/health.py): ERROR for a dead or noisy channel, WARN for one off in
+        sensitivity, biased or clipping; each named, and left out of its rail's fusion."""
+        h = self.est.health
+        if h is None:
+            return []
+        rep = h.report()
+        vals = {}
+        for name, c in rep["channels"].items():
+            vals[f"{name}_sensitivity"] = c["sensitivity"] if c["sensitivity"] is not None else float("nan")
+            vals[f"{name}_noise_ratio"] = c["noise_ratio"] if c["noise_ratio"] is not None else float("nan")
+            vals[f"{name}_state"] = ("out of fusion: " if not c["in_fusion"] else "in fusion: ") + (c["reason"] or "ok")
+        bad = [(n, rep["channels"][n]["reason"]) for n in rep["suspect"]]
+        if not bad:
+            return [m.status("OK", SENSORS_NAME, f"8 channels agree with their rails ({rep['segments']} segments)",
+                             "axle_box", vals)]
+        level = "ERROR" if any(("dead" in r or "noisy" in r) for _, r in bad) else "WARN"
+        text = "; ".join(f"{n}: {r}" for n, r in bad) + " (left out of the fusion)"
+        return [m.status(level, SENSORS_NAME, text, "axle_box", vals)]
 
     def _on_change(self, name: str, value) -> None:
         if name == "saturation_mps2":

@@ -22,6 +22,7 @@ ESTIMATOR = (
     ParamSpec("odom_timeout_s", 0.5, "odometry older than this (stream time) is absent: ERROR, no profile",
               "s", 0.01, 60.0, read_only=False),
     ParamSpec("accel_qos_depth", 100, "keep-last depth of the axle_box/accel subscription", "messages", 1, 100000),
+    ParamSpec("odom_qos_depth", 100, "keep-last depth of the odom subscription", "messages", 1, 100000),
     ParamSpec("imu_qos_depth", 1000, "keep-last depth of each Imu subscription", "messages", 1, 100000),
     ParamSpec("imu_best_effort", False, "Imu subscriptions best effort instead of reliable"),
     ParamSpec("diagnostics_period_s", 1.0, "period of /diagnostics", "s", 0.05, 60.0),

@@ -22,6 +22,7 @@ from rclpy.node import Node
 from ..io import messages as m
 from ..io.bags import read_bag
 from ..pipeline.recording import run_messages, run_topics
+from ..sim.faults import ChunkFaults
 from ..sim.scenarios import SCENARIOS, scenario_setup, simulate_scenario
 from ..sim.simulation import KMH, simulate_chunks
 from ..model.statespace import continuous_model, discretise
@@ -94,7 +95,7 @@ class SimulatorNode(Node):
     def _next_chunk(self) -> bool:
         """Simulate the next chunk and queue its messages; False at the end of the run."""
         try:
-            chunk = next(self._chunks)
+            chunk = self._faults(next(self._chunks))      # the scenario's odometry and sensor faults
         except StopIteration:
             return False
         first = self._chunk is None
@@ -137,6 +138,8 @@ class SimulatorNode(Node):
             if self.p["mode"] == "synthesise":
                 veh, track, sp, s0 = self._scenario
                 self._start_ns = time.time_ns()
+                scn = SCENARIOS[self.p["scenario"]]
+                self._faults = ChunkFaults(scn.odometry, scn.channels, sp.duration_s, self.p["seed"], self.p["fs_Hz"])
                 self._chunks = (self._field_run.chunks(self._chunk_samples) if self._field_run is not None else
                                 simulate_chunks(veh, track, sp, self.p["fs_Hz"], self._noise_rel, None,
                                                 self.p["seed"], s0, self._chunk_samples, self._model))

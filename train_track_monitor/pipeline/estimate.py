@@ -38,16 +38,33 @@ def feed_recording(rec: Recording, est: StreamingEstimator, block: int = 500, pr
         oj = int(np.searchsorted(rec.odom_stamps_ns, rec.stamps_ns[b1 - 1], side="right"))
         if oj > oi:
             out += est.add_odometry_many(rec.odom_stamps_ns[oi:oj], rec.odom_chainage_m[oi:oj],
-                                         rec.odom_speed_mps[oi:oj])
+                                         rec.odom_speed_mps[oi:oj], _var(rec, oi, oj))
             oi = oj
         out += drive(est, cond.add(rec.stamps_ns[b0:b1], rec.accel[b0:b1]))
         if progress is not None:
             progress(b1, n)
-    out += est.add_odometry_many(rec.odom_stamps_ns[oi:], rec.odom_chainage_m[oi:], rec.odom_speed_mps[oi:])
+    out += est.add_odometry_many(rec.odom_stamps_ns[oi:], rec.odom_chainage_m[oi:], rec.odom_speed_mps[oi:],
+                                 _var(rec, oi, None))
     out += drive(est, cond.finish())
     out += est.finish()
     est.conditioner = cond
     return [b for b in out if b.x_m.size or b.defects or b.quality]
+
+
+def _var(rec: Recording, i: int, j: int | None) -> np.ndarray | None:
+    """pose.covariance[0] of odometry messages i:j (None: not recorded, all 0)."""
+    return None if rec.odom_cov_m2 is None else rec.odom_cov_m2[i:j]
+
+
+def _add_bounds(prof: ProfileBlock, est: StreamingEstimator) -> None:
+    """Defects get depth ± and location ±, quality segments their ± (estimation/uncertainty.py)."""
+    if est.band_sigma is None:
+        return
+    from ..estimation.uncertainty import defect_bounds, quality_bounds
+    chain_sigma = est.chain.chainage_sigma_m if est.chain is not None else (lambda x: 0.0)
+    prof.defects = defect_bounds(prof.defects, prof.x_m, {"left": prof.left_sigma_m, "right": prof.right_sigma_m},
+                                 chain_sigma, est.cfg.dx_m)
+    prof.quality = quality_bounds(prof.quality, est.cfg.uncertainty.model_rel[1])
 
 
 def write_csv(path: Path, header: str, row_fmt: str, arr: np.ndarray) -> None:
@@ -62,16 +79,20 @@ def write_profile_csv(path: Path, prof: ProfileBlock) -> None:
 
 
 def write_defects_csv(path: Path, defects: list[dict]) -> None:
-    lines = ["chainage_m,rail,kind,amplitude_mm,length_m,score"]
+    bounds = bool(defects) and all("depth_pm_mm" in d for d in defects)   # uncertainty.py, last columns
+    lines = ["chainage_m,rail,kind,amplitude_mm,length_m,score" + (",depth_pm_mm,location_pm_m" if bounds else "")]
     lines += [f"{d['chainage_m']:.3f},{d['rail']},{d['kind']},{d['amplitude_mm']:.4f},{d['length_m']:.3f},"
-              f"{d['score']:.3f}" for d in defects]
+              f"{d['score']:.3f}" + (f",{d['depth_pm_mm']:.4f},{d['location_pm_m']:.3f}" if bounds else "")
+              for d in defects]
     path.write_text("\n".join(lines) + "\n")
 
 
 def write_quality_csv(path: Path, segments: list[dict]) -> None:
-    lines = ["start_m,end_m,left_sd_mm,right_sd_mm,coverage,complete"]
+    bounds = bool(segments) and all("left_sd_pm_mm" in q for q in segments)   # uncertainty.py, last columns
+    lines = ["start_m,end_m,left_sd_mm,right_sd_mm,coverage,complete" + (",left_sd_pm_mm,right_sd_pm_mm" if bounds else "")]
     lines += [f"{q['start_m']:.1f},{q['end_m']:.1f},{q['left_sd_mm']:.4f},{q['right_sd_mm']:.4f},"
-              f"{q['coverage']:.3f},{int(q['complete'])}" for q in segments]
+              f"{q['coverage']:.3f},{int(q['complete'])}" + (f",{q['left_sd_pm_mm']:.4f},{q['right_sd_pm_mm']:.4f}"
+                                                              if bounds else "") for q in segments]
     path.write_text("\n".join(lines) + "\n")
 
 
@@ -132,6 +153,7 @@ def run_estimate(bag: str, out: str, modes: int | None = 16, vehicle: str | None
     blocks = feed_recording(rec, est, progress=progress)
     t_run = time.perf_counter() - t0 - t_build
     prof = ProfileBlock.concat(blocks)
+    _add_bounds(prof, est)
     out_dir.mkdir(parents=True, exist_ok=True)
     write_profile_csv(out_dir / "profile.csv", prof)
     defects = prof.defects
@@ -158,6 +180,8 @@ def run_estimate(bag: str, out: str, modes: int | None = 16, vehicle: str | None
         "defects": defects,
         "track_quality": prof.quality,
         "nis_mean": _nis(est),
+        "chainage": est.chain.summary() if est.chain is not None else None,
+        "sensor_health": est.health.report() if est.health is not None else None,
     }
     if rec.has_truth and prof.x_m.size > 100:
         try:

@@ -82,8 +82,7 @@ def run_messages(result: SimResult, input_form: str = "block", block_len: int = 
             out.append((m.TRUTH_PROFILE_TOPIC, st, m.encode_rails(st, x[sl], left[sl], right[sl], half_gauge_m)))
         for k in range(b0, b1):
             if k % odom_every == 0:
-                out.append((m.ODOM_TOPIC, int(stamps[k]),
-                            m.encode_odometry(int(stamps[k]), result.chainage_m[k], result.speed_mps[k])))
+                out.append((m.ODOM_TOPIC, int(stamps[k]), m.encode_odometry(int(stamps[k]), *odom_at(result, k))))
         if input_form == "block":
             st = int(stamps[b0])
             out.append((m.ACCEL_TOPIC, st, m.encode_accel_block(st, (stamps[b0:b1] - st) * 1e-9, result.accel[b0:b1])))
@@ -93,6 +92,14 @@ def run_messages(result: SimResult, input_form: str = "block", block_len: int = 
                     out.append((m.imu_topic(c), int(stamps[k]),
                                 m.encode_imu(int(stamps[k]), c, result.accel[k, j], float(var[j]))))
         yield b1, out
+
+
+def odom_at(result: SimResult, k: int) -> tuple[float, float, float]:
+    """(chainage, speed, pose.covariance[0]) the odometry reports at sample k: the truth with
+    covariance 0 (exact), or the faulty readings of sim/faults.py."""
+    if result.odom_chainage_m is None:
+        return float(result.chainage_m[k]), float(result.speed_mps[k]), 0.0
+    return float(result.odom_chainage_m[k]), float(result.odom_speed_mps[k]), float(result.odom_cov_m2[k])
 
 
 def write_run_bag(result: SimResult, path: str | Path, input_form: str = "block", block_len: int = 50,
@@ -132,6 +139,7 @@ class Recording:
     truncated: bool = False
     notes: list[str] = field(default_factory=list)
     messages: BagContents | None = None
+    odom_cov_m2: np.ndarray | None = None      # pose.covariance[0] per odometry message (None: all 0)
 
     @property
     def fs_Hz(self) -> float:
@@ -149,8 +157,10 @@ class Recording:
         the run's accelerations (faults)."""
         st = np.round(result.t_s * 1e9).astype(np.int64)
         k = max(1, int(round(result.fs_Hz / odom_rate_Hz)))
-        return cls(None, "block", st, result.accel if accel is None else accel, st[::k], result.chainage_m[::k],
-                   result.speed_mps[::k])
+        odo = [odom_at(result, i) for i in range(0, st.size, k)]
+        return cls(None, "block", st, result.accel if accel is None else accel, st[::k],
+                   np.array([o[0] for o in odo]), np.array([o[1] for o in odo]),
+                   odom_cov_m2=np.array([o[2] for o in odo]))
 
     @property
     def has_truth(self) -> bool:
@@ -204,7 +214,7 @@ def load_recording(path: str | Path) -> Recording:
         raise BagError(f"{path}: no odometry ({m.ODOM_TOPIC}): chainage and speed are unknown")
     ost, os_, ov = cdr.decode_odometry_batch([r.data for r in odom])
     rec = Recording(Path(path), form, stamps, accel, ost, os_, ov, truncated=raw.truncated, notes=notes,
-                    messages=raw)
+                    messages=raw, odom_cov_m2=m.decode_odometry_variance_batch([r.data for r in odom]))
     if raw.of(m.TRUTH_PROFILE_TOPIC):
         truth = read_profile_topic(raw, m.TRUTH_PROFILE_TOPIC)
         rec.truth_x_m, rec.truth_left_m, rec.truth_right_m = truth["x"], truth["left"], truth["right"]

@@ -12,8 +12,30 @@ from ..io.bags import BagError
 from .errors import UsageError
 from .progress import Progress
 from .recording import write_run_bag
+from ..io.messages import CHANNELS
+from ..sim.faults import ChannelFaults, OdometryFaults, Slide
 from ..sim.scenarios import SCENARIOS, Scenario, simulate_scenario
 from ..sim.simulation import KMH
+
+
+def faults_of(args: argparse.Namespace, scn: Scenario) -> tuple[OdometryFaults | None, ChannelFaults | None]:
+    """The scenario's measurement faults, replaced by the ones given on the command line."""
+    odo, ch = scn.odometry, scn.channels
+    given = {k: getattr(args, k, None) for k in ("odom_scale", "odom_slide", "odom_fix_every")}
+    if any(v is not None for v in given.values()):
+        odo = replace(odo or OdometryFaults(),
+                      **({"scale_error": args.odom_scale} if args.odom_scale is not None else {}),
+                      **({"slides": tuple(Slide(*x) for x in args.odom_slide)} if args.odom_slide else {}),
+                      **({"fix_every_m": args.odom_fix_every} if args.odom_fix_every is not None else {}))
+    kw: dict = {}
+    for opt, key in (("channel_gain", "gain"), ("channel_drift", "drift"), ("channel_stuck", "stuck_s")):
+        for name, val in getattr(args, opt, None) or []:
+            if name not in CHANNELS:
+                raise UsageError(f"--{opt.replace('_', '-')}: unknown channel {name!r} (one of {', '.join(CHANNELS)})")
+            kw.setdefault(key, {})[CHANNELS.index(name)] = val
+    if kw:
+        ch = replace(ch or ChannelFaults(), **kw)
+    return odo, ch
 
 
 def run_simulate(args: argparse.Namespace) -> int:
@@ -30,10 +52,12 @@ def run_simulate(args: argparse.Namespace) -> int:
     if scn.simulator == "field" and args.oversample != 1:
         raise UsageError("--oversample is for the model simulator; the field simulator runs at --internal-rate")
     try:
+        odo, ch = faults_of(args, scn)
         res = simulate_scenario(scn, seed=args.seed, duration_s=args.duration, vehicle_path=args.vehicle,
                                 fs_Hz=args.fs, oversample=args.oversample, noise_rel=args.noise_rel,
                                 noise_sigma=args.noise_sigma, welds=args.welds, defects=args.defect,
-                                spectrum=args.spectrum, speed_kmh=speed, internal_Hz=args.internal_rate)
+                                spectrum=args.spectrum, speed_kmh=speed, internal_Hz=args.internal_rate,
+                                odometry=odo, channels=ch)
         write_run_bag(res, out, args.input, block_len=max(1, int(round(args.fs / 20))),
                       overwrite=args.overwrite, progress=Progress("writing bag"))
     except (ValueError, BagError) as exc:

@@ -32,6 +32,8 @@ def run_tune(bag: str, out: str, modes: int | None = 16, vehicle: str | None = N
     cal = None
     if calibrate:
         cal = calibrate_model(rec, vehicle, track, cfg)
+        cal["channel_gains"] = channel_gains(rec, vehicle, modes, cfg, track)
+        cfg.calibration.channel_gains = cal["channel_gains"]
     _, est, info = build_estimator(vehicle, modes, rec.fs_Hz, cfg, track=track)
     n = min(rec.stamps_ns.size, int(round(seconds * rec.fs_Hz)))
     if n < 2 * rec.fs_Hz:
@@ -77,3 +79,20 @@ def calibrate_model(rec, vehicle: str | None, track: str | None, cfg) -> dict:
     found.update(wheelset_mass_scale(on_track, rec.accel, rec.fs_Hz))
     cfg.calibration.wheelset_mass_scale = found["wheelset_mass_scale"]
     return found
+
+
+def channel_gains(rec, vehicle: str | None, modes: int | None, cfg, track: str | None = None) -> list[float]:
+    """Relative sensitivities of the eight channels from a run of the estimator over the bag
+    (estimation/health.py: each channel against the other wheels of its rail), times the gains
+    already applied; normalised to a median of 1 per rail."""
+    from copy import deepcopy
+
+    from .estimate import feed_recording
+    c = deepcopy(cfg)
+    c.health.enabled = True
+    _, est, _ = build_estimator(vehicle, modes, rec.fs_Hz, c, track=track)
+    feed_recording(rec, est)
+    if est.health.segments < 2:
+        raise ValueError("too short a run to fit the channel gains (two 25 m segments needed)")
+    g = est.health.fitted_gains() * np.asarray(cfg.calibration.channel_gains, float)
+    return [round(float(v), 5) for v in g]

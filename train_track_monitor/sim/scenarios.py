@@ -32,6 +32,8 @@ if TYPE_CHECKING:                     # the presets are read by every node's par
     from ..rail.roughness import Track
     from .simulation import SimResult, SpeedProfile
 
+from .faults import ChannelFaults, OdometryFaults, Slide
+
 
 @dataclass(frozen=True)
 class Scenario:
@@ -50,6 +52,9 @@ class Scenario:
     sensor: dict = field(default_factory=dict)      # AccelerometerModel keys besides noise (field simulator)
     estimator_track: str = ""                       # the track YAML the estimator is given
     estimator_sensor: dict = field(default_factory=dict)  # estimator params-file keys of the sensor model
+
+    odometry: OdometryFaults | None = None          # odometry error model (faults.py); None: exact
+    channels: ChannelFaults | None = None           # accelerometer faults (faults.py)
 
     def estimator_given(self) -> dict:
         """What the estimator is told about this run (bag metadata ``estimator_given``)."""
@@ -84,6 +89,20 @@ SCENARIOS.update({
     "F6": Scenario("F6", **_F, speed_kmh=(200.0, 200.0), welds=10, contact="hertz", track="track_ballasted",
                    estimator_track="track_ballasted",
                    note="Hertz contact on the ballasted track, 10 welds, 200 km/h, losses of contact listed"),
+})
+
+# issue 13: odometry and sensors that are not to be trusted (faults.py); 20 s, 1 % noise, 10 welds
+T2_SLIDES = (Slide(6.0, 0.8, 0.15), Slide(13.0, 0.6, 0.12))
+SCENARIOS.update({
+    "T1": Scenario("T1", noise_rel=0.01, welds=10, duration_s=20.0, odometry=OdometryFaults(0.01, fix_every_m=500.0),
+                   note="odometry 1 % fast, a fix every 500 m"),
+    "T2": Scenario("T2", speed_kmh=(160.0, 80.0), noise_rel=0.01, welds=10, duration_s=20.0,
+                   odometry=OdometryFaults(-0.007, T2_SLIDES, fix_every_m=500.0),
+                   note="braking 160-80 km/h, odometry 0.7 % slow, two slides"),
+    "T3": Scenario("T3", noise_rel=0.01, welds=10, duration_s=20.0, channels=ChannelFaults(gain={2: 0.92}),
+                   note="w2_left 8 % low"),
+    "T4": Scenario("T4", noise_rel=0.01, welds=10, duration_s=20.0, channels=ChannelFaults(drift={5: 0.2}),
+                   note="w3_right gain drifts +20 % over the run"),
 })
 
 
@@ -123,22 +142,27 @@ def simulate_scenario(scn: Scenario, seed: int = 1, duration_s: float | None = N
                       noise_rel: float | None = None, noise_sigma: float | None = None,
                       welds: int | None = None, defects: list[dict] | None = None,
                       spectrum: str = "low", speed_kmh: tuple[float, float] | None = None,
-                      internal_Hz: float | None = None) -> SimResult:
+                      internal_Hz: float | None = None,
+                      odometry: OdometryFaults | None = None, channels: ChannelFaults | None = None
+                      ) -> SimResult:
     """The simulation behind ``simulate`` (and the tests and benchmarks)."""
     from .simulation import simulate
     truth_vehicle, track, speed, s0 = scenario_setup(scn, seed, duration_s, vehicle_path, welds, defects,
                                                      spectrum, speed_kmh)
+    from .faults import apply_faults
     if scn.simulator == "field":
         from .field import INTERNAL_HZ
-        return _simulate_field_scenario(scn, truth_vehicle, track, speed, s0, seed, fs_Hz,
-                                        scn.noise_rel if noise_rel is None else noise_rel, noise_sigma,
-                                        INTERNAL_HZ if internal_Hz is None else internal_Hz)
-    res = simulate(truth_vehicle, track, speed, fs_Hz=fs_Hz, oversample=oversample,
-                   noise_rel=scn.noise_rel if noise_rel is None else noise_rel,
-                   noise_sigma_mps2=noise_sigma, seed=seed, start_chainage_m=s0)
-    res.config.update({"scenario": scn.name, "estimator_model": scn.estimator_model,
-                       "truth_perturbation": scn.truth_perturbation})
-    return res
+        res = _simulate_field_scenario(scn, truth_vehicle, track, speed, s0, seed, fs_Hz,
+                                       scn.noise_rel if noise_rel is None else noise_rel, noise_sigma,
+                                       INTERNAL_HZ if internal_Hz is None else internal_Hz)
+    else:
+        res = simulate(truth_vehicle, track, speed, fs_Hz=fs_Hz, oversample=oversample,
+                       noise_rel=scn.noise_rel if noise_rel is None else noise_rel,
+                       noise_sigma_mps2=noise_sigma, seed=seed, start_chainage_m=s0)
+        res.config.update({"scenario": scn.name, "estimator_model": scn.estimator_model,
+                           "truth_perturbation": scn.truth_perturbation})
+    return apply_faults(res, odometry if odometry is not None else scn.odometry,      # sim/faults.py (issue 13)
+                        channels if channels is not None else scn.channels, seed)
 
 
 def _simulate_field_scenario(scn: Scenario, vehicle, rails: Track, speed: SpeedProfile, s0: float, seed: int,

@@ -67,6 +67,10 @@ class SimResult:
     wheel_rail: list[str]
     noise_sigma: np.ndarray      # per channel, m/s²
     config: dict = field(default_factory=dict)
+    # what the odometry reports (sim/faults.py); None: the truth, as an exact odometry
+    odom_chainage_m: np.ndarray | None = None
+    odom_speed_mps: np.ndarray | None = None
+    odom_cov_m2: np.ndarray | None = None      # pose.covariance[0]: small at a fix
 
     @property
     def duration_s(self) -> float:

@@ -1,0 +1,126 @@
+"""Issue 13's figures: chainage from the data (T1, T2), σ coverage (S0–S6, T1–T4, F* when present),
+sensor health (T3, T4). Prints a table per part; run: python bench/trust.py [--seed N] [--quick]
+
+T1/T2: corrected chainage error at every defect (the true chainage at the instant the leading
+wheelset passes it), defect recall/precision/location, D1 and short correlation, the odometry's
+scale error as estimated against the truth. Coverage: the fraction of points with
+|BP(estimate − truth)| ≤ 2σ, BP the scoring's zero-phase 1–70 m band-pass, per rail and pooled.
+T3/T4: the channel named by sensor health, the chainage (and the data time) at which it was
+first flagged, D1/short correlation and gain (std ratio) per rail.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from train_track_monitor.estimation.setup import build_estimator
+from train_track_monitor.estimation.streaming import ProfileBlock
+from train_track_monitor.evaluation.scoring import BANDS_M, bandpass, match_defects, score_profile
+from train_track_monitor.pipeline.estimate import feed_recording
+from train_track_monitor.pipeline.recording import Recording, truth_grid
+from train_track_monitor.sim.scenarios import SCENARIOS, simulate_scenario
+
+
+def run(name: str, seed: int, duration_s: float | None = None):
+    scn = SCENARIOS[name]
+    res = simulate_scenario(scn, seed=seed, duration_s=duration_s)
+    rec = Recording.from_run(res)
+    _, est, _ = build_estimator(None, None if scn.estimator_model == "full" else 16, res.fs_Hz)
+    est.chain.released_log = released = []
+    t0 = time.perf_counter()
+    prof = ProfileBlock.concat(feed_recording(rec, est))
+    return res, est, prof, np.array(released), time.perf_counter() - t0
+
+
+def scores(res, prof) -> dict:
+    x, left, right = truth_grid(res)
+    out = {}
+    for rail, tv in (("left", left), ("right", right)):
+        sc = score_profile(prof.x_m, getattr(prof, f"{rail}_m"), x, tv)
+        out[rail] = sc
+        for band in BANDS_M:          # gain: the estimate's band RMS over the truth's (std ratio)
+            xs = prof.x_m[(prof.x_m >= prof.x_m[0] + 50) & (prof.x_m <= prof.x_m[-1] - 50)]
+            e = np.interp(xs, prof.x_m, getattr(prof, f"{rail}_m"))
+            t = np.interp(xs, x, tv)
+            sc[band]["gain"] = float(np.std(bandpass(e - e.mean(), 0.04, BANDS_M[band]))
+                                     / np.std(bandpass(t - t.mean(), 0.04, BANDS_M[band])))
+    return out
+
+
+def coverage(res, prof) -> dict:
+    x, left, right = truth_grid(res)
+    hits, n, out = 0, 0, {}
+    for rail, tv in (("left", left), ("right", right)):
+        xs = prof.x_m
+        keep = (xs >= xs[0] + 50) & (xs <= xs[-1] - 50)
+        e = (getattr(prof, f"{rail}_m") - np.interp(xs, x, tv))[keep]
+        eb = bandpass(e - e.mean(), float(np.median(np.diff(xs))), (1.0, 70.0))
+        ok = np.abs(eb) <= 2 * getattr(prof, f"{rail}_sigma_m")[keep]
+        out[rail] = float(ok.mean())
+        hits, n = hits + int(ok.sum()), n + ok.size
+    out["pooled"] = hits / n
+    return out
+
+
+def chainage_part(seed: int) -> None:
+    print("== chainage from the data (T1: odometry +1 %, T2: braking 160-80 km/h, -0.7 %, two slides) ==")
+    print("scen  err@defects max  err max   scale est / true     recall prec  loc max   D1 l/r         short l/r      est s")
+    for name in ("T1", "T2"):
+        res, est, prof, rel, dt = run(name, seed)
+        tt = (rel[:, 0] - rel[0, 0]) * 1e-9 + res.t_s[0]
+        err = rel[:, 1] - np.interp(tt, res.t_s, res.chainage_m)
+        at = [np.interp(res.t_s[np.searchsorted(res.chainage_m, d.chainage_m)], tt, err) for d in res.track.defects]
+        sc = scores(res, prof)
+        md = match_defects(prof.defects, [d.record() for d in res.track.defects])
+        eps = est.chain.scale_error()
+        true = SCENARIOS[name].odometry.scale_error
+        print(f"{name}    {np.max(np.abs(at)):.4f} m       {np.max(np.abs(err)):.4f} m  {100 * eps:+.4f} / {100 * true:+.2f} %"
+              f"   {md['recall']:.2f}   {md['precision']:.2f}  {md['max_location_error_m']:.3f} m"
+              f"  {sc['left']['D1']['corr']:.4f}/{sc['right']['D1']['corr']:.4f}"
+              f"  {sc['left']['short']['corr']:.4f}/{sc['right']['short']['corr']:.4f}  {dt:.1f}")
+        print(f"      slides found: {est.chain.slides()}")
+
+
+def coverage_part(seed: int, names: list[str]) -> None:
+    print("== sigma coverage: fraction of points with |BP(est - truth)| <= 2 sigma (target 0.90-0.99) ==")
+    print("scen  left   right  pooled   median sigma (um)")
+    for name in names:
+        res, est, prof, _, _ = run(name, seed)
+        cv = coverage(res, prof)
+        print(f"{name:5s} {cv['left']:.3f}  {cv['right']:.3f}  {cv['pooled']:.3f}    "
+              f"{1e6 * np.median(prof.left_sigma_m):.0f} / {1e6 * np.median(prof.right_sigma_m):.0f}")
+
+
+def health_part(seed: int) -> None:
+    print("== sensor health (T3: w2_left 8 % low; T4: w3_right gain +20 % over the run) ==")
+    print("scen  suspect    reason                         flagged at   D1 l/r         short l/r      gain D1 l/r")
+    for name in ("T3", "T4"):
+        res, est, prof, _, _ = run(name, seed)
+        rep = est.health.report()
+        sc = scores(res, prof)
+        for ch in rep["suspect"] or ["-"]:
+            c = rep["channels"].get(ch, {})
+            at = c.get("first_flagged_at_m")
+            t_at = float(np.interp(at + float(np.max(res.wheel_delay_m)), res.chainage_m, res.t_s)) if at else float("nan")
+            print(f"{name}    {ch:10s} {c.get('reason', ''):30s} {at} m ({t_at:.1f} s of data)"
+                  f"  {sc['left']['D1']['corr']:.4f}/{sc['right']['D1']['corr']:.4f}"
+                  f"  {sc['left']['short']['corr']:.4f}/{sc['right']['short']['corr']:.4f}"
+                  f"  {sc['left']['D1']['gain']:.3f}/{sc['right']['D1']['gain']:.3f}")
+        print(f"      fitted gains (tune --calibrate): {np.round(rep['fitted_gains'], 4).tolist()}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seed", type=int, default=2)
+    ap.add_argument("--quick", action="store_true", help="coverage on S2, S5, T2 only")
+    a = ap.parse_args()
+    chainage_part(a.seed)
+    names = ["S2", "S5", "T2"] if a.quick else [n for n in SCENARIOS if n[0] in "STF"]
+    coverage_part(a.seed, names)
+    health_part(a.seed)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,184 @@
+"""Issue 13: chainage from the data, σ that covers the real error, sensor health (T1–T4).
+
+Accuracy is judged against the simulator's truth on seeds the parameters were not fitted on
+(the σ model and the thresholds were set on seed 1)."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from train_track_monitor.estimation.setup import build_estimator
+from train_track_monitor.estimation.streaming import ProfileBlock
+from train_track_monitor.evaluation.scoring import bandpass, match_defects, score_profile
+from train_track_monitor.pipeline.estimate import feed_recording
+from train_track_monitor.pipeline.recording import Recording, truth_grid, write_run_bag
+from train_track_monitor.sim.faults import OdometryFaults, OdometryStream, Slide
+from train_track_monitor.sim.scenarios import SCENARIOS, simulate_scenario
+
+
+def _run(name: str, seed: int, duration_s: float | None = None):
+    res = simulate_scenario(SCENARIOS[name], seed=seed, duration_s=duration_s)
+    _, est, _ = build_estimator(None, 16, res.fs_Hz)
+    est.chain.released_log = released = []
+    prof = ProfileBlock.concat(feed_recording(Recording.from_run(res), est))
+    return res, est, prof, np.array(released)
+
+
+def _scores(res, prof):
+    x, left, right = truth_grid(res)
+    return {rail: score_profile(prof.x_m, getattr(prof, f"{rail}_m"), x, tv)
+            for rail, tv in (("left", left), ("right", right))}
+
+
+def test_odometry_faults_in_chunks_equal_the_whole_run():
+    f = OdometryFaults(0.01, (Slide(1.0, 0.5, 0.2),), fix_every_m=40.0)
+    t = np.arange(5000) / 1000.0
+    v = 44.0 - 1.0 * t
+    s = 20.0 + 44.0 * t - 0.5 * t * t
+    whole = f.readings(t, s, v, seed=3, message_every=10)
+    st = OdometryStream(f, 3, 10)
+    parts = [st.chunk(t[i:i + 700], s[i:i + 700], v[i:i + 700]) for i in range(0, 5000, 700)]
+    for k in range(3):
+        assert np.array_equal(whole[k], np.concatenate([p[k] for p in parts]))
+    fixes = np.flatnonzero(whole[2] < 0.01)
+    assert fixes[0] == 0 and np.all(fixes % 10 == 0)                         # the start, then fixes that are sent
+    assert fixes.size == 1 + int((s[-1] - s[0]) // 40.0)                     # one per 40 m
+    assert abs(whole[1][100] / v[100] - 1.01) < 1e-12                          # 1 % fast
+    assert whole[1][1250] / v[1250] < 1.01 * 0.81                              # the slide's trough
+
+
+@pytest.mark.parametrize("name, duration", [("T1", 12.0), ("T2", 15.0)])
+def test_chainage_from_the_wheelbase(name, duration):
+    res, est, prof, rel = _run(name, seed=2, duration_s=duration)
+    tt = (rel[:, 0] - rel[0, 0]) * 1e-9
+    err = rel[:, 1] - np.interp(tt, res.t_s, res.chainage_m)
+    raw = np.abs(res.odom_chainage_m - res.chainage_m).max()
+    assert raw > 2.0                                                           # the odometry alone is metres off
+    at_defects = [np.interp(res.t_s[np.searchsorted(res.chainage_m, d.chainage_m)], tt, err)
+                  for d in res.track.defects]
+    assert np.max(np.abs(at_defects)) <= 0.3 and np.max(np.abs(err)) < 0.2
+    assert abs(est.chain.scale_error() - SCENARIOS[name].odometry.scale_error) < 0.001
+    md = match_defects(prof.defects, [d.record() for d in res.track.defects])
+    assert md["recall"] >= 0.95 and md["precision"] >= 0.95 and md["max_location_error_m"] <= 0.5
+    for rail, sc in _scores(res, prof).items():
+        assert sc["D1"]["corr"] >= 0.99 and sc["short"]["corr"] >= 0.98, (rail, sc["D1"], sc["short"])
+    slides = est.chain.slides()
+    if name == "T2":                                                           # both slides found, where they are
+        assert len(slides) == 2 and all(s["kind"] == "slide" for s in slides)
+        assert [round(s["from_s"]) for s in slides] == [6, 13]
+    else:
+        assert est.chain.summary()["warn"] and not slides
+
+
+def test_exact_odometry_passes_through_unchanged():
+    res, est, prof, rel = _run("S2", seed=2, duration_s=4.0)
+    st = np.round(res.t_s * 1e9).astype(np.int64)[::10]
+    assert np.array_equal(rel[:, 0], st) and np.array_equal(rel[:, 1], res.chainage_m[::10])
+    assert abs(est.chain.scale_error()) < 2e-4 and not est.chain.summary()["warn"]
+
+
+@pytest.mark.parametrize("name, duration", [("S2", 10.0), ("S5", 10.0), ("T2", 15.0)])
+def test_sigma_covers_the_band_error(name, duration):
+    res, _, prof, _ = _run(name, seed=3, duration_s=duration)
+    x, left, right = truth_grid(res)
+    ok = []
+    for rail, tv in (("left", left), ("right", right)):
+        keep = (prof.x_m >= prof.x_m[0] + 50) & (prof.x_m <= prof.x_m[-1] - 50)
+        e = (getattr(prof, f"{rail}_m") - np.interp(prof.x_m, x, tv))[keep]
+        eb = bandpass(e - e.mean(), 0.04, (1.0, 70.0))
+        sg = getattr(prof, f"{rail}_sigma_m")[keep]
+        ok.append(np.abs(eb) <= 2 * sg)
+        assert 0.8 <= ok[-1].mean() and np.median(sg) < 5 * np.median(np.abs(eb))   # neither blind nor vacuous
+    cover = np.concatenate(ok).mean()
+    assert 0.90 <= cover <= 0.99, cover
+
+
+@pytest.mark.parametrize("name, channel", [("T3", "w2_left"), ("T4", "w3_right")])
+def test_a_bad_channel_is_named_and_left_out(name, channel):
+    res, est, prof, _ = _run(name, seed=2)
+    rep = est.health.report()
+    assert rep["suspect"] == [channel]
+    c = rep["channels"][channel]
+    assert not c["in_fusion"] and "sensitivity" in c["reason"]
+    flagged_s = np.interp(c["first_flagged_at_m"] + 20.0, res.chainage_m, res.t_s)
+    assert flagged_s <= 10.0
+    x, left, right = truth_grid(res)
+    for rail, tv in (("left", left), ("right", right)):
+        sc = score_profile(prof.x_m, getattr(prof, f"{rail}_m"), x, tv)
+        assert sc["D1"]["corr"] >= 0.99 and sc["short"]["corr"] >= 0.98
+        keep = (prof.x_m >= prof.x_m[0] + 50) & (prof.x_m <= prof.x_m[-1] - 50)
+        e, t = getattr(prof, f"{rail}_m")[keep], np.interp(prof.x_m[keep], x, tv)
+        gain = np.std(bandpass(e - e.mean(), 0.04, (3.0, 25.0))) / np.std(bandpass(t - t.mean(), 0.04, (3.0, 25.0)))
+        assert abs(gain - 1) <= 0.05
+    if name == "T3":
+        assert abs(rep["fitted_gains"][2] - 0.92) < 0.01
+        assert all(abs(g - 1) < 0.01 for j, g in enumerate(rep["fitted_gains"]) if j != 2)
+
+
+def test_tune_calibrate_writes_channel_gains_and_estimate_applies_them(tmp_path):
+    from train_track_monitor.pipeline.estimate import run_estimate
+    from train_track_monitor.pipeline.tune import run_tune
+    res = simulate_scenario(SCENARIOS["T3"], seed=4, duration_s=9.0)
+    bag = write_run_bag(res, tmp_path / "t3")
+    run_tune(str(bag), str(tmp_path / "tune"), seconds=3.0, calibrate=True, per_decade=1)
+    text = (tmp_path / "tune" / "params.yaml").read_text()
+    gains = json.loads(text.split("channel_gains:")[1].splitlines()[0])
+    assert abs(gains[2] - 0.92) < 0.01 and all(abs(g - 1) < 0.01 for j, g in enumerate(gains) if j != 2)
+    p = tmp_path / "gains.yaml"
+    p.write_text(f"estimator:\n  channel_gains: {gains}\n")
+    s = run_estimate(str(bag), str(tmp_path / "est"), params=str(p))
+    assert s["sensor_health"]["suspect"] == [] and s["chainage"]["odometry_scale_error"] is not None
+    d = (tmp_path / "est" / "defects.csv").read_text().splitlines()[0]
+    q = (tmp_path / "est" / "quality.csv").read_text().splitlines()[0]
+    assert d.endswith(",depth_pm_mm,location_pm_m") and q.endswith(",left_sd_pm_mm,right_sd_pm_mm")
+
+
+# ------------------------------------------------------------------ live (ROS 2)
+@pytest.mark.parametrize("scenario", ["T1", "T3"])
+def test_live_node_names_the_fault_and_equals_estimate(tmp_path, scenario):
+    pytest.importorskip("rclpy")
+    from rclpy.serialization import deserialize_message
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rosutil import params, ros_context, spin_until
+    from test_nodes import Probe, assert_same_profile, offline_profile, profile_of
+    from train_track_monitor.io import messages as m
+    from train_track_monitor.nodes.estimator import EstimatorNode
+    from train_track_monitor.nodes.simulator import SimulatorNode
+    with ros_context() as (ctx, ex, nodes):
+        est = EstimatorNode(context=ctx, parameter_overrides=params(accel_qos_depth=10000, odom_qos_depth=10000,
+                                                                  diagnostics_period_s=0.5))
+        probe = Probe(ctx, {m.PROFILE_TOPIC: m.POINTCLOUD2, m.ODOM_TOPIC: m.ODOMETRY, m.ACCEL_TOPIC: m.POINTCLOUD2,
+                            "/diagnostics": m.DIAGNOSTIC_ARRAY}, depth=20000)
+        sim = SimulatorNode(context=ctx, parameter_overrides=params(
+            scenario=scenario, duration_s=10.0, rate=1.0, start_delay_s=0.0, wait_for_subscribers=2))
+        nodes += [est, sim, probe.node]
+        for n in nodes:
+            ex.add_node(n)
+        assert spin_until(ex, lambda: sim.finished, 40.0)
+        spin_until(ex, lambda: est.intake.count.accepted == 10000, 30.0)
+        spin_until(ex, lambda: False, 1.2)
+        arrays = [deserialize_message(d, DiagnosticArray) for d in probe.got["/diagnostics"]]
+        captured = [(m.ODOM_TOPIC, m.ODOMETRY, d) for d in probe.got[m.ODOM_TOPIC]]
+        captured += [(m.ACCEL_TOPIC, m.POINTCLOUD2, d) for d in probe.got[m.ACCEL_TOPIC]]
+        node_prof = profile_of(probe.got[m.PROFILE_TOPIC])
+        assert est.odom_received == len(probe.got[m.ODOM_TOPIC]), (est.odom_received, len(probe.got[m.ODOM_TOPIC]))
+        assert est.intake.count.accepted == 10000
+    first = None                         # data seconds at the first report naming the fault
+    for a in arrays:
+        st = {s.name: s for s in a.status}
+        if "train_track_monitor/estimator" not in st:
+            continue
+        data_s = int({kv.key: kv.value for kv in st["train_track_monitor/estimator"].values}["samples_accepted"]) / 1000
+        want = "train_track_monitor/sensors" if scenario == "T3" else "train_track_monitor/chainage"
+        s = st.get(want)
+        level = s.level[0] if s is not None and isinstance(s.level, bytes) else getattr(s, "level", None)
+        if s is not None and level == 1 and (scenario != "T3" or "w2_left" in s.message):
+            first = data_s
+            break
+    assert first is not None and first <= 10.0, first
+    if scenario == "T1":
+        vals = {kv.key: kv.value for kv in s.values}
+        assert abs(float(vals["odometry_scale_error"]) - 0.01) < 0.001
+    assert_same_profile(node_prof, offline_profile(tmp_path, captured), min_points=3000)

@@ -1,0 +1,214 @@
+"""Sensor health per channel: is each of the eight accelerometers still to be trusted?
+
+The four wheels of a rail run over the same rail, so once their roughness
+estimates are mapped to (corrected) chainage they must agree. Channel j's
+estimate r_j scales with its accelerometer's sensitivity (the inverse model
+is linear and each axle-box channel is dominated by its own wheel), so
+
+    s_j = <Δr_j, Δr_ref> / <Δr_ref, Δr_ref>                  (relative sensitivity)
+    n_j = ‖Δr_j − s_j Δr_ref‖ / ‖Δr_ref‖                     (disagreement: the noise floor)
+
+with Δr(x) = r(x) − 2 r(x − h) + r(x − 2h), h = ``diff_m`` (a band-pass peaking at
+1 m wavelength, where the estimate is sharp; a locally linear drift cancels) and r_ref the
+mean of the other wheels of the rail that are not suspect. Sums are taken per
+fixed chainage segment (``segment_m``) and carried with a forgetting factor
+(``forget`` per segment, a memory of ~segment / (1 − forget)). From the raw
+accelerations: the bias (mean), the RMS and the clipped samples
+(|a| ≥ ``clip_fraction`` × the saturation level) per channel.
+
+A channel is suspect when |s_j − 1| > ``max_gain_error`` (5 %; it is cleared
+below ``clear_gain_error``), when n_j > ``max_noise_ratio`` (noisy), when its
+bias exceeds ``max_bias_ratio`` × its RMS, when it clips, or when it is dead
+(missing: the intake's dead and silent channels). A suspect channel is left
+out of its rail's fusion from the next segment on (its weight 0; if every wheel
+of a rail is suspect, all four vote again): decisions change only at segment
+boundaries, so ``estimate`` and the node fuse alike.
+
+``fitted_gains`` gives the run's relative gains (``tune --calibrate`` writes
+them to params.yaml as ``channel_gains``; the estimator divides each channel by
+its gain before the filter).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class HealthConfig:
+    enabled: bool = True
+    segment_m: float = 25.0          # decisions change at these chainage boundaries
+    diff_m: float = 0.5              # the compared signal: r(x) − 2 r(x − h) + r(x − 2h), h = diff_m
+    forget: float = 0.7              # weight of the past per segment
+    max_gain_error: float = 0.05     # |s − 1| above this: suspect (left out)
+    clear_gain_error: float = 0.04   # … and back in below this
+    max_noise_ratio: float = 0.5     # disagreement with the rail above this: noisy
+    max_bias_ratio: float = 0.5      # |mean| / RMS of the raw channel above this: biased
+    clip_fraction: float = 0.98      # |a| at this fraction of the saturation level: clipped
+    min_valid: float = 0.5           # measured fraction of a segment below this: dead
+
+
+class SensorHealth:
+    """Per-channel sensitivity, noise, bias, clipping; fusion weights that leave suspect channels out."""
+
+    def __init__(self, channels: list[str], wheel_rail: list[str], dx_m: float, saturation_mps2: float,
+                 config: HealthConfig | None = None):
+        self.cfg = config or HealthConfig()
+        self.names = list(channels)
+        n = len(self.names)
+        self.rail_cols = {r: [j for j, rr in enumerate(wheel_rail) if rr == r] for r in dict.fromkeys(wheel_rail)}
+        self.rail_of = list(wheel_rail)
+        self.seg_pts = max(2, int(round(self.cfg.segment_m / dx_m)))
+        self.lag_pts = max(1, int(round(self.cfg.diff_m / dx_m)))
+        self.dx = dx_m
+        self.clip_level = self.cfg.clip_fraction * saturation_mps2
+        self.weight = np.ones(n)
+        self.suspect = np.zeros(n, bool)
+        self.reasons: list[str] = [""] * n
+        self.first_flagged_m: list[float | None] = [None] * n
+        # profile sums (with forgetting) and the current segment's
+        self._S = np.zeros((3, n))                   # Σ d r, Σ r r, Σ d d
+        self._seg = np.zeros((3, n))
+        self._seg_valid = np.zeros(n)
+        self._seg_count = 0
+        self._seg_index: int | None = None
+        self._prev: tuple[np.ndarray, np.ndarray] | None = None
+        self.segments = 0
+        self.valid_frac = np.ones(n)
+        # raw-signal sums (whole run)
+        self.raw_n = np.zeros(n)
+        self.raw_sum = np.zeros(n)
+        self.raw_sq = np.zeros(n)
+        self.clipped = np.zeros(n, np.int64)
+        self._clip_seen = np.zeros(n, np.int64)
+        self.run_sums = np.zeros((2, n))             # Σ d r, Σ r r over the run (the fitted gains)
+
+    # ------------------------------------------------------------ inputs
+    def add_raw(self, accel: np.ndarray) -> None:
+        """Raw accelerations as they come (L × 8, m/s²; NaN where missing)."""
+        ok = np.isfinite(accel)
+        a = np.where(ok, accel, 0.0)
+        self.raw_n += ok.sum(axis=0)
+        self.raw_sum += a.sum(axis=0)
+        self.raw_sq += (a * a).sum(axis=0)
+        self.clipped += (np.abs(a) >= self.clip_level).sum(axis=0)
+
+    def fusion_weights(self, x_m: np.ndarray, r: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        """Weights (points × wheels) for the fusion of these grid points, then learn from them.
+
+        A point's weights are the decisions made before its segment started."""
+        out = np.ones_like(r)
+        if not self.cfg.enabled or not x_m.size:
+            return out
+        idx = np.round(x_m / self.dx).astype(np.int64)
+        seg = idx // self.seg_pts
+        cuts = np.flatnonzero(np.diff(seg)) + 1
+        for a, b in zip(np.r_[0, cuts], np.r_[cuts, idx.size]):
+            if self._seg_index is not None and seg[a] != self._seg_index:
+                self._close_segment()
+            self._seg_index = int(seg[a])
+            out[a:b] = self.weight
+            self._learn(r[a:b], valid[a:b])
+        return out
+
+    # ------------------------------------------------------------ outputs
+    def sensitivity(self) -> np.ndarray:
+        S = self._S
+        return np.where(S[1] > 0, S[0] / np.where(S[1] > 0, S[1], 1.0), np.nan)
+
+    def noise_ratio(self) -> np.ndarray:
+        S = self._S
+        s = self.sensitivity()
+        res = S[2] - 2 * s * S[0] + s * s * S[1]
+        return np.where(S[1] > 0, np.sqrt(np.maximum(res, 0) / np.where(S[1] > 0, S[1], 1.0)), np.nan)
+
+    def fitted_gains(self) -> np.ndarray:
+        """Relative gains over the whole run, normalised to a median of 1 per rail."""
+        g = np.where(self.run_sums[1] > 0, self.run_sums[0] / np.maximum(self.run_sums[1], 1e-300), 1.0)
+        for cols in self.rail_cols.values():
+            g[cols] = g[cols] / np.median(g[cols])
+        return g
+
+    def bias_mps2(self) -> np.ndarray:
+        return self.raw_sum / np.maximum(self.raw_n, 1)
+
+    def rms_mps2(self) -> np.ndarray:
+        return np.sqrt(self.raw_sq / np.maximum(self.raw_n, 1))
+
+    def report(self) -> dict:
+        s, nr, b, rms = self.sensitivity(), self.noise_ratio(), self.bias_mps2(), self.rms_mps2()
+        ch = {}
+        for j, name in enumerate(self.names):
+            ch[name] = {"sensitivity": _num(s[j]), "noise_ratio": _num(nr[j]), "bias_mps2": float(b[j]),
+                        "rms_mps2": float(rms[j]), "clipped": int(self.clipped[j]),
+                        "measured_fraction": float(self.valid_frac[j]), "suspect": bool(self.suspect[j]),
+                        "reason": self.reasons[j], "in_fusion": bool(self.weight[j] > 0),
+                        "first_flagged_at_m": self.first_flagged_m[j]}
+        return {"channels": ch, "suspect": [n for j, n in enumerate(self.names) if self.suspect[j]],
+                "segments": self.segments, "fitted_gains": [float(g) for g in self.fitted_gains()]}
+
+    # ---------------------------------------------------------- internals
+    def _learn(self, r: np.ndarray, valid: np.ndarray) -> None:
+        self._seg_valid += valid.sum(axis=0)
+        self._seg_count += valid.shape[0]
+        h = self.lag_pts
+        if self._prev is not None:
+            r = np.vstack([self._prev[0], r])
+            valid = np.vstack([self._prev[1], valid])
+        self._prev = (r[-2 * h:].copy(), valid[-2 * h:].copy())
+        if r.shape[0] <= 2 * h:
+            return
+        # second difference over diff_m: a band-pass around 2·diff_m wavelength that cancels the
+        # estimate's long-wavelength drift (locally linear) exactly
+        d = r[2 * h:] - 2 * r[h:-h] + r[:-2 * h]
+        ok = valid[2 * h:] & valid[h:-h] & valid[:-2 * h]
+        for cols in self.rail_cols.values():
+            for j in cols:
+                others = [k for k in cols if k != j and not self.suspect[k]] or [k for k in cols if k != j]
+                use = ok[:, j] & ok[:, others].all(axis=1)
+                if not use.any():
+                    continue
+                ref = d[use][:, others].mean(axis=1)
+                dj = d[use, j]
+                self._seg[:, j] += (dj @ ref, ref @ ref, dj @ dj)
+
+    def _close_segment(self) -> None:
+        c = self.cfg
+        self._S = c.forget * self._S + self._seg
+        self.run_sums += self._seg[:2]
+        self.valid_frac = self._seg_valid / max(self._seg_count, 1)
+        self._seg[:] = 0.0
+        self._seg_valid[:] = 0.0
+        self._seg_count = 0
+        self.segments += 1
+        s, nr = self.sensitivity(), self.noise_ratio()
+        rms = self.rms_mps2()
+        bias = np.abs(self.bias_mps2())
+        at_m = float((self._seg_index + 1) * self.seg_pts * self.dx)
+        for j in range(len(self.names)):
+            reasons = []
+            limit = c.clear_gain_error if self.suspect[j] and "sensitivity" in self.reasons[j] else c.max_gain_error
+            if self.valid_frac[j] < c.min_valid:
+                reasons.append("dead (no measurements)")
+            elif np.isfinite(s[j]) and abs(s[j] - 1) > limit:
+                reasons.append(f"sensitivity {100 * (s[j] - 1):+.1f} %")
+            if np.isfinite(nr[j]) and nr[j] > c.max_noise_ratio:
+                reasons.append(f"noisy (disagreement {100 * nr[j]:.0f} % of the rail's signal)")
+            if rms[j] > 0 and bias[j] > c.max_bias_ratio * rms[j]:
+                reasons.append(f"biased ({self.bias_mps2()[j]:+.3g} m/s^2)")
+            if self.clipped[j] > self._clip_seen[j]:           # clipped since the last segment
+                reasons.append(f"clipping ({int(self.clipped[j] - self._clip_seen[j])} samples)")
+            self.suspect[j] = bool(reasons)
+            self.reasons[j] = "; ".join(reasons)
+            if reasons and self.first_flagged_m[j] is None:
+                self.first_flagged_m[j] = at_m
+        self._clip_seen = self.clipped.copy()
+        self.weight = np.where(self.suspect, 0.0, 1.0)
+        for cols in self.rail_cols.values():           # a rail whose every wheel is suspect: all vote
+            if not self.weight[cols].any():
+                self.weight[cols] = 1.0
+
+
+def _num(v: float) -> float | None:
+    return float(v) if np.isfinite(v) else None
