@@ -66,7 +66,8 @@ def coverage(res, prof) -> dict:
 
 def chainage_part(seed: int) -> None:
     print("== chainage from the data (T1: odometry +1 %, T2: braking 160-80 km/h, -0.7 %, two slides) ==")
-    print("scen  err@defects max  err max   scale est / true     recall prec  loc max   D1 l/r         short l/r      est s")
+    print("scen  err@defects max  err max   scale est / true     recall prec  loc max   D1 l/r         "
+          "short l/r      est s")
     for name in ("T1", "T2"):
         res, est, prof, rel, dt = run(name, seed)
         tt = (rel[:, 0] - rel[0, 0]) * 1e-9 + res.t_s[0]
@@ -76,7 +77,8 @@ def chainage_part(seed: int) -> None:
         md = match_defects(prof.defects, [d.record() for d in res.track.defects])
         eps = est.chain.scale_error()
         true = SCENARIOS[name].odometry.scale_error
-        print(f"{name}    {np.max(np.abs(at)):.4f} m       {np.max(np.abs(err)):.4f} m  {100 * eps:+.4f} / {100 * true:+.2f} %"
+        print(f"{name}    {np.max(np.abs(at)):.4f} m       {np.max(np.abs(err)):.4f} m  "
+              f"{100 * eps:+.4f} / {100 * true:+.2f} %"
               f"   {md['recall']:.2f}   {md['precision']:.2f}  {md['max_location_error_m']:.3f} m"
               f"  {sc['left']['D1']['corr']:.4f}/{sc['right']['D1']['corr']:.4f}"
               f"  {sc['left']['short']['corr']:.4f}/{sc['right']['short']['corr']:.4f}  {dt:.1f}")
@@ -103,7 +105,8 @@ def health_part(seed: int) -> None:
         for ch in rep["suspect"] or ["-"]:
             c = rep["channels"].get(ch, {})
             at = c.get("first_flagged_at_m")
-            t_at = float(np.interp(at + float(np.max(res.wheel_delay_m)), res.chainage_m, res.t_s)) if at else float("nan")
+            t_at = (float(np.interp(at + float(np.max(res.wheel_delay_m)), res.chainage_m, res.t_s))
+                    if at else float("nan"))
             print(f"{name}    {ch:10s} {c.get('reason', ''):30s} {at} m ({t_at:.1f} s of data)"
                   f"  {sc['left']['D1']['corr']:.4f}/{sc['right']['D1']['corr']:.4f}"
                   f"  {sc['left']['short']['corr']:.4f}/{sc['right']['short']['corr']:.4f}"

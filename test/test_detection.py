@@ -96,7 +96,7 @@ def test_estimate_writes_defects_quality_and_scores(s5, tmp_path, capsys):
     assert main(["estimate", str(bag), "--out", str(out)]) == 0
     capsys.readouterr()
     lines = (out / "defects.csv").read_text().splitlines()
-    assert lines[0] == "chainage_m,rail,kind,amplitude_mm,length_m,score" and len(lines) >= 9
+    assert lines[0].startswith("chainage_m,rail,kind,amplitude_mm,length_m,score") and len(lines) >= 9   # + ±
     s = json.loads((out / "summary.json").read_text())
     assert s["defect_scores"]["recall"] == 1.0 and s["defect_scores"]["false_alarms"] == 0
     assert s["track_quality"] and (out / "quality.csv").is_file()

@@ -84,13 +84,17 @@ def test_without_a_posterior_the_wheels_weigh_equally():
 
 
 def test_published_sigma_is_the_fused_posterior(sample_bag):
-    """End to end: the σ in the estimator's output is (Σ_j 1/σ_j²)^(−1/2) of its wheels' posteriors."""
+    """End to end: without the band σ (issue 13, uncertainty.py), the σ in the estimator's output is
+    (Σ_j 1/σ_j²)^(−1/2) of its wheels' posteriors."""
     from train_track_monitor.estimation.setup import build_estimator
     from train_track_monitor.estimation.streaming import ProfileBlock
     from train_track_monitor.pipeline.estimate import feed_recording
     from train_track_monitor.pipeline.recording import load_recording
     rec = load_recording(sample_bag)
-    _, est, _ = build_estimator(None, 16, rec.fs_Hz)
+    from train_track_monitor.estimation.config import EstimatorConfig
+    cfg = EstimatorConfig()
+    cfg.uncertainty.enabled = False
+    _, est, _ = build_estimator(None, 16, rec.fs_Hz, cfg)
     prof = ProfileBlock.concat(feed_recording(rec, est))
     for name, cols in (("left", est.left), ("right", est.right)):
         want = 1.0 / np.sqrt(np.sum(1.0 / est.sigma_r[cols] ** 2))

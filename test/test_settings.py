@@ -27,6 +27,7 @@ def test_every_config_field_is_a_setting_or_named_internal():
     internal = {"block", "dkf.P0_state", "dkf.P0_input_N"}   # lifted block (node = offline), initial covariances
     internal |= {p for p in LEAVES if p.startswith("detector.") and p not in PATHS.values()}  # template bank
     internal |= {"quality.margin_m"}
+    internal |= {p for p in LEAVES if p.split(".")[0] in ("chainage", "health", "uncertainty")}   # issue 13's models
     assert set(LEAVES) - set(PATHS.values()) == internal
 
 
@@ -41,6 +42,8 @@ def test_round_trip_of_every_setting(tmp_path):
         elif isinstance(s.default, float):
             lo, hi = s.low, s.high
             values[s.name] = math.sqrt(lo * hi) if lo and lo > 0 else (lo + hi) / 3
+        elif isinstance(s.default, list):                           # channel_gains (issue 13)
+            values[s.name] = [1.1] * len(s.default)
         else:
             raise AssertionError(s.name)
     cfg = config_from_values(values)

@@ -147,8 +147,8 @@ def test_live_node_names_the_fault_and_equals_estimate(tmp_path, scenario):
     from train_track_monitor.nodes.estimator import EstimatorNode
     from train_track_monitor.nodes.simulator import SimulatorNode
     with ros_context() as (ctx, ex, nodes):
-        est = EstimatorNode(context=ctx, parameter_overrides=params(accel_qos_depth=10000, odom_qos_depth=10000,
-                                                                  diagnostics_period_s=0.5))
+        est = EstimatorNode(context=ctx, parameter_overrides=params(
+            accel_qos_depth=10000, odom_qos_depth=10000, diagnostics_period_s=0.5))
         probe = Probe(ctx, {m.PROFILE_TOPIC: m.POINTCLOUD2, m.ODOM_TOPIC: m.ODOMETRY, m.ACCEL_TOPIC: m.POINTCLOUD2,
                             "/diagnostics": m.DIAGNOSTIC_ARRAY}, depth=20000)
         sim = SimulatorNode(context=ctx, parameter_overrides=params(

@@ -127,7 +127,7 @@ class ChainageFusion:
         self.max_correction_m = 0.0
         self.fix_residuals_m: list[float] = []
         self.fix_log: list[tuple[float, float]] = []
-        self.released_log: list | None = None   # set to a list to keep every corrected message (tests, bench)   # (chainage, variance) of the fixes (exact ones: the first)
+        self.released_log: list | None = None   # set to a list to keep every corrected message (tests, bench)
         self.reset_signals()
 
     # ------------------------------------------------------------- inputs
@@ -183,7 +183,8 @@ class ChainageFusion:
     # ------------------------------------------------------------ outputs
     def scale(self, last: int | None = None) -> float:
         """k̂: the odometry's reading per true metre (median over measured final cells)."""
-        cells = [c for c in self.cells if c.n_meas > 0 and c.v_mps > self.cfg.min_speed_mps and np.isfinite(c.v_odo_mps)]
+        cells = [c for c in self.cells
+                 if c.n_meas > 0 and c.v_mps > self.cfg.min_speed_mps and np.isfinite(c.v_odo_mps)]
         if last is not None:
             cells = cells[-last:]
         if not cells:

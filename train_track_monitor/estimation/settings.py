@@ -139,7 +139,7 @@ def write_params(path: str | Path, cfg: EstimatorConfig, comment: str = "") -> N
     for s in SETTINGS:
         v = _get(cfg, PATHS[s.name])
         text = ("true" if v else "false") if isinstance(v, bool) else repr(v) if isinstance(v, (int, float)) \
-            else f'"{v}"'
+            else "[" + ", ".join(repr(float(x)) for x in v) + "]" if isinstance(v, list) else f'"{v}"'
         lines.append(f"  {s.name}: {text:<24} # {s.text}")
     Path(path).write_text("\n".join(lines) + "\n")
 

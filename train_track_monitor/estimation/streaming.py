@@ -101,7 +101,8 @@ class StreamingEstimator:
         self._w = fusion_weights(self.sigma_r)        # 1/σ² (fusion.py)
         self._odom: list[tuple[int, float, float]] = []
         # the odometry is corrected by the data before it maps anything (chainage.py)
-        self.chain = ChainageFusion(self.delay, rails, 1.0 / model.dt, self.cfg.chainage) if self.cfg.chainage.enabled else None
+        self.chain = (ChainageFusion(self.delay, rails, 1.0 / model.dt, self.cfg.chainage)
+                      if self.cfg.chainage.enabled else None)
         # suspect channels leave the fusion (health.py); σ in the scored band (uncertainty.py)
         self.health = SensorHealth(vehicle.sensor_names, rails, self.cfg.dx_m, self.cfg.intake.saturation_mps2,
                                    self.cfg.health) if self.cfg.health.enabled else None

@@ -141,7 +141,7 @@ class EstimatorNode(Node):
                                                             q, raw=True))
             self.inputs.append(self.create_timer(0.02, self._drain_imu))
         self.inputs.append(self.create_subscription(Odometry, m.ODOM_TOPIC, self._on_odom,
-                                                       qos_profile(self.p["odom_qos_depth"]), raw=True))
+                                                    qos_profile(self.p["odom_qos_depth"]), raw=True))
         self.get_logger().info(f"estimating from {self.p['input']} input at {self.p['fs_Hz']:g} Hz, "
                                f"{self.info['model']} ({self.info['states']} states)")
 

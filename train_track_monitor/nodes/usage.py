@@ -23,7 +23,7 @@ def _value(v) -> str:
     if isinstance(v, str):
         return f"'{v}'"
     if isinstance(v, list):
-        return "[" + ", ".join(v) + "]"
+        return "[" + ", ".join(str(x) for x in v) + "]"
     return f"{v:g}" if isinstance(v, float) else str(v)
 
 

@@ -89,10 +89,11 @@ def write_defects_csv(path: Path, defects: list[dict]) -> None:
 
 def write_quality_csv(path: Path, segments: list[dict]) -> None:
     bounds = bool(segments) and all("left_sd_pm_mm" in q for q in segments)   # uncertainty.py, last columns
-    lines = ["start_m,end_m,left_sd_mm,right_sd_mm,coverage,complete" + (",left_sd_pm_mm,right_sd_pm_mm" if bounds else "")]
+    lines = ["start_m,end_m,left_sd_mm,right_sd_mm,coverage,complete"
+             + (",left_sd_pm_mm,right_sd_pm_mm" if bounds else "")]
     lines += [f"{q['start_m']:.1f},{q['end_m']:.1f},{q['left_sd_mm']:.4f},{q['right_sd_mm']:.4f},"
-              f"{q['coverage']:.3f},{int(q['complete'])}" + (f",{q['left_sd_pm_mm']:.4f},{q['right_sd_pm_mm']:.4f}"
-                                                              if bounds else "") for q in segments]
+              f"{q['coverage']:.3f},{int(q['complete'])}"
+              + (f",{q['left_sd_pm_mm']:.4f},{q['right_sd_pm_mm']:.4f}" if bounds else "") for q in segments]
     path.write_text("\n".join(lines) + "\n")
 
 
