@@ -4,8 +4,6 @@ Accuracy is judged against the simulator's truth on seeds the parameters were no
 (the σ model and the thresholds were set on seed 1)."""
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 
@@ -123,8 +121,8 @@ def test_tune_calibrate_writes_channel_gains_and_estimate_applies_them(tmp_path)
     res = simulate_scenario(SCENARIOS["T3"], seed=4, duration_s=9.0)
     bag = write_run_bag(res, tmp_path / "t3")
     run_tune(str(bag), str(tmp_path / "tune"), seconds=3.0, calibrate=True, per_decade=1)
-    text = (tmp_path / "tune" / "params.yaml").read_text()
-    gains = json.loads(text.split("channel_gains:")[1].splitlines()[0])
+    from train_track_monitor.estimation.settings import load_params
+    gains = load_params(tmp_path / "tune" / "params.yaml").calibration.channel_gains
     assert abs(gains[2] - 0.92) < 0.01 and all(abs(g - 1) < 0.01 for j, g in enumerate(gains) if j != 2)
     p = tmp_path / "gains.yaml"
     p.write_text(f"estimator:\n  channel_gains: {gains}\n")
