@@ -17,8 +17,11 @@ from ..detection.quality import QualityConfig
 from ..model.sensor import SensorConfig
 from ..model.statespace import DISCRETISATIONS
 from .baselines import DintConfig
+from .chainage import ChainageConfig
 from .dkf import DKFParams
+from .health import HealthConfig
 from .intake import FaultLimits, IntakeConfig
+from .uncertainty import UncertaintyConfig
 
 METHODS = ("dkf", "akf", "dint")
 HOLDS = tuple(d for d in DISCRETISATIONS if d != "zoh")    # the estimator's model: lagrange (default) or foh
@@ -31,6 +34,8 @@ class CalibrationConfig:
     wheelset_mass_scale: float = 1.0
     track_stiffness_scale: float = 1.0       # of the given track file's k_t (tune --calibrate --track)
     track_damping_scale: float = 1.0         # of its c_t
+    # relative sensitivity of each channel, w1_left..w4_right (health.py); divided out before the filter
+    channel_gains: list = field(default_factory=lambda: [1.0] * 8)
 
 
 @dataclass
@@ -49,3 +54,6 @@ class EstimatorConfig:
     discretisation: str = "lagrange"         # the model's input hold (model/statespace.py): lagrange or foh
     sensor: SensorConfig = field(default_factory=SensorConfig)   # the accelerometers (model/sensor.py)
     limits: FaultLimits = field(default_factory=FaultLimits)   # what one message may do (both drivers)
+    chainage: ChainageConfig = field(default_factory=ChainageConfig)        # odometry checked by the wheelbase
+    health: HealthConfig = field(default_factory=HealthConfig)              # sensor health
+    uncertainty: UncertaintyConfig = field(default_factory=UncertaintyConfig)   # the published σ

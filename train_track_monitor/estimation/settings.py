@@ -108,6 +108,8 @@ SETTINGS: tuple[ParamSpec, ...] = (
        "m", 0.1, 1000.0),
     _s("max_unmapped_s", "limits.max_unmapped_s", "samples waiting longer for odometry are dropped (bounds memory)",
        "s", 1.0, 600.0),
+    _s("channel_gains", "calibration.channel_gains", "relative sensitivity of each channel, w1_left..w4_right "
+       "(tune --calibrate); divided out before the filter", "", 0.5, 2.0),
 )
 BY_NAME = {s.name: s for s in SETTINGS}
 
@@ -160,7 +162,7 @@ def write_params(path: str | Path, cfg: EstimatorConfig, comment: str = "") -> N
     for s in SETTINGS:
         v = _get(cfg, PATHS[s.name])
         text = ("true" if v else "false") if isinstance(v, bool) else repr(v) if isinstance(v, (int, float)) \
-            else f'"{v}"'
+            else "[" + ", ".join(repr(float(x)) for x in v) + "]" if isinstance(v, list) else f'"{v}"'
         lines.append(f"  {s.name}: {text:<24} # {s.text}")
     Path(path).write_text("\n".join(lines) + "\n")
 

@@ -44,10 +44,11 @@ def feed_recording(rec: Recording, est: StreamingEstimator, block: int = 500, pr
             oj += 1
         pos[0] = oj
         got, accepted = [], []
-        for msg in zip(ot[oi:oj].tolist(), os_[oi:oj].tolist(), ov[oi:oj].tolist()):
+        var = rec.odom_cov_m2
+        for k, msg in enumerate(zip(ot[oi:oj].tolist(), os_[oi:oj].tolist(), ov[oi:oj].tolist()), start=oi):
             verdict, msgs = gate.check(*msg)
-            if verdict == ODOM_ACCEPT:
-                accepted += msgs
+            if verdict == ODOM_ACCEPT:                # with its pose.covariance[0] (a fix: chainage.py)
+                accepted += [(*mm, 0.0 if var is None else float(var[k])) for mm in msgs]
             elif verdict == ODOM_ADOPT:
                 got += _add_odometry(est, accepted) + est.relocalise(msgs)
                 accepted = []
@@ -84,8 +85,17 @@ def _steps_back(stamps_ns: np.ndarray, min_s: float = 0.5) -> np.ndarray:
 def _add_odometry(est: StreamingEstimator, msgs: list[tuple[int, float, float]]) -> list[ProfileBlock]:
     if not msgs:
         return []
-    st, s_, v = (np.array(col) for col in zip(*msgs))
-    return est.add_odometry_many(st.astype(np.int64), s_, v)
+    cols = [np.array(col) for col in zip(*msgs)]               # stamp, chainage, speed[, variance]
+    return est.add_odometry_many(cols[0].astype(np.int64), cols[1], cols[2], cols[3] if len(cols) > 3 else None)
+def _add_bounds(prof: ProfileBlock, est: StreamingEstimator) -> None:
+    """Defects get depth ± and location ±, quality segments their ± (estimation/uncertainty.py)."""
+    if est.band_sigma is None:
+        return
+    from ..estimation.uncertainty import defect_bounds, quality_bounds
+    chain_sigma = est.chain.chainage_sigma_m if est.chain is not None else (lambda x: 0.0)
+    prof.defects = defect_bounds(prof.defects, prof.x_m, {"left": prof.left_sigma_m, "right": prof.right_sigma_m},
+                                 chain_sigma, est.cfg.dx_m)
+    prof.quality = quality_bounds(prof.quality, est.cfg.uncertainty.model_rel[1])
 
 
 def write_csv(path: Path, header: str, row_fmt: str, arr: np.ndarray) -> None:
@@ -101,16 +111,21 @@ def write_profile_csv(path: Path, prof: ProfileBlock) -> None:
 
 
 def write_defects_csv(path: Path, defects: list[dict]) -> None:
-    lines = ["chainage_m,rail,kind,amplitude_mm,length_m,score"]
+    bounds = bool(defects) and all("depth_pm_mm" in d for d in defects)   # uncertainty.py, last columns
+    lines = ["chainage_m,rail,kind,amplitude_mm,length_m,score" + (",depth_pm_mm,location_pm_m" if bounds else "")]
     lines += [f"{d['chainage_m']:.3f},{d['rail']},{d['kind']},{d['amplitude_mm']:.4f},{d['length_m']:.3f},"
-              f"{d['score']:.3f}" for d in defects]
+              f"{d['score']:.3f}" + (f",{d['depth_pm_mm']:.4f},{d['location_pm_m']:.3f}" if bounds else "")
+              for d in defects]
     path.write_text("\n".join(lines) + "\n")
 
 
 def write_quality_csv(path: Path, segments: list[dict]) -> None:
-    lines = ["start_m,end_m,left_sd_mm,right_sd_mm,coverage,complete"]
+    bounds = bool(segments) and all("left_sd_pm_mm" in q for q in segments)   # uncertainty.py, last columns
+    lines = ["start_m,end_m,left_sd_mm,right_sd_mm,coverage,complete"
+             + (",left_sd_pm_mm,right_sd_pm_mm" if bounds else "")]
     lines += [f"{q['start_m']:.1f},{q['end_m']:.1f},{q['left_sd_mm']:.4f},{q['right_sd_mm']:.4f},"
-              f"{q['coverage']:.3f},{int(q['complete'])}" for q in segments]
+              f"{q['coverage']:.3f},{int(q['complete'])}"
+              + (f",{q['left_sd_pm_mm']:.4f},{q['right_sd_pm_mm']:.4f}" if bounds else "") for q in segments]
     path.write_text("\n".join(lines) + "\n")
 
 
@@ -173,6 +188,7 @@ def run_estimate(bag: str, out: str, modes: int | None = 16, vehicle: str | None
     prof = ProfileBlock.concat(blocks)
     faults = _faults(est)
     rec.notes += poor_data_notes(rec, prof)
+    _add_bounds(prof, est)
     out_dir.mkdir(parents=True, exist_ok=True)
     write_profile_csv(out_dir / "profile.csv", prof)
     defects = prof.defects
@@ -200,6 +216,8 @@ def run_estimate(bag: str, out: str, modes: int | None = 16, vehicle: str | None
         "defects": defects,
         "track_quality": prof.quality,
         "nis_mean": _nis(est),
+        "chainage": est.chain.summary() if est.chain is not None else None,
+        "sensor_health": est.health.report() if est.health is not None else None,
     }
     if rec.has_truth and prof.x_m.size > 100:
         try:
