@@ -79,7 +79,7 @@ def test_chunked_simulation_is_one_continuous_run():
     from train_track_monitor.sim.scenarios import SCENARIOS
     from train_track_monitor.sim.scenarios import scenario_setup, simulate_scenario
     from train_track_monitor.sim.simulation import simulate_chunks
-    full = simulate_scenario(SCENARIOS["S1"], seed=3, duration_s=3.0)
+    full = simulate_scenario(SCENARIOS["S1"], seed=3, duration_s=3.0, oversample=1)   # the chunks are not oversampled
     veh, track, speed, s0 = scenario_setup(SCENARIOS["S1"], seed=3, duration_s=3.0)
     chunks = list(simulate_chunks(veh, track, speed, 1000.0, 0.0, None, 3, s0, chunk_samples=700))
     assert [c.t_s.size for c in chunks] == [700, 700, 700, 700, 200]

@@ -23,7 +23,7 @@ def _scores(run, est):
 
 
 def test_rigid_estimator_is_unchanged(vehicle, reduced):
-    _, a, info = build_estimator(None, 16, 1000.0, EstimatorConfig(), track=None)
+    _, a, info = build_estimator(None, 16, 1000.0, EstimatorConfig(discretisation="foh"), track=None)
     b = discretise(reduced[0], 1e-3, "foh")                 # the model as built before tracks existed
     np.testing.assert_array_equal(a.model.Phi, b.Phi)
     np.testing.assert_array_equal(a.model.D, b.D)
@@ -34,9 +34,11 @@ def test_the_track_model_recovers_flexible_track_data():
     """F3's track, simulated at the estimator's own rate (no discretisation departure): the model on the
     track recovers it; the rigid model does not (the loss is the missing track alone)."""
     run = simulate_scenario(SCENARIOS["F3"], seed=3, duration_s=12.0, internal_Hz=1000.0)
-    _, on_track, info = build_estimator(None, 32, 1000.0, EstimatorConfig(), track="track_ballasted")
+    # data made at the estimator's own rate by FOH: the estimator's FOH model (the hold is not the subject here)
+    _, on_track, info = build_estimator(None, 32, 1000.0, EstimatorConfig(discretisation="foh"),
+                                        track="track_ballasted")
     assert info["fidelity"]["max_rel_error"] < 0.01 and on_track.model.n_states == 60
-    _, rigid, _ = build_estimator(None, 16, 1000.0, EstimatorConfig())
+    _, rigid, _ = build_estimator(None, 16, 1000.0, EstimatorConfig(discretisation="foh"))
     good, bad = _scores(run, on_track), _scores(run, rigid)
     for rail in ("left", "right"):
         assert good[rail]["D1"]["corr"] > 0.998 and good[rail]["short"]["corr"] > 0.998
