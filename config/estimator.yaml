@@ -30,7 +30,7 @@ estimator_node:
     detect: true                            # detect isolated defects on the fused profile
     defect_threshold: 6.0                   # defect detection score (robust sigmas of the matched filter)
     defect_min_mm: 0.1                      # defects shallower than this are not reported [mm]
-    defect_alarm_mm: 0.5                    # defects this deep or deeper are ERROR, shallower WARN [mm]
+    defect_limits: ""                       # severity limits YAML (alert/intervention/immediate depths per defect kind, quality limits per speed class); empty: the shipped config/limits.yaml
     defect_separation_m: 1.0                # one defect is reported per this distance [m]
     quality_segment_m: 200.0                # segment length of the track quality index; 0: off [m]
     dint_highpass_Hz: 0.5                   # double integration only: its drift high-pass [Hz]

@@ -38,7 +38,8 @@ def test_project_reader(bag):
     np.testing.assert_allclose(rec.odom_chainage_m, integ, atol=1e-9)
     assert rec.has_truth and rec.truth_x_m[0] <= 0.0 + 1e-9
     assert rec.truth_defects == [{"chainage_m": 40.0, "rail": "left", "kind": "weld", "amplitude_mm": 0.5,
-                                  "length_m": 1.0, "score": 1.0, "level": 0}]
+                                  "length_m": 1.0, "score": 1.0, "level": "",
+                                  "confidence": 1.0, "alt_kind": ""}]
 
 
 def _rosbags_messages(path: Path):

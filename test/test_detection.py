@@ -17,7 +17,7 @@ from train_track_monitor.rail.roughness import Defect
 from train_track_monitor.sim.scenarios import SCENARIOS
 from train_track_monitor.evaluation.scoring import match_defects
 from train_track_monitor.sim.scenarios import simulate_scenario
-
+from train_track_monitor.detection.limits import load_limits
 
 def _estimate(run):
     rec = Recording.from_run(run)
@@ -40,8 +40,9 @@ def test_welds_found_where_they_are(s5):
     assert m["recall"] == 1.0 and m["precision"] == 1.0
     assert m["max_location_error_m"] <= 0.25
     assert max(m["amplitude_rel_errors"]) <= 0.3
-    assert all(d["kind"] == "weld" and d["level"] in ("WARN", "ERROR") for d in prof.defects)
-    assert all((d["level"] == "ERROR") == (d["amplitude_mm"] >= 0.5) for d in prof.defects)
+    lim = load_limits()
+    assert all(d["kind"] == "weld" and d["level"] == lim.level("weld", d["amplitude_mm"]) for d in prof.defects)
+    assert {d["level"] for d in prof.defects} >= {"alert", "intervention"}
 
 
 def test_no_false_alarms_on_plain_track():
@@ -96,7 +97,7 @@ def test_estimate_writes_defects_quality_and_scores(s5, tmp_path, capsys):
     assert main(["estimate", str(bag), "--out", str(out)]) == 0
     capsys.readouterr()
     lines = (out / "defects.csv").read_text().splitlines()
-    assert lines[0] == "chainage_m,rail,kind,amplitude_mm,length_m,score" and len(lines) >= 9
+    assert lines[0].startswith("chainage_m,rail,kind,amplitude_mm,length_m,score,level,") and len(lines) >= 9
     s = json.loads((out / "summary.json").read_text())
     assert s["defect_scores"]["recall"] == 1.0 and s["defect_scores"]["false_alarms"] == 0
     assert s["track_quality"] and (out / "quality.csv").is_file()
@@ -110,7 +111,8 @@ def test_estimate_writes_defects_quality_and_scores(s5, tmp_path, capsys):
 
 def test_fast_filtfilt_is_scipys():
     from scipy import signal
-    det = DefectDetector(0.04)
-    for n in (20, 1500):
-        z = np.random.default_rng(n).normal(size=n)
-        assert np.array_equal(det._filtfilt(z), signal.sosfiltfilt(det.sos, z, padlen=min(n - 1, det._filtfilt.padlen)))
+    for bank in DefectDetector(0.04).banks:
+        for n in (20, 1500):
+            z = np.random.default_rng(n).normal(size=n)
+            assert np.array_equal(bank.filtfilt(z), signal.sosfiltfilt(bank.sos, z,
+                                                                       padlen=min(n - 1, bank.filtfilt.padlen)))

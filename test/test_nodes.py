@@ -129,7 +129,7 @@ def test_replay_of_the_sample_bag_equals_estimate(tmp_path):
                     if d["chainage_m"] < horizon)
     got = sorted((round(d["chainage_m"], 3), d["rail"]) for d in live_defects if d["chainage_m"] < horizon)
     assert len(expect) >= 8 and got == expect
-    assert all(d["level"] in (1, 2) for d in live_defects)
+    assert all(d["level"] in ("monitor", "alert", "intervention", "immediate") for d in live_defects)
 
 
 # ------------------------------------------------------------------ bad input
@@ -325,8 +325,8 @@ def test_parameters_refused_with_reason_and_old_value_kept():
         assert est.set_parameters([Parameter("saturation_mps2", value=300.0)])[0].successful
         assert est.intake.saturation == 300.0
         assert not est.set_parameters([Parameter("modes", value=8)])[0].successful     # read-only
-        assert est.set_parameters([Parameter("defect_alarm_mm", value=0.3)])[0].successful
-        assert est.est.detector.cfg.alarm_mm == 0.3
+        assert not est.set_parameters([Parameter("defect_limits", value="x.yaml")])[0].successful   # read-only
+        assert est.est.detector.cfg.limits.defects_mm["weld"][0] == 0.3     # config/limits.yaml
         d = est.describe_parameter("Qv")
         assert "N^2" in d.description and d.floating_point_range[0].to_value == 1e30
     with ros_context() as (ctx, ex, nodes), pytest.raises(ValueError, match="input must be one of"):

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from train_track_monitor.cli import main
+from train_track_monitor.detection.defects import DefectDetector
 from train_track_monitor.pipeline.estimate import feed_recording
 from train_track_monitor.estimation.baselines import DoubleIntegration
 from train_track_monitor.estimation.dkf import DKFParams
@@ -125,11 +126,15 @@ def test_vehicle_that_does_not_match_the_bag(s2, tmp_path, capsys):
 
 def test_detection_thresholds_from_the_params_file(tmp_path):
     p = tmp_path / "p.yaml"
-    p.write_text("estimator:\n  defect_threshold: 9.5\n  defect_alarm_mm: 0.8\n  defect_min_mm: 0.2\n"
+    lim = tmp_path / "lim.yaml"
+    lim.write_text(config_path("limits.yaml").read_text()
+                   .replace("weld:         {alert_mm: 0.3", "weld:         {alert_mm: 0.25"))
+    p.write_text(f"estimator:\n  defect_threshold: 9.5\n  defect_limits: {lim}\n  defect_min_mm: 0.2\n"
                  "  saturation_mps2: 300\n  max_fill_s: 0.005\n")
     cfg = load_params(p)
     d = cfg.detector
-    assert (d.threshold, d.alarm_mm, d.min_amplitude_mm) == (9.5, 0.8, 0.2)
+    assert (d.threshold, d.limits_file, d.min_amplitude_mm) == (9.5, str(lim), 0.2)
+    assert DefectDetector(0.04, d).limits.defects_mm["weld"][0] == 0.25
     assert (cfg.intake.saturation_mps2, cfg.intake.max_fill_s) == (300.0, 0.005)
 
 

@@ -215,8 +215,9 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
             print(f"{rail:>5} rail: " + ", ".join(f"{b} corr {sc[b]['corr']:.4f} nrmse {sc[b]['nrmse']:.3f}"
                                                   for b in ("D1", "short", "D2")))
     defects = summary.get("defects") or []
-    n_err = sum(d.get("level") == "ERROR" for d in defects)
-    line = f"defects: {len(defects)} ({n_err} ERROR, {len(defects) - n_err} WARN)"
+    from ..detection.limits import DEFECT_LEVELS
+    line = f"defects: {len(defects)} (" + ", ".join(f"{sum(d['level'] == lv for d in defects)} {lv}"
+                                                     for lv in reversed(DEFECT_LEVELS)) + ")"
     ds = summary.get("defect_scores")
     if ds:
         line += f"; against the truth: {ds['n_matched']} of {ds['n_true']} found, {ds['false_alarms']} false"

@@ -1,64 +1,103 @@
-"""Isolated defects (welds, dipped joints, squats) on each rail's fused profile, streaming.
+"""Isolated defects (welds, dipped joints, squats, anything else) on each rail's fused profile, streaming.
 
-Method: a matched-filter bank. The profile z(x) (m, on the estimator's grid
-dx) is band-passed (zero-phase 4th-order Butterworth in wavelength,
-0.2–3 m by default) and pre-whitened by its second difference (the
+Method: a matched-filter bank with matching pursuit. The profile z(x) (m, on
+the estimator's grid dx) is band-passed (zero-phase 4th-order Butterworth in
+wavelength, 0.2–15 m by default, reaching down to the grid's resolution when
+squats are in the bank) and pre-whitened by its second difference (the
 background spectrum falls as Ω⁻⁴, so its curvature is about white); so is
-every template of the bank:
+every template of the bank, each in the band that holds it:
 
-- cosine dips of unit depth, h(u) = −½(1 − cos 2πu/λ), λ = 0.3 … 1.5 m (welds,
-  vehicle.md), and 0.02 … 0.08 m (squats) where the grid resolves them;
-- V dips of unit depth over a length L = 0.3 … 1.5 m (dipped joints).
+- cosine dips of unit depth, h(u) = −½(1 − cos 2πu/λ): welds λ = 0.3 … 1.5 m
+  (vehicle.md), squats / wheel-burns λ = 20 … 80 mm where the grid resolves
+  them (λ ≥ 4 dx, i.e. 10 kHz input at 150 km/h); on a coarser grid one
+  *unresolved short dip* (λ = 2 dx) stands for them: such a detection is a
+  ``squat`` with ``resolved = False``, its depth the grid's sample of the
+  wheel's path (a lower bound) and its length at most 2 dx;
+- V dips of unit depth over L = 1 … 5 m (dipped joints).
 
 For each template g the correlation c(x) = Σ z_bp(x+u) g(u) gives the
 least-squares depth â = c/‖g‖² of that shape centred at x, and its score
-|c| / σ_c, with σ_c = 1.4826·MAD(c) over the analysis window: a robust
-noise level of that filter's own output, so coloured background roughness
-and estimator noise are both accounted for. A defect is a local maximum of
-the best score over the bank, above ``threshold``, the largest within
-±``separation_m``. Its chainage is refined by a parabola through the score
-peak; its kind is that of the best template (``weld`` for a cosine of
-λ ≥ 0.15 m, ``squat`` below, ``dipped_joint`` for a V), ``unknown`` when the
-best template explains less than ``min_fit`` of the local signal energy
-(reported only above ``unknown_factor`` × the threshold);
-its length is the template's, refined; its amplitude (mm, positive = dip,
-negative = raised) the least-squares depth after whitening by an AR(16)
-model of the window's own background (Yule–Walker), which the simulated
-rails (no roughness below 1 m) leave far from Ω⁻⁴; its level WARN, or ERROR at |amplitude| ≥ ``alarm_mm``.
+|c| / σ_c, with σ_c = 1.4826·MAD(c) over the analysis window: a robust noise
+level of that filter's own output (coloured background roughness and
+estimator noise both), so ``score`` reads as "robust standard deviations of
+the matched filter" and ``threshold`` = 6 means a 6σ event.
 
-Streaming: analysis windows of ``window_m`` end on a fixed chainage grid
-(every ``hop_m``); a window's final region is its last hop short of the
-edge margin, so every chainage is judged by exactly one window, whatever
-the chunking of the input, and a defect is out ``margin_m`` + one hop after
-the profile passes it. ``finish`` judges the rest but the last ``margin_m``;
-the first ``margin_m`` of a run is not judged either (filter edges).
+Matching pursuit (overlapping defects): in each window and rail, the highest
+score above ``threshold`` is taken, its shape refined (length on a 5× finer
+grid, centre ±2 samples), its depth fitted, and its fitted contribution
+subtracted from the band-passed window; the search repeats on the residual
+(up to ``max_per_window`` times). A weld inside a dipped joint is then found
+on the residual of the joint. All defects whose extents overlap are refitted
+jointly (least squares on the AR-whitened window), so a weld inside a dip
+does not bias the dip's depth and vice versa. A new shape nearly collinear
+with one already taken (normalised correlation > ``collinear``) is the same
+defect's misfit, not a new defect.
+
+Depth: the least-squares depth after whitening by an AR(p) model of the
+window's own background (Yule–Walker), on the band that holds the template
+(the wide band above; the simulated rails have no roughness below 1 m and are
+far from Ω⁻⁴ there), with p growing with the defect's length (``ar_span``)
+so that the whitener spans the defect's own wavelengths.
+
+An ``other`` overlapping a fitted kind is dropped as that defect's misfit.
+
+Kind and confidence: ``kind`` is the best template's kind; ``confidence`` the
+posterior probability of that kind against the best other kind (equal priors,
+Gaussian residual of the whitened window's robust variance), and
+``alt_kind`` the other kind when the confidence is below 0.9. ``other`` is
+reported when the best template explains less than ``min_fit`` of the local
+signal energy (and only above ``unknown_factor`` × the threshold), with the
+best template's length.
+
+Level: ``level`` is one of ``monitor`` (reported, below the alert depth),
+``alert``, ``intervention``, ``immediate`` from the kind's depth limits
+(config/limits.yaml through detection/limits.py); the ROS diagnostic level maps from it
+(messages.defect_status).
+
+Streaming and memory: analysis windows of ``window_m`` end on a fixed
+chainage grid (every ``hop_m``); a window's final region is its last hop
+short of the edge margin, so every chainage is judged by exactly one window,
+whatever the chunking of the input, and a defect is out ``margin_m`` + one hop
+after the profile passes it. The buffer holds one window per rail.
+``finish`` judges the rest but the last ``margin_m``; the first ``margin_m``
+of a run is not judged either (filter edges).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import linalg
+from scipy import linalg, signal
 
+from .limits import DefectLimits, load_limits
 from .filters import ZeroPhase
+
+KINDS = ("weld", "dipped_joint", "squat", "other")
+SQUAT_RANGE_M = (0.02, 0.08)        # the squat / wheel-burn lengths the bank covers where resolved
 
 
 @dataclass
 class DetectorConfig:
-    band_m: tuple[float, float] = (0.2, 3.0)          # analysis band, wavelengths (m)
+    band_m: tuple[float, float] = (0.2, 15.0)         # analysis band, wavelengths (m)
     weld_lengths_m: tuple[float, ...] = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0, 1.2, 1.5)
-    joint_lengths_m: tuple[float, ...] = (0.3, 0.5, 0.8, 1.2, 1.5)
-    squat_lengths_m: tuple[float, ...] = (0.02, 0.03, 0.04, 0.06, 0.08)
+    joint_lengths_m: tuple[float, ...] = (1.0, 1.25, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0)
+    squat_lengths_m: tuple[float, ...] = (0.02, 0.03, 0.04, 0.05, 0.06, 0.08)
     threshold: float = 6.0                            # score (robust σ of the filter output)
     min_amplitude_mm: float = 0.1                     # smaller estimated depths are not reported
-    alarm_mm: float = 0.5                             # ERROR at or above this depth
-    separation_m: float = 1.0                         # one defect per ±separation
+    separation_m: float = 1.0                         # peak search: one candidate per ±separation
     min_fit: float = 0.5                              # fraction of local energy the template explains
-    unknown_factor: float = 1.5                       # "unknown" shapes need this × threshold
-    ar_order: int = 16                                # AR whitening of the depth estimate
-    window_m: float = 50.0
+    unknown_factor: float = 1.5                       # "other" shapes need this × threshold
+    min_other_fit: float = 0.2                        # ... and to explain this share of the local energy
+    squat_band_max_m: float = 0.3                     # the squats' band: 2.2 dx … this wavelength
+    collinear: float = 0.8                            # a new shape this similar to a taken one: the same defect
+    max_per_window: int = 12                          # matching-pursuit steps per window and rail
+    ar_order: int = 16                                # AR whitening of the depth estimate (minimum order)
+    ar_span: float = 0.5                              # ... at least this × the defect's length (in samples)
+    ar_max_order: int = 64
+    window_m: float = 80.0
     hop_m: float = 20.0
-    margin_m: float = 8.0
+    margin_m: float = 20.0
+    limits_file: str = ""                             # severity limits YAML; empty: config/limits.yaml
 
 
 @dataclass
@@ -67,6 +106,7 @@ class _Template:
     length_m: float
     g: np.ndarray          # band-passed unit-depth template (odd length, centred)
     energy: float          # ‖g‖²
+    resolved: bool = True
 
 
 def _shape(kind: str, length_m: float, dx: float) -> np.ndarray:
@@ -80,73 +120,105 @@ def _shape(kind: str, length_m: float, dx: float) -> np.ndarray:
     return -np.where(inside, h, 0.0)
 
 
-class DefectDetector:
-    """Feed ``add(x, left, right)`` with consecutive profile points; read final defects."""
+class _Bank:
+    """Templates that share one analysis band: its zero-phase band-pass, the curvature
+    pre-whitening, and the FFT correlation of a window with every template."""
 
-    def __init__(self, dx_m: float, config: DetectorConfig | None = None):
-        self.cfg = c = config or DetectorConfig()
-        self.dx = dx_m
+    def __init__(self, dx_m: float, band_m: tuple[float, float], pad_m: float):
         nyq = 0.5 / dx_m
-        lo, hi = 1.0 / c.band_m[1], 1.0 / c.band_m[0]
-        if lo >= nyq:
-            raise ValueError(f"the detection band {c.band_m} m needs a grid finer than {dx_m} m")
-        # squats need λ ≥ 4 dx and a band reaching them
-        self.squat_lengths = [L for L in c.squat_lengths_m if L >= 4 * dx_m]
-        if self.squat_lengths:
-            hi = max(hi, 1.0 / (0.5 * min(self.squat_lengths)))
-        from scipy import signal               # scipy.signal only when a detector is made (start-up)
-        self.sos = signal.butter(4, [lo / nyq, min(hi, 0.9 * nyq) / nyq], btype="bandpass", output="sos")
-        self._filtfilt = ZeroPhase(self.sos)
+        lo, hi = 1.0 / band_m[1], min(1.0 / band_m[0], 0.9 * nyq)
+        if lo >= hi:
+            raise ValueError(f"the detection band {band_m} m needs a grid finer than {dx_m} m")
+        self.dx, self.band, self.pad = dx_m, band_m, int(pad_m / dx_m)
+        self.sos = signal.butter(4, [lo / nyq, hi / nyq], btype="bandpass", output="sos")
+        self.filtfilt = ZeroPhase(self.sos)
         self.templates: list[_Template] = []
-        self._bank_spec: dict[int, np.ndarray] = {}
         self._cache: dict[tuple[str, float], _Template] = {}
-        for kind, lengths in (("weld", c.weld_lengths_m), ("dipped_joint", c.joint_lengths_m),
-                              ("squat", self.squat_lengths)):
-            for L in lengths:
-                if L < 4 * dx_m:
-                    continue
-                self.templates.append(self._template(kind, L))
-        self._x0: float | None = None                 # chainage of buffer index 0
-        self._buf = {"left": np.zeros(0), "right": np.zeros(0)}
-        self._next_end: float | None = None           # end of the next analysis window
-        self._judged_to: float | None = None          # chainage judged so far
-        self.defects: list[dict] = []
+        self._spec: dict[int, np.ndarray] = {}
 
-    def _bandpass(self, z: np.ndarray, w: np.ndarray | None = None, prefiltered: bool = False) -> np.ndarray:
-        """Band-pass (unless ``prefiltered``), then pre-whiten: by default by the second
-        difference (curvature, 1/m) — the background roughness falls as Ω⁻⁴
-        (vehicle.md), so its curvature is nearly white and the matched filter is
-        close to the optimal detector — or by the FIR ``w``."""
-        zb = z if prefiltered else self._filtfilt(z)
+    def whiten(self, zb: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
+        """Pre-whiten a band-passed profile: by default by the second difference
+        (curvature, 1/m) — the background roughness falls as Ω⁻⁴ (vehicle.md), so its
+        curvature is nearly white and the matched filter is close to the optimal
+        detector — or by the FIR ``w``."""
         if w is None:
             return np.convolve(zb, [1.0, -2.0, 1.0], mode="same") / self.dx ** 2
         return np.convolve(zb, w, mode="same")
 
-    def _ar_whitener(self, zb: np.ndarray) -> np.ndarray:
-        """Whitening FIR of this window's band-passed profile ``zb``: AR(p) by Yule–Walker
-        (``scipy.linalg.solve_toeplitz``), for the depth estimate (see ``_refine``)."""
-        p = self.cfg.ar_order
-        r = np.array([zb[: zb.size - k] @ zb[k:] for k in range(p + 1)]) / zb.size
-        if not r[0] > 0:
-            return np.array([1.0])
-        return np.r_[1.0, -linalg.solve_toeplitz(r[:p], r[1:p + 1])]
+    def template(self, kind: str, length_m: float, w: np.ndarray | None = None, resolved: bool = True
+                 ) -> _Template:
+        """The band-passed, whitened unit-depth template (curvature-whitened ones cached)."""
+        key = (kind, round(length_m, 6))
+        if w is None and key in self._cache:
+            return self._cache[key]
+        h = _shape(kind, length_m, self.dx)
+        g = self.whiten(self.filtfilt(np.r_[np.zeros(self.pad), h, np.zeros(self.pad)]), w)
+        n = int(length_m / self.dx)
+        g = g[self.pad - n: self.pad + h.size + n]
+        if g.size % 2 == 0:
+            g = g[:-1]
+        t = _Template(kind, length_m, g, float(g @ g), resolved)
+        if w is None:
+            self._cache[key] = t
+        return t
 
-    def _correlate_bank(self, zb: np.ndarray) -> np.ndarray:
+    def correlate(self, zb: np.ndarray) -> np.ndarray:
         """Correlation of zb with every template (rows), 'same' alignment: one forward
         FFT of zb, the templates' spectra cached per FFT length."""
         glen = max(t.g.size for t in self.templates)
         nfft = int(2 ** np.ceil(np.log2(zb.size + glen)))
-        spec = self._bank_spec.get(nfft)
+        spec = self._spec.get(nfft)
         if spec is None:
             # correlation = convolution with the reversed template
             spec = np.array([np.fft.rfft(t.g[::-1], nfft) for t in self.templates])
-            self._bank_spec[nfft] = spec
+            self._spec[nfft] = spec
         full = np.fft.irfft(np.fft.rfft(zb, nfft)[None, :] * spec, nfft, axis=1)
         out = np.empty((len(self.templates), zb.size))
         for k, t in enumerate(self.templates):
             h = t.g.size // 2
             out[k] = full[k, h:h + zb.size]
         return out
+
+
+class DefectDetector:
+    """Feed ``add(x, left, right)`` with consecutive profile points; read final defects."""
+
+    def __init__(self, dx_m: float, config: DetectorConfig | None = None):
+        self.cfg = c = config or DetectorConfig()
+        self.dx = dx_m
+        if 1.0 / c.band_m[1] >= 0.5 / dx_m:
+            raise ValueError(f"the detection band {c.band_m} m needs a grid finer than {dx_m} m")
+        long = _Bank(dx_m, c.band_m, 4 * c.band_m[1])
+        for kind, lengths in (("weld", c.weld_lengths_m), ("dipped_joint", c.joint_lengths_m)):
+            long.templates += [long.template(kind, L) for L in lengths if L >= 4 * dx_m]
+        self.banks = [long]
+        # squats need λ ≥ 4 dx; on a coarser grid one unresolved short dip (2 dx) stands for them
+        self.squat_lengths = [L for L in c.squat_lengths_m if L >= 4 * dx_m]
+        self.squats_resolved = bool(self.squat_lengths)
+        if c.squat_lengths_m:
+            short = _Bank(dx_m, (2.2 * dx_m, c.squat_band_max_m), 4 * c.squat_band_max_m)
+            short.templates = ([short.template("squat", L) for L in self.squat_lengths] if self.squats_resolved
+                               else [short.template("squat", 2 * dx_m, resolved=False)])
+            self.banks.append(short)
+        self.templates = [t for b in self.banks for t in b.templates]
+        self._x0: float | None = None                 # chainage of buffer index 0
+        self._buf = {"left": np.zeros(0), "right": np.zeros(0)}
+        self._next_end: float | None = None           # end of the next analysis window
+        self._judged_to: float | None = None          # chainage judged so far
+        self.defects: list[dict] = []
+
+    def _ar_whitener(self, zb: np.ndarray, order: int) -> np.ndarray:
+        """Whitening FIR of this window's band-passed profile ``zb``: AR(p) by Yule–Walker
+        (``scipy.linalg.solve_toeplitz``), for the depth estimate."""
+        p = int(min(order, zb.size // 4))
+        r = np.array([zb[: zb.size - k] @ zb[k:] for k in range(p + 1)]) / zb.size
+        if not r[0] > 0 or p < 1:
+            return np.array([1.0])
+        return np.r_[1.0, -linalg.solve_toeplitz(r[:p], r[1:p + 1])]
+
+    def _ar_order(self, length_m: float) -> int:
+        c = self.cfg
+        return int(np.clip(round(c.ar_span * length_m / self.dx), c.ar_order, c.ar_max_order))
 
     # ---------------------------------------------------------------- input
     def add(self, x_m: np.ndarray, left_m: np.ndarray, right_m: np.ndarray) -> list[dict]:
@@ -199,104 +271,216 @@ class DefectDetector:
         self.defects += found
         return found
 
-    def _template(self, kind: str, length_m: float, w: np.ndarray | None = None) -> _Template:
-        """The band-passed, whitened unit-depth template (curvature-whitened ones cached)."""
-        key = (kind, round(length_m, 6))
-        if w is None and key in self._cache:
-            return self._cache[key]
-        t = self._make_template(kind, length_m, w)
-        if w is None:
-            self._cache[key] = t
-        return t
-
-    def _make_template(self, kind: str, length_m: float, w: np.ndarray | None) -> _Template:
-        c = self.cfg
-        h = _shape(kind, length_m, self.dx)
-        pad = int(4 * c.band_m[1] / self.dx)
-        g = self._bandpass(np.r_[np.zeros(pad), h, np.zeros(pad)], w)
-        g = g[pad - int(length_m / self.dx): pad + h.size + int(length_m / self.dx)]
-        if g.size % 2 == 0:
-            g = g[:-1]
-        return _Template(kind, length_m, g, float(g @ g))
-
-    def _project(self, zb: np.ndarray, t: _Template, i: int) -> tuple[float, float]:
+    @staticmethod
+    def _project(zb: np.ndarray, t: _Template, i: int) -> tuple[float, float]:
         """(explained energy c²/E, depth c/E) of template t centred at sample i."""
         cc = _corr_at(zb, t.g, i)
         return cc * cc / t.energy, cc / t.energy
 
-    def _refine(self, zb: np.ndarray, j: int, i: int, zw: np.ndarray, w: np.ndarray
-                ) -> tuple[_Template, int, float]:
+    def _refine(self, bank: _Bank, zb: np.ndarray, t0: _Template, i: int) -> tuple[_Template, int, float]:
         """Length on a 5× finer grid between the bank's neighbours and centre within ±2
-        samples, the pair explaining most energy of the curvature-whitened window ``zb``;
-        then the depth (m) by least squares on the AR-whitened window ``zw`` (the
-        background's own spectrum, so the rail's 1–3 m roughness biases it least).
-        Returns (template, centre index, depth)."""
-        t0 = self.templates[j]
-        same = sorted(t.length_m for t in self.templates if t.kind == t0.kind)
+        samples, the pair explaining most energy of the curvature-whitened window ``zb``.
+        Returns (template, centre index, explained energy)."""
+        same = sorted(t.length_m for t in bank.templates if t.kind == t0.kind)
         k = same.index(t0.length_m)
         lo, hi = same[max(0, k - 1)], same[min(len(same) - 1, k + 1)]
         best = (self._project(zb, t0, i)[0], t0, i)
-        for L in np.linspace(lo, hi, 11):
-            t = t0 if np.isclose(L, t0.length_m) else self._template(t0.kind, float(L))
+        lengths = np.linspace(lo, hi, 11) if t0.resolved else [t0.length_m]
+        for L in lengths:
+            t = t0 if np.isclose(L, t0.length_m) else bank.template(t0.kind, float(L))
             for ii in range(max(0, i - 2), min(zb.size, i + 3)):
                 e = self._project(zb, t, ii)[0]
                 if e > best[0]:
                     best = (e, t, ii)
-        _, t, ii = best
-        return t, ii, self._project(zw, self._template(t.kind, t.length_m, w), ii)[1]
+        e, t, ii = best
+        return t, ii, e
+
+    def _kind_confidence(self, bank: _Bank, zb: np.ndarray, t: _Template, i: int, e_best: float, var: float
+                         ) -> tuple[float, str | None]:
+        """P(kind | data) of the best template's kind against the best other kind of the
+        bank (equal priors; the explained-energy difference over twice the whitened
+        noise variance is the log-likelihood ratio), and that other kind. A bank of one
+        kind (squats) gives the share of the local energy the shape explains."""
+        best_other, other = -np.inf, None
+        for u in bank.templates:
+            if u.kind == t.kind:
+                continue
+            for ii in range(max(0, i - 2), min(zb.size, i + 3)):
+                e = self._project(zb, u, ii)[0]
+                if e > best_other:
+                    best_other, other = e, u.kind
+        if other is None:
+            return _fit(zb, t, i), None
+        llr = (e_best - best_other) / (2 * max(var, 1e-300))
+        return float(1.0 / (1.0 + np.exp(-np.clip(llr, -50, 50)))), other
 
     def _detect(self, rail: str, x: np.ndarray, z: np.ndarray, lo: float, hi: float) -> list[dict]:
         c = self.cfg
-        zb0 = self._filtfilt(z)
-        zb = self._bandpass(zb0, prefiltered=True)
-        corr = self._correlate_bank(zb)
-        energy = np.array([t.energy for t in self.templates])[:, None]
-        sub = corr[:, ::3]                         # the robust level from every third sample: as good, 3x cheaper
-        mad = np.median(np.abs(sub - np.median(sub, axis=1, keepdims=True)), axis=1, keepdims=True)
-        S = np.abs(corr) / np.where(mad > 0, 1.4826 * mad, np.inf)
-        P = corr ** 2 / energy                     # energy the scaled template explains
-        s = S.max(axis=0)
         sep = max(1, int(round(c.separation_m / self.dx)))
-        local_max = s == _running_max(s, sep)
-        cand = np.flatnonzero(local_max & (s >= c.threshold) & (x >= lo) & (x < hi))
-        out = []
-        if cand.size:
-            w_ar = self._ar_whitener(zb0)
-            zw = self._bandpass(zb0, w_ar, prefiltered=True)
-        for i0 in cand:
+        judged = (x >= max(lo, x[0] + c.margin_m)) & (x < hi)
+        taken: list[dict] = []                     # {bank, t, i, score, beta, ...} in this window
+        blocked = [np.zeros(x.size, bool) for _ in self.banks]   # peaks resolved as misfits
+        sigma, var_w = [], []
+        resid = z
+        for _ in range(3 * c.max_per_window):
+            if len(taken) >= c.max_per_window:
+                break
+            best = None
+            for b, bank in enumerate(self.banks):
+                zb = bank.whiten(bank.filtfilt(resid))
+                corr = bank.correlate(zb)
+                if len(sigma) <= b:                # the noise level of the window as it came
+                    sub = corr[:, ::3]             # every third sample: as good, 3x cheaper
+                    mad = np.median(np.abs(sub - np.median(sub, axis=1, keepdims=True)), axis=1, keepdims=True)
+                    sigma.append(np.where(mad > 0, 1.4826 * mad, np.inf))
+                    var_w.append((1.4826 * np.median(np.abs(zb - np.median(zb)))) ** 2)
+                S = np.abs(corr) / sigma[b]
+                s = S.max(axis=0)
+                s[~judged | blocked[b]] = 0.0
+                i0 = int(np.argmax(s))
+                if s[i0] >= c.threshold and (best is None or s[i0] > best[0]):
+                    best = (float(s[i0]), b, i0, S, corr, zb)
+            if best is None:
+                break
+            score, b, i0, S, corr, zb = best
+            bank = self.banks[b]
             # the shape: the template explaining most energy near the peak (GLRT for an
             # unknown depth), among those that detect it; its own peak gives the centre
             w = slice(max(0, i0 - sep // 2), min(x.size, i0 + sep // 2 + 1))
             ok = S[:, i0] >= 0.5 * c.threshold
-            Pw = np.where(ok[:, None], P[:, w], -np.inf)
-            j, di = np.unravel_index(int(np.argmax(Pw)), Pw.shape)
-            i = w.start + int(di)
-            t, i, beta = self._refine(zb, j, i, zw, w_ar)
-            a_mm = beta * 1e3                               # the template is a unit dip: depth > 0
-            if abs(a_mm) < c.min_amplitude_mm:
+            energy = np.array([t.energy for t in bank.templates])[:, None]
+            P = np.where(ok[:, None], corr[:, w] ** 2 / energy, -np.inf)
+            j, di = np.unravel_index(int(np.argmax(P)), P.shape)
+            t, i, e = self._refine(bank, zb, bank.templates[j], w.start + int(di))
+            if any(d["bank"] == b and _similar(t, i, d["t"], d["i"]) > c.collinear for d in taken):
+                blocked[b][max(0, i0 - sep // 2):i0 + sep // 2 + 1] = True
                 continue
-            # sub-grid centre: a parabola through the score peak
-            xi = x[i]
-            if 0 < i < x.size - 1:
-                y0, y1, y2 = (self._project(zb, t, k)[0] for k in (i - 1, i, i + 1))
-                den = y0 - 2 * y1 + y2
-                if den < 0:
-                    xi += 0.5 * (y0 - y2) / den * self.dx
-            # fit: the share of the local band-passed energy the scaled template explains
-            h = t.g.size // 2
-            a0, a1 = max(0, i - h), min(x.size, i + h + 1)
-            seg, gg = zb[a0:a1], t.g[h - (i - a0): h + (a1 - i)]
-            fit = float(beta ** 2 * (gg @ gg) / max(seg @ seg, 1e-300))
-            kind = t.kind if fit >= c.min_fit else "unknown"
-            if kind == "unknown" and s[i0] < c.unknown_factor * c.threshold:
-                continue                                   # no shape fits: it must stand out more
-            if any(d["rail"] == rail and abs(d["chainage_m"] - xi) < c.separation_m
-                   for d in self.defects[-20:] + out):
-                continue                                   # reported by the neighbour window already
-            out.append({"chainage_m": float(xi), "rail": rail, "kind": kind, "amplitude_mm": a_mm,
-                        "length_m": float(t.length_m), "score": float(s[i0]), "fit": fit,
-                        "level": "ERROR" if abs(a_mm) >= c.alarm_mm else "WARN"})
+            conf, alt = self._kind_confidence(bank, zb, t, i, e, var_w[b])
+            taken.append({"bank": b, "t": t, "i": i, "score": score, "conf": conf, "alt": alt})
+            trial = self._refit(z, taken)
+            if abs(self._depth(trial, taken[-1])) * 1e3 < c.min_amplitude_mm:
+                # significant but too shallow to report (a neighbour's misfit): never taken
+                taken.pop()
+                for d in taken:
+                    d["beta"] = d["beta_prev"]
+                blocked[b][max(0, i0 - sep // 2):i0 + sep // 2 + 1] = True
+                continue
+            resid = trial
+        out = [d for d in (self._record(rail, x, z, resid, d) for d in taken) if d is not None]
+        # a shape no template fits, overlapping one that fits, is that defect's misfit
+        typed = [d for d in out if d["kind"] != "other"]
+        return [d for d in out if d["kind"] != "other" or not any(
+            abs(d["chainage_m"] - e["chainage_m"]) < 0.5 * (d["length_m"] + e["length_m"]) for e in typed)]
+
+    def _refit(self, z: np.ndarray, taken: list[dict]) -> np.ndarray:
+        """Depths of all taken defects: joint least squares per group (one bank, overlapping
+        extents) on that bank's AR-whitened window of the profile less every other
+        group's fit (order from the group's longest defect); returns the raw residual
+        z − Σ depth·shape."""
+        groups: list[list[int]] = []
+        for k in sorted(range(len(taken)), key=lambda k: (taken[k]["bank"], taken[k]["i"])):
+            d = taken[k]
+            if groups:
+                p = taken[groups[-1][-1]]
+                gap = abs(d["i"] - p["i"]) * self.dx
+                if p["bank"] == d["bank"] and gap < 0.5 * (d["t"].length_m + p["t"].length_m) + self.cfg.separation_m:
+                    groups[-1].append(k)
+                    continue
+            groups.append([k])
+        shapes = [self._raw(d["t"], d["i"], z.size) for d in taken]
+        for d in taken:
+            d["beta_prev"] = d.setdefault("beta", 0.0)
+        for grp in groups:
+            bank = self.banks[taken[grp[0]]["bank"]]
+            rest = z - sum((taken[k]["beta"] * shapes[k] for k in range(len(taken)) if k not in grp), np.zeros(z.size))
+            zb0 = bank.filtfilt(rest)
+            w_ar = self._ar_whitener(zb0, self._ar_order(max(taken[k]["t"].length_m for k in grp)))
+            zw = bank.whiten(zb0, w_ar)
+            cols = [self._placed(bank.template(taken[k]["t"].kind, taken[k]["t"].length_m, w_ar), taken[k]["i"],
+                                 z.size) for k in grp]
+            nz = [np.flatnonzero(col) for col in cols]
+            a0, a1 = min(n[0] for n in nz), max(n[-1] for n in nz) + 1
+            G = np.column_stack([col[a0:a1] for col in cols])
+            for k, beta in zip(grp, np.linalg.lstsq(G, zw[a0:a1], rcond=None)[0]):
+                taken[k]["beta"] = float(beta)
+        return z - sum((d["beta"] * s for d, s in zip(taken, shapes)), np.zeros(z.size))
+
+    def _depth(self, resid: np.ndarray, d: dict) -> float:
+        """A taken defect's depth (m): its fitted one, or, for an unresolved short dip, the
+        grid's sample of the wheel's path below the straight line through the samples
+        2–4 grid steps either side (of the profile less the other defects' fits)."""
+        t, i = d["t"], d["i"]
+        if t.resolved:
+            return d["beta"]
+        own = resid + d["beta"] * self._raw(t, i, resid.size)
+        nb = [k for k in (*range(i - 4, i - 1), *range(i + 2, i + 5)) if 0 <= k < resid.size]
+        coef = np.polyfit(nb, own[nb], 1)
+        return float(np.polyval(coef, i) - own[i])
+
+    def _raw(self, t: _Template, i: int, n: int) -> np.ndarray:
+        """The unit-depth shape of t centred at sample i, in an array of n."""
+        h = _shape(t.kind, t.length_m, self.dx)
+        out = np.zeros(n)
+        k = h.size // 2
+        a0, a1 = max(0, i - k), min(n, i + k + 1)
+        out[a0:a1] = h[k - (i - a0): k + (a1 - i)]
         return out
+
+    @staticmethod
+    def _placed(t: _Template, i: int, n: int) -> np.ndarray:
+        """Template t centred at sample i in an array of n (zero outside)."""
+        out = np.zeros(n)
+        h = t.g.size // 2
+        a0, a1 = max(0, i - h), min(n, i + h + 1)
+        out[a0:a1] = t.g[h - (i - a0): h + (a1 - i)]
+        return out
+
+    def _record(self, rail: str, x: np.ndarray, z: np.ndarray, resid: np.ndarray, d: dict) -> dict | None:
+        c = self.cfg
+        bank, t, i, beta = self.banks[d["bank"]], d["t"], d["i"], d["beta"]
+        own_raw = resid + beta * self._raw(t, i, z.size)      # this defect's signal (others removed)
+        beta = self._depth(resid, d)
+        a_mm = beta * 1e3                                   # the template is a unit dip: depth > 0
+        if abs(a_mm) < c.min_amplitude_mm:
+            return None
+        own = bank.whiten(bank.filtfilt(own_raw))
+        # sub-grid centre: a parabola through the explained-energy peak
+        xi = x[i]
+        if 0 < i < x.size - 1:
+            y0, y1, y2 = (self._project(own, t, k)[0] for k in (i - 1, i, i + 1))
+            den = y0 - 2 * y1 + y2
+            if den < 0:
+                xi += float(np.clip(0.5 * (y0 - y2) / den, -1, 1)) * self.dx
+        fit = _fit(own, t, i)
+        kind = t.kind if fit >= c.min_fit else "other"
+        if kind == "other" and (d["score"] < c.unknown_factor * c.threshold or fit < c.min_other_fit):
+            return None                                    # no shape fits: it must stand out more
+        if any(e["rail"] == rail and abs(e["chainage_m"] - xi) < 0.5 * self.dx for e in self.defects[-20:]):
+            return None                                    # reported by the neighbour window already
+        conf = d["conf"] if kind != "other" else 0.0
+        alt = (d["alt"] if conf < 0.9 else None) if kind != "other" else t.kind
+        return {"chainage_m": float(xi), "rail": rail, "kind": kind, "amplitude_mm": a_mm,
+                "length_m": float(t.length_m), "score": d["score"], "fit": fit,
+                "confidence": conf, "alt_kind": alt or "", "resolved": bool(t.resolved),
+                "level": self.limits.level(kind, abs(a_mm))}
+
+
+def _fit(zb: np.ndarray, t: _Template, i: int) -> float:
+    """The share of the local (whitened, band-passed) energy the scaled template explains."""
+    h = t.g.size // 2
+    a0, a1 = max(0, i - h), min(zb.size, i + h + 1)
+    seg, gg = zb[a0:a1], t.g[h - (i - a0): h + (a1 - i)]
+    cc = float(seg @ gg)
+    return float(cc * cc / (gg @ gg) / max(seg @ seg, 1e-300))
+
+
+def _similar(t1: _Template, i1: int, t2: _Template, i2: int) -> float:
+    """Normalised correlation |<g1, g2>| / (‖g1‖ ‖g2‖) of two placed templates."""
+    n = t1.g.size + t2.g.size + abs(i1 - i2) + 2
+    base = min(i1, i2) - t1.g.size // 2 - t2.g.size // 2 - 1
+    a = DefectDetector._placed(t1, i1 - base, n)
+    b = DefectDetector._placed(t2, i2 - base, n)
+    return float(abs(a @ b) / np.sqrt(t1.energy * t2.energy))
 
 
 def _corr_at(zb: np.ndarray, g: np.ndarray, i: int) -> float:
@@ -304,9 +488,3 @@ def _corr_at(zb: np.ndarray, g: np.ndarray, i: int) -> float:
     h = g.size // 2
     a0, a1 = max(0, i - h), min(zb.size, i + h + 1)
     return float(zb[a0:a1] @ g[h - (i - a0): h + (a1 - i)])
-
-
-def _running_max(s: np.ndarray, half: int) -> np.ndarray:
-    """max of s over [i − half, i + half] (scipy's maximum filter)."""
-    from scipy.ndimage import maximum_filter1d
-    return maximum_filter1d(s, size=2 * half + 1, mode="nearest")

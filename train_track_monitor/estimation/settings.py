@@ -77,8 +77,8 @@ SETTINGS: tuple[ParamSpec, ...] = (
        "", 3.0, 100.0),
     _s("defect_min_mm", "detector.min_amplitude_mm", "defects shallower than this are not reported", "mm",
        0.0, 10.0),
-    _s("defect_alarm_mm", "detector.alarm_mm", "defects this deep or deeper are ERROR, shallower WARN", "mm",
-       0.0, 20.0, read_only=False),
+    _s("defect_limits", "detector.limits_file", "severity limits YAML (alert/intervention/immediate depths per "
+       "defect kind, quality limits per speed class); empty: the shipped config/limits.yaml"),
     _s("defect_separation_m", "detector.separation_m", "one defect is reported per this distance", "m",
        0.05, 50.0),
     _s("quality_segment_m", "quality.segment_m", "segment length of the track quality index; 0: off", "m",

@@ -216,18 +216,28 @@ def encode_diagnostics(stamp: int, statuses: list) -> bytes:
     return serialize(T(DIAGNOSTIC_ARRAY)(header=header(stamp, ""), status=statuses))
 
 
-def defect_status(defect: dict, level: str) -> Any:
-    """One DiagnosticStatus for a defect record (interfaces.md keys)."""
+# a defect's severity (limits.py: monitor < alert < intervention < immediate) as a diagnostic level
+DEFECT_DIAGNOSTIC_LEVEL = {"monitor": "OK", "alert": "WARN", "intervention": "ERROR", "immediate": "ERROR"}
+
+
+def defect_status(defect: dict, diagnostic_level: str | None = None) -> Any:
+    """One DiagnosticStatus for a defect record (interfaces.md keys, plus the severity
+    ``level`` by name, ``confidence`` and ``alt_kind``); the diagnostic level maps from
+    the severity unless given (ground truth: OK, no severity)."""
     msg = (f"{defect['kind']} on the {defect['rail']} rail at {defect['chainage_m']:.2f} m: "
            f"{defect['amplitude_mm']:.2f} mm over {defect['length_m']:.2f} m")
     values = {k: defect[k] for k in ("chainage_m", "rail", "kind", "amplitude_mm", "length_m")}
+    values["level"] = defect.get("level", "")
     values["score"] = defect.get("score", 0.0)
+    values["confidence"] = defect.get("confidence", 1.0)
+    values["alt_kind"] = defect.get("alt_kind", "")
+    level = diagnostic_level or DEFECT_DIAGNOSTIC_LEVEL[defect["level"]]
     return status(level, DEFECT_STATUS_NAME, msg, defect["rail"], values)
 
 
 def encode_defects(stamp: int, defects: list[dict]) -> bytes:
-    """``roughness/defects``: one status per defect, level from the record (WARN or ERROR)."""
-    return encode_diagnostics(stamp, [defect_status(d, d.get("level", "WARN")) for d in defects])
+    """``roughness/defects``: one status per defect."""
+    return encode_diagnostics(stamp, [defect_status(d) for d in defects])
 
 
 def level_of(status: Any) -> int:
@@ -244,7 +254,8 @@ def decode_defects(msg: Any) -> list[dict]:
         v = {kv.key: kv.value for kv in st.values}
         out.append({"chainage_m": float(v["chainage_m"]), "rail": v["rail"], "kind": v["kind"],
                     "amplitude_mm": float(v["amplitude_mm"]), "length_m": float(v["length_m"]),
-                    "score": float(v.get("score", 0.0)), "level": level_of(st)})
+                    "score": float(v.get("score", 0.0)), "level": v.get("level", ""),
+                    "confidence": float(v.get("confidence", 1.0)), "alt_kind": v.get("alt_kind", "")})
     return out
 
 

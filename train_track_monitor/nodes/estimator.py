@@ -422,8 +422,6 @@ class EstimatorNode(Node):
             self.intake.silent_ns = value * 1e9
         elif name == "imu_timeout_s":
             self.aligner.timeout_s = value
-        elif name == "defect_alarm_mm" and self.est.detector is not None:
-            self.est.detector.cfg.alarm_mm = value
 
 
 def main(args: list[str] | None = None) -> int:
