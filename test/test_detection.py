@@ -116,3 +116,42 @@ def test_fast_filtfilt_is_scipys():
             z = np.random.default_rng(n).normal(size=n)
             assert np.array_equal(bank.filtfilt(z), signal.sosfiltfilt(bank.sos, z,
                                                                        padlen=min(n - 1, bank.filtfilt.padlen)))
+
+
+def _synthetic(dx, defects, seed=3, length_m=400.0):
+    """A German-spectrum rail (the simulator's) with defects added, on the estimator's grid."""
+    from train_track_monitor.rail.roughness import Track
+    x = np.arange(0, length_m, dx)
+    z = Track.random(seed).left(x)
+    for d in defects:
+        z = z + d(x)
+    det = DefectDetector(dx)
+    det.add(x, z, np.zeros(x.size))
+    det.finish()
+    return det.defects
+
+
+def test_a_weld_inside_a_dipped_joint_is_separated_and_both_measured():
+    truth = [Defect("dipped_joint", "left", 200.0, 1.2, 3.0), Defect("weld", "left", 200.6, 0.5, 0.6),
+             Defect("dipped_joint", "left", 100.0, 0.8, 2.0)]
+    found = _synthetic(0.04, truth)
+    assert len(found) == 3, found
+    for t in truth:
+        d = min(found, key=lambda d: abs(d["chainage_m"] - t.chainage_m))
+        assert d["kind"] == t.kind and abs(d["chainage_m"] - t.chainage_m) < 0.1, (t, d)
+        assert abs(d["amplitude_mm"] / t.amplitude_mm - 1) < 0.2, (t, d)
+        assert d["confidence"] > 0.5 and d["level"] == load_limits().level(t.kind, d["amplitude_mm"])
+
+
+def test_squats_measured_through_the_wheel_at_10_kHz_and_flagged_unresolved_at_1_kHz():
+    truth = [Defect("squat", "left", 100.0, 0.4, 0.05), Defect("squat", "left", 150.0, 0.25, 0.035)]
+    fine = _synthetic(0.004, truth, length_m=200.0)
+    assert [d["kind"] for d in fine] == ["squat", "squat"] and all(d["resolved"] for d in fine)
+    for t, d in zip(truth, fine):
+        assert abs(d["chainage_m"] - t.chainage_m) < 0.01
+        assert abs(d["amplitude_mm"] / t.amplitude_mm - 1) < 0.2          # corrected for the wheel
+        assert d["seen_mm"] < d["amplitude_mm"]                             # what the wheel's path shows
+        assert abs(d["length_m"] / t.length_m - 1) < 0.25
+    coarse = _synthetic(0.04, truth[:1], length_m=200.0)
+    assert len(coarse) == 1 and coarse[0]["kind"] == "squat" and not coarse[0]["resolved"]
+    assert abs(coarse[0]["chainage_m"] - 100.0) < 0.05 and coarse[0]["length_m"] <= 0.08

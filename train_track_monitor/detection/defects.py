@@ -22,8 +22,10 @@ level of that filter's own output (coloured background roughness and
 estimator noise both), so ``score`` reads as "robust standard deviations of
 the matched filter" and ``threshold`` = 6 means a 6σ event.
 
-Matching pursuit (overlapping defects): in each window and rail, the highest
-score above ``threshold`` is taken, its shape refined (length on a 5× finer
+Matching pursuit (overlapping defects): in each window and rail, squats first
+(a squat is taken only where its wheel-envelope shape fits the raw profile
+better than the shortest weld or a joint's kink), then the long band on their
+residual, the highest score above ``threshold`` is taken, its shape refined (length on a 5× finer
 grid, centre ±2 samples), its depth fitted, and its fitted contribution
 subtracted from the band-passed window; the search repeats on the residual
 (up to ``max_per_window`` times). A weld inside a dipped joint is then found
@@ -54,9 +56,20 @@ Level: ``level`` is one of ``monitor`` (reported, below the alert depth),
 (config/limits.yaml through detection/limits.py); the ROS diagnostic level maps from it
 (messages.defect_status).
 
+Squats at 10 kHz (grid ≤ 20 mm): the axle box sees the wheel's path, the
+envelope h(x) = max_ξ [z(ξ) + √(R² − (x − ξ)²)] − R, not the dip. The depth a
+and length λ are those of the cosine dip whose envelope (wheel radius R of the
+vehicle) fits the profile best (a grid of (a, λ), a sub-sample shift and a
+straight line free): the geometric filtering is corrected; ``seen_mm`` keeps
+the envelope's depth, what the wheel's path shows. At 1 kHz a squat is one
+grid sample: ``resolved`` is false, ``amplitude_mm`` = ``seen_mm`` is that
+sample's depth below the line through its neighbours (a lower bound of the
+envelope's depth), ``length_m`` = 2 dx an upper bound.
+
 Streaming and memory: analysis windows of ``window_m`` end on a fixed
-chainage grid (every ``hop_m``); a window's final region is its last hop
-short of the edge margin, so every chainage is judged by exactly one window,
+chainage grid (every ``hop_m``); every defect of a window away from its filter
+edges is fitted, and a window reports those whose centre lies in its final
+region, its last hop short of the edge margin, so every chainage is judged by exactly one window,
 whatever the chunking of the input, and a defect is out ``margin_m`` + one hop
 after the profile passes it. The buffer holds one window per rail.
 ``finish`` judges the rest but the last ``margin_m``; the first ``margin_m``
@@ -64,10 +77,12 @@ of a run is not judged either (filter edges).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 from scipy import linalg, signal
+from scipy.ndimage import grey_dilation
 
 from .limits import DefectLimits, load_limits
 from .filters import ZeroPhase
@@ -90,14 +105,16 @@ class DetectorConfig:
     min_other_fit: float = 0.2                        # ... and to explain this share of the local energy
     squat_band_max_m: float = 0.3                     # the squats' band: 2.2 dx … this wavelength
     collinear: float = 0.8                            # a new shape this similar to a taken one: the same defect
-    max_per_window: int = 12                          # matching-pursuit steps per window and rail
+    max_per_window: int = 30                          # matching-pursuit steps per window, rail and band
+    detect_ar_order: int = 0                          # AR whitening of the long band's detection (0: curvature)
+    detect_ar_floor: float = 1e-3
     ar_order: int = 16                                # AR whitening of the depth estimate (minimum order)
     ar_span: float = 0.5                              # ... at least this × the defect's length (in samples)
     ar_max_order: int = 64
     window_m: float = 80.0
     hop_m: float = 20.0
     margin_m: float = 20.0
-    limits_file: str = ""                             # severity limits YAML; empty: config/limits.yaml
+    limits: DefectLimits = field(default_factory=load_limits)
 
 
 @dataclass
@@ -121,8 +138,9 @@ def _shape(kind: str, length_m: float, dx: float) -> np.ndarray:
 
 
 class _Bank:
-    """Templates that share one analysis band: its zero-phase band-pass, the curvature
-    pre-whitening, and the FFT correlation of a window with every template."""
+    """Templates that share one analysis band: its zero-phase band-pass, the
+    pre-whitening (curvature, or the window's own AR whitener: ``set_whitener``), and the
+    FFT correlation of a window with every template."""
 
     def __init__(self, dx_m: float, band_m: tuple[float, float], pad_m: float):
         nyq = 0.5 / dx_m
@@ -130,29 +148,41 @@ class _Bank:
         if lo >= hi:
             raise ValueError(f"the detection band {band_m} m needs a grid finer than {dx_m} m")
         self.dx, self.band, self.pad = dx_m, band_m, int(pad_m / dx_m)
+        self.adaptive = False                            # whitened per window by its AR model
         self.sos = signal.butter(4, [lo / nyq, hi / nyq], btype="bandpass", output="sos")
         self.filtfilt = ZeroPhase(self.sos)
         self.templates: list[_Template] = []
+        self.w: np.ndarray | None = None                 # the current whitener (None: curvature)
         self._cache: dict[tuple[str, float], _Template] = {}
+        self._shapes: dict[tuple[str, float], np.ndarray] = {}    # band-passed unit shapes
         self._spec: dict[int, np.ndarray] = {}
 
+    def set_whitener(self, w: np.ndarray | None) -> None:
+        """Whiten by the FIR ``w`` from now on (the templates follow)."""
+        self.w = w
+        self._cache.clear()
+        self._spec.clear()
+        self.templates = [self.template(t.kind, t.length_m, resolved=t.resolved) for t in self.templates]
+
     def whiten(self, zb: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
-        """Pre-whiten a band-passed profile: by default by the second difference
-        (curvature, 1/m) — the background roughness falls as Ω⁻⁴ (vehicle.md), so its
-        curvature is nearly white and the matched filter is close to the optimal
-        detector — or by the FIR ``w``."""
+        """Pre-whiten a band-passed profile by the FIR ``w``, else the bank's whitener, else
+        by the second difference (curvature, 1/m): the background roughness falls as Ω⁻⁴
+        (vehicle.md), so its curvature is nearly white."""
+        w = self.w if w is None else w
         if w is None:
             return np.convolve(zb, [1.0, -2.0, 1.0], mode="same") / self.dx ** 2
         return np.convolve(zb, w, mode="same")
 
     def template(self, kind: str, length_m: float, w: np.ndarray | None = None, resolved: bool = True
                  ) -> _Template:
-        """The band-passed, whitened unit-depth template (curvature-whitened ones cached)."""
+        """The band-passed, whitened unit-depth template (with the bank's whitener: cached)."""
         key = (kind, round(length_m, 6))
         if w is None and key in self._cache:
             return self._cache[key]
         h = _shape(kind, length_m, self.dx)
-        g = self.whiten(self.filtfilt(np.r_[np.zeros(self.pad), h, np.zeros(self.pad)]), w)
+        if key not in self._shapes:
+            self._shapes[key] = self.filtfilt(np.r_[np.zeros(self.pad), h, np.zeros(self.pad)])
+        g = self.whiten(self._shapes[key], w)
         n = int(length_m / self.dx)
         g = g[self.pad - n: self.pad + h.size + n]
         if g.size % 2 == 0:
@@ -183,12 +213,14 @@ class _Bank:
 class DefectDetector:
     """Feed ``add(x, left, right)`` with consecutive profile points; read final defects."""
 
-    def __init__(self, dx_m: float, config: DetectorConfig | None = None):
+    def __init__(self, dx_m: float, config: DetectorConfig | None = None, wheel_radius_m: float = 0.46):
         self.cfg = c = config or DetectorConfig()
         self.dx = dx_m
+        self.wheel_radius_m = wheel_radius_m          # the wheel's geometric filter of squats
         if 1.0 / c.band_m[1] >= 0.5 / dx_m:
             raise ValueError(f"the detection band {c.band_m} m needs a grid finer than {dx_m} m")
         long = _Bank(dx_m, c.band_m, 4 * c.band_m[1])
+        long.adaptive = c.detect_ar_order > 0
         for kind, lengths in (("weld", c.weld_lengths_m), ("dipped_joint", c.joint_lengths_m)):
             long.templates += [long.template(kind, L) for L in lengths if L >= 4 * dx_m]
         self.banks = [long]
@@ -207,11 +239,13 @@ class DefectDetector:
         self._judged_to: float | None = None          # chainage judged so far
         self.defects: list[dict] = []
 
-    def _ar_whitener(self, zb: np.ndarray, order: int) -> np.ndarray:
+    def _ar_whitener(self, zb: np.ndarray, order: int, floor: float = 0.0) -> np.ndarray:
         """Whitening FIR of this window's band-passed profile ``zb``: AR(p) by Yule–Walker
-        (``scipy.linalg.solve_toeplitz``), for the depth estimate."""
+        (``scipy.linalg.solve_toeplitz``); ``floor`` adds white noise of that share of the
+        variance (diagonal loading: the band-pass's stop band is not amplified)."""
         p = int(min(order, zb.size // 4))
         r = np.array([zb[: zb.size - k] @ zb[k:] for k in range(p + 1)]) / zb.size
+        r[0] *= 1.0 + floor
         if not r[0] > 0 or p < 1:
             return np.array([1.0])
         return np.r_[1.0, -linalg.solve_toeplitz(r[:p], r[1:p + 1])]
@@ -317,105 +351,170 @@ class DefectDetector:
     def _detect(self, rail: str, x: np.ndarray, z: np.ndarray, lo: float, hi: float) -> list[dict]:
         c = self.cfg
         sep = max(1, int(round(c.separation_m / self.dx)))
-        judged = (x >= max(lo, x[0] + c.margin_m)) & (x < hi)
+        # every defect of the window away from its filter edges is fitted (so none biases
+        # another); those whose centre lies in [lo, hi) are this window's to report
+        judged = (x >= x[0] + c.margin_m) & (x < hi)
         taken: list[dict] = []                     # {bank, t, i, score, beta, ...} in this window
         blocked = [np.zeros(x.size, bool) for _ in self.banks]   # peaks resolved as misfits
-        sigma, var_w = [], []
         resid = z
-        for _ in range(3 * c.max_per_window):
-            if len(taken) >= c.max_per_window:
-                break
-            best = None
-            for b, bank in enumerate(self.banks):
+        for b in range(len(self.banks) - 1, -1, -1):   # squats first, the long band on their residual
+            bank = self.banks[b]
+            sigma = var_w = None
+            if bank.adaptive:                       # detection whitened by the window's own AR model
+                bank.set_whitener(self._ar_whitener(bank.filtfilt(resid), c.detect_ar_order, c.detect_ar_floor))
+            for _ in range(3 * c.max_per_window):
+                if sum(d["bank"] == b for d in taken) >= c.max_per_window:
+                    break
                 zb = bank.whiten(bank.filtfilt(resid))
                 corr = bank.correlate(zb)
-                if len(sigma) <= b:                # the noise level of the window as it came
-                    sub = corr[:, ::3]             # every third sample: as good, 3x cheaper
+                if sigma is None:                   # the noise level of the window as it came
+                    sub = corr[:, ::3]              # every third sample: as good, 3x cheaper
                     mad = np.median(np.abs(sub - np.median(sub, axis=1, keepdims=True)), axis=1, keepdims=True)
-                    sigma.append(np.where(mad > 0, 1.4826 * mad, np.inf))
-                    var_w.append((1.4826 * np.median(np.abs(zb - np.median(zb)))) ** 2)
-                S = np.abs(corr) / sigma[b]
+                    sigma = np.where(mad > 0, 1.4826 * mad, np.inf)
+                    var_w = (1.4826 * np.median(np.abs(zb - np.median(zb)))) ** 2
+                S = np.abs(corr) / sigma
                 s = S.max(axis=0)
                 s[~judged | blocked[b]] = 0.0
                 i0 = int(np.argmax(s))
-                if s[i0] >= c.threshold and (best is None or s[i0] > best[0]):
-                    best = (float(s[i0]), b, i0, S, corr, zb)
-            if best is None:
-                break
-            score, b, i0, S, corr, zb = best
-            bank = self.banks[b]
-            # the shape: the template explaining most energy near the peak (GLRT for an
-            # unknown depth), among those that detect it; its own peak gives the centre
-            w = slice(max(0, i0 - sep // 2), min(x.size, i0 + sep // 2 + 1))
-            ok = S[:, i0] >= 0.5 * c.threshold
-            energy = np.array([t.energy for t in bank.templates])[:, None]
-            P = np.where(ok[:, None], corr[:, w] ** 2 / energy, -np.inf)
-            j, di = np.unravel_index(int(np.argmax(P)), P.shape)
-            t, i, e = self._refine(bank, zb, bank.templates[j], w.start + int(di))
-            if any(d["bank"] == b and _similar(t, i, d["t"], d["i"]) > c.collinear for d in taken):
-                blocked[b][max(0, i0 - sep // 2):i0 + sep // 2 + 1] = True
-                continue
-            conf, alt = self._kind_confidence(bank, zb, t, i, e, var_w[b])
-            taken.append({"bank": b, "t": t, "i": i, "score": score, "conf": conf, "alt": alt})
-            trial = self._refit(z, taken)
-            if abs(self._depth(trial, taken[-1])) * 1e3 < c.min_amplitude_mm:
-                # significant but too shallow to report (a neighbour's misfit): never taken
-                taken.pop()
-                for d in taken:
-                    d["beta"] = d["beta_prev"]
-                blocked[b][max(0, i0 - sep // 2):i0 + sep // 2 + 1] = True
-                continue
-            resid = trial
+                if s[i0] < c.threshold:
+                    break
+                score = float(s[i0])
+                # the shape: the template explaining most energy near the peak (GLRT for an
+                # unknown depth), among those that detect it; its own peak gives the centre
+                w = slice(max(0, i0 - sep // 2), min(x.size, i0 + sep // 2 + 1))
+                ok = S[:, i0] >= 0.5 * c.threshold
+                energy = np.array([t.energy for t in bank.templates])[:, None]
+                P = np.where(ok[:, None], corr[:, w] ** 2 / energy, -np.inf)
+                j, di = np.unravel_index(int(np.argmax(P)), P.shape)
+                t, i, e = self._refine(bank, zb, bank.templates[j], w.start + int(di))
+                if any(d["bank"] == b and _similar(t, i, d["t"], d["i"]) > c.collinear for d in taken) \
+                        or (t.kind == "squat" and not self._squat_explains(resid, i)):
+                    blocked[b][max(0, i0 - sep // 2):i0 + sep // 2 + 1] = True
+                    continue
+                conf, alt = self._kind_confidence(bank, zb, t, i, e, var_w)
+                taken.append({"bank": b, "t": t, "i": i, "score": score, "conf": conf, "alt": alt})
+                trial = self._refit(z, taken)
+                if abs(taken[-1]["beta"]) * 1e3 < c.min_amplitude_mm:
+                    # significant but too shallow to report (a neighbour's misfit): never taken
+                    taken.pop()
+                    for d in taken:
+                        d["contrib"], d["beta"], d["squat"] = d["prev"]
+                    blocked[b][max(0, i0 - sep // 2):i0 + sep // 2 + 1] = True
+                    continue
+                resid = trial
         out = [d for d in (self._record(rail, x, z, resid, d) for d in taken) if d is not None]
         # a shape no template fits, overlapping one that fits, is that defect's misfit
         typed = [d for d in out if d["kind"] != "other"]
-        return [d for d in out if d["kind"] != "other" or not any(
-            abs(d["chainage_m"] - e["chainage_m"]) < 0.5 * (d["length_m"] + e["length_m"]) for e in typed)]
+        return [d for d in out if lo <= d["chainage_m"] < hi and (d["kind"] != "other" or not any(
+            abs(d["chainage_m"] - e["chainage_m"]) < 0.5 * (d["length_m"] + e["length_m"]) for e in typed))]
 
     def _refit(self, z: np.ndarray, taken: list[dict]) -> np.ndarray:
-        """Depths of all taken defects: joint least squares per group (one bank, overlapping
-        extents) on that bank's AR-whitened window of the profile less every other
-        group's fit (order from the group's longest defect); returns the raw residual
-        z − Σ depth·shape."""
-        groups: list[list[int]] = []
-        for k in sorted(range(len(taken)), key=lambda k: (taken[k]["bank"], taken[k]["i"])):
-            d = taken[k]
-            if groups:
-                p = taken[groups[-1][-1]]
-                gap = abs(d["i"] - p["i"]) * self.dx
-                if p["bank"] == d["bank"] and gap < 0.5 * (d["t"].length_m + p["t"].length_m) + self.cfg.separation_m:
-                    groups[-1].append(k)
-                    continue
-            groups.append([k])
-        shapes = [self._raw(d["t"], d["i"], z.size) for d in taken]
+        """Fit the newest taken defect together with those of its bank whose extents overlap
+        it (the others keep their fits), each on the profile less every other defect's
+        fitted contribution; returns the raw residual z − Σ contributions. Squats: the
+        wheel-envelope fit (``_squat_fit``), one at a time; the rest: joint least squares
+        on the bank's AR-whitened window (order from the group's longest defect)."""
+        new = taken[-1]
+        grp = [d for d in taken if d["bank"] == new["bank"] and abs(d["i"] - new["i"]) * self.dx
+               < 0.5 * (d["t"].length_m + new["t"].length_m) + self.cfg.separation_m]
         for d in taken:
-            d["beta_prev"] = d.setdefault("beta", 0.0)
-        for grp in groups:
-            bank = self.banks[taken[grp[0]]["bank"]]
-            rest = z - sum((taken[k]["beta"] * shapes[k] for k in range(len(taken)) if k not in grp), np.zeros(z.size))
-            zb0 = bank.filtfilt(rest)
-            w_ar = self._ar_whitener(zb0, self._ar_order(max(taken[k]["t"].length_m for k in grp)))
-            zw = bank.whiten(zb0, w_ar)
-            cols = [self._placed(bank.template(taken[k]["t"].kind, taken[k]["t"].length_m, w_ar), taken[k]["i"],
-                                 z.size) for k in grp]
-            nz = [np.flatnonzero(col) for col in cols]
-            a0, a1 = min(n[0] for n in nz), max(n[-1] for n in nz) + 1
-            G = np.column_stack([col[a0:a1] for col in cols])
-            for k, beta in zip(grp, np.linalg.lstsq(G, zw[a0:a1], rcond=None)[0]):
-                taken[k]["beta"] = float(beta)
-        return z - sum((d["beta"] * s for d, s in zip(taken, shapes)), np.zeros(z.size))
+            d.setdefault("contrib", np.zeros(z.size))
+            d["prev"] = (d["contrib"], d.get("beta", 0.0), d.get("squat"))
+        total = sum((d["contrib"] for d in taken), np.zeros(z.size))
+        bank = self.banks[new["bank"]]
+        if new["t"].kind == "squat":
+            for d in grp:
+                own = z - (total - d["contrib"])
+                if d["t"].resolved:
+                    d["squat"] = self._squat_fit(own, d["i"])
+                    a, L, sh, _ = d["squat"]
+                    d["beta"], d["contrib"] = a, self._envelope_at(a, L, d["i"], sh, z.size)
+                else:
+                    d["beta"] = self._sample_depth(own, d["i"])
+                    d["contrib"] = d["beta"] * self._raw(d["t"], d["i"], z.size)
+                total = sum((e["contrib"] for e in taken), np.zeros(z.size))
+            return z - total
+        rest = z - (total - sum((d["contrib"] for d in grp), np.zeros(z.size)))
+        zb0 = bank.filtfilt(rest)
+        w_ar = self._ar_whitener(zb0, self._ar_order(max(d["t"].length_m for d in grp)))
+        zw = bank.whiten(zb0, w_ar)
+        cols = [self._placed(bank.template(d["t"].kind, d["t"].length_m, w_ar), d["i"], z.size) for d in grp]
+        nz = [np.flatnonzero(col) for col in cols]
+        a0, a1 = min(n[0] for n in nz), max(n[-1] for n in nz) + 1
+        G = np.column_stack([col[a0:a1] for col in cols])
+        for d, beta in zip(grp, np.linalg.lstsq(G, zw[a0:a1], rcond=None)[0]):
+            d["beta"] = float(beta)
+            d["contrib"] = d["beta"] * self._raw(d["t"], d["i"], z.size)
+        return z - sum((d["contrib"] for d in taken), np.zeros(z.size))
 
-    def _depth(self, resid: np.ndarray, d: dict) -> float:
-        """A taken defect's depth (m): its fitted one, or, for an unresolved short dip, the
-        grid's sample of the wheel's path below the straight line through the samples
-        2–4 grid steps either side (of the profile less the other defects' fits)."""
-        t, i = d["t"], d["i"]
-        if t.resolved:
-            return d["beta"]
-        own = resid + d["beta"] * self._raw(t, i, resid.size)
-        nb = [k for k in (*range(i - 4, i - 1), *range(i + 2, i + 5)) if 0 <= k < resid.size]
+    def _squat_explains(self, own: np.ndarray, i: int) -> bool:
+        """Whether a squat explains the profile around sample i better than the shortest
+        weld or the kink of a dipped joint (both also have energy in the squats' band):
+        residuals of the least-squares fits, a straight line free, over ±0.25 m."""
+        n = int(round(0.25 / self.dx))
+        a0, a1 = max(0, i - n), min(own.size, i + n + 1)
+        Q = np.linalg.qr(np.column_stack([np.ones(a1 - a0), np.arange(a1 - a0)]))[0]
+        seg = own[a0:a1] - Q @ (Q.T @ own[a0:a1])
+        def resid(m: np.ndarray) -> float:
+            m = m - Q @ (Q.T @ m)
+            return float(seg @ seg - (seg @ m) ** 2 / max(m @ m, 1e-300))
+        c = self.cfg
+        rivals = [self._raw(_Template("weld", min(c.weld_lengths_m), np.zeros(1), 1.0), i, own.size)[a0:a1]]
+        if c.joint_lengths_m:
+            rivals.append(self._raw(_Template("dipped_joint", min(c.joint_lengths_m), np.zeros(1), 1.0), i,
+                                    own.size)[a0:a1])
+        if self.squats_resolved:
+            a, L, sh, _ = self._squat_fit(own, i)
+            squat = self._envelope_at(a, L, i, sh, own.size)[a0:a1]
+        else:
+            squat = np.zeros(a1 - a0)
+            squat[i - a0] = -1.0
+        return resid(squat) < min(resid(m) for m in rivals)
+
+    def _sample_depth(self, own: np.ndarray, i: int) -> float:
+        """An unresolved short dip: the grid's sample of the wheel's path below the straight
+        line through the samples 2–4 grid steps either side."""
+        nb = [k for k in (*range(i - 4, i - 1), *range(i + 2, i + 5)) if 0 <= k < own.size]
         coef = np.polyfit(nb, own[nb], 1)
         return float(np.polyval(coef, i) - own[i])
+
+    def _envelope_at(self, a_m: float, length_m: float, i: int, shift_m: float, n: int) -> np.ndarray:
+        """The wheel envelope of a cosine dip (a, λ) centred at sample i + shift, n samples."""
+        depth, length, u, table = _envelope_table(self.wheel_radius_m)
+        k, j = int(np.argmin(np.abs(depth - a_m))), int(np.argmin(np.abs(length - length_m)))
+        h = int(u[-1] / self.dx)
+        a0, a1 = max(0, i - h), min(n, i + h + 1)
+        out = np.zeros(n)
+        out[a0:a1] = np.interp((np.arange(a0, a1) - i) * self.dx - shift_m, u, table[k, j])
+        return out
+
+    def _squat_fit(self, own: np.ndarray, i: int) -> tuple[float, float, float, float]:
+        """A squat seen through the wheel: the cosine dip (depth a, length λ) whose wheel
+        envelope (the path of a wheel of radius R over it, as the axle box sees it) best
+        fits the profile within ±``SQUAT_FIT_HALF_M`` of sample i, a straight line and a
+        sub-sample shift free. Returns (a m, λ m, centre offset m, envelope depth m)."""
+        n = int(round(SQUAT_FIT_HALF_M / self.dx))
+        a0, a1 = max(0, i - n), min(own.size, i + n + 1)
+        xs = (np.arange(a0, a1) - i) * self.dx
+        seg = own[a0:a1]
+        depth, length, u, table = _envelope_table(self.wheel_radius_m)
+        Q = np.linalg.qr(np.column_stack([np.ones_like(xs), xs]))[0]   # the local straight line
+        d = seg - Q @ (Q.T @ seg)
+        best = (np.inf, 0, 0.0)
+        flat = table.reshape(-1, u.size)
+        for sh in np.linspace(-1.5 * self.dx, 1.5 * self.dx, 13):
+            q = np.clip((xs - sh - u[0]) / (u[1] - u[0]), 0, u.size - 1.001)     # linear interpolation
+            k0 = q.astype(int)
+            M = flat[:, k0] * (1 - (q - k0)) + flat[:, k0 + 1] * (q - k0)
+            # ‖P(d − m)‖² with P = I − QQᵀ, elementwise (no BLAS call per model)
+            r = ((d[None, :] - M) ** 2).sum(axis=1) - ((M * Q[:, 0]).sum(axis=1) ** 2
+                                                       + (M * Q[:, 1]).sum(axis=1) ** 2)
+            m = int(np.argmin(r))
+            if r[m] < best[0]:
+                best = (r[m], m, sh)
+        _, m, sh = best
+        k, j = divmod(m, length.size)
+        return float(depth[k]), float(length[j]), float(sh), float(-flat[m].min())
 
     def _raw(self, t: _Template, i: int, n: int) -> np.ndarray:
         """The unit-depth shape of t centred at sample i, in an array of n."""
@@ -438,8 +537,7 @@ class DefectDetector:
     def _record(self, rail: str, x: np.ndarray, z: np.ndarray, resid: np.ndarray, d: dict) -> dict | None:
         c = self.cfg
         bank, t, i, beta = self.banks[d["bank"]], d["t"], d["i"], d["beta"]
-        own_raw = resid + beta * self._raw(t, i, z.size)      # this defect's signal (others removed)
-        beta = self._depth(resid, d)
+        own_raw = resid + d["contrib"]                     # this defect's signal (others removed)
         a_mm = beta * 1e3                                   # the template is a unit dip: depth > 0
         if abs(a_mm) < c.min_amplitude_mm:
             return None
@@ -452,6 +550,11 @@ class DefectDetector:
             if den < 0:
                 xi += float(np.clip(0.5 * (y0 - y2) / den, -1, 1)) * self.dx
         fit = _fit(own, t, i)
+        length_m, seen_mm = float(t.length_m), a_mm
+        if d.get("squat"):                                  # the wheel envelope's fit
+            _, length_m, shift, seen = d["squat"]
+            xi, seen_mm = float(x[i] + shift), seen * 1e3
+            fit = max(fit, c.min_fit)                       # the envelope, not the cosine, is its shape
         kind = t.kind if fit >= c.min_fit else "other"
         if kind == "other" and (d["score"] < c.unknown_factor * c.threshold or fit < c.min_other_fit):
             return None                                    # no shape fits: it must stand out more
@@ -460,9 +563,31 @@ class DefectDetector:
         conf = d["conf"] if kind != "other" else 0.0
         alt = (d["alt"] if conf < 0.9 else None) if kind != "other" else t.kind
         return {"chainage_m": float(xi), "rail": rail, "kind": kind, "amplitude_mm": a_mm,
-                "length_m": float(t.length_m), "score": d["score"], "fit": fit,
+                "length_m": length_m, "seen_mm": seen_mm, "score": d["score"], "fit": fit,
                 "confidence": conf, "alt_kind": alt or "", "resolved": bool(t.resolved),
-                "level": self.limits.level(kind, abs(a_mm))}
+                "level": c.limits.level(kind, abs(a_mm))}
+
+
+SQUAT_FIT_HALF_M = 0.06
+
+
+@lru_cache(maxsize=4)
+def _envelope_table(radius_m: float, step_m: float = 5e-4, half_m: float = 0.1
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Wheel envelopes of cosine dips on a (depth, length) grid: the grey dilation of the
+    dip by the wheel's circle, h(x) = max_ξ [z(ξ) + √(R² − (x − ξ)²)] − R (rail/roughness.py
+    draws squats the same way). Returns (depths m, lengths m, u m, table[depth, length, u] m)."""
+    depth = np.geomspace(0.05e-3, 2.0e-3, 36)
+    length = np.arange(0.015, 0.0901, 0.0025)
+    u = np.arange(-int(half_m / step_m), int(half_m / step_m) + 1) * step_m
+    off = np.arange(-int(0.05 / step_m), int(0.05 / step_m) + 1) * step_m   # ±50 mm of wheel: > 2 mm deep
+    circle = np.sqrt(radius_m ** 2 - off ** 2) - radius_m
+    table = np.empty((depth.size, length.size, u.size))
+    for j, L in enumerate(length):
+        shape = np.where(np.abs(u) < L / 2, -0.5 * (1 + np.cos(2 * np.pi * u / L)), 0.0)
+        for k, a in enumerate(depth):
+            table[k, j] = grey_dilation(a * shape, structure=circle, mode="constant", cval=0.0)
+    return depth, length, u, table
 
 
 def _fit(zb: np.ndarray, t: _Template, i: int) -> float:
