@@ -1,32 +1,39 @@
-"""Benchmark: defect detection and the track quality index (issue 6).
+"""Benchmark: isolated defects over their whole range, scored without flattery (issue 14).
 
-    python bench/defects.py [--seeds 10] [--duration 30]
+    python bench/defects.py [--seeds 10] [--out out/bench_defects]
 
-1. S5 (10 welds, a = 0.2-0.8 mm, lambda = 0.5-1.2 m, 1 % noise) over the seeds:
-   recall (all welds, and welds with a >= 0.3 mm), precision, mean and max
-   location error, amplitude error (relative), through the streaming
-   estimator exactly as `estimate` runs it.
-2. S2 (no defects): false alarms per km.
-3. Quality index on S2: per 200 m segment and rail, the estimate's index
-   against the same index computed on the ground truth (largest relative
-   difference over complete segments).
-4. Squats at fs = 10 kHz (dx = 4 mm grid): recall and location error for
-   squats a = 0.2-0.5 mm, 30-60 mm long (no bar; see the note it prints).
+Every run goes through the simulator (full model, 1 % noise) and the streaming
+estimator exactly as ``estimate`` runs it; scoring is evaluation/defect_scoring.py
+(kind, location ±0.5 m or 10 % of the length, depth ±30 %).
+
+1. Welds and dipped joints (1 kHz, 150 km/h, 20 s per seed): welds a = 0.3-0.8 mm,
+   λ = 0.3-1.5 m; dipped joints a = 0.5-1.5 mm, L = 1-5 m; one defect every 55 m,
+   random kind and rail. Recall, depth and length errors per kind and length class.
+2. Squats at 10 kHz (dx = 4 mm, 8 s per seed): a = 0.2-0.5 mm, λ = 30-60 mm; the
+   reported depth is corrected for the wheel's geometric filtering (``seen_mm``:
+   the envelope's depth, what the wheel's path shows).
+3. S2 (no defects, 30 s per seed): false alarms per km.
+4. The issue's run (S2, 16 s, seed 7, five defects at 1 kHz).
+Overall precision and the confusion matrix over 1-3; figures (PNG) into --out.
 """
 from __future__ import annotations
 
 import argparse
+import json
+from pathlib import Path
 
 import numpy as np
 
-from train_track_monitor.pipeline.estimate import feed_recording
 from train_track_monitor.estimation.setup import build_estimator
 from train_track_monitor.estimation.streaming import EstimatorConfig, ProfileBlock
-from train_track_monitor.detection.quality import quality_of
+from train_track_monitor.evaluation.defect_scoring import match_defects
+from train_track_monitor.pipeline.estimate import feed_recording
 from train_track_monitor.pipeline.recording import Recording
-from train_track_monitor.sim.scenarios import SCENARIOS
-from train_track_monitor.evaluation.scoring import match_defects
-from train_track_monitor.sim.scenarios import simulate_scenario
+from train_track_monitor.sim.scenarios import SCENARIOS, simulate_scenario
+
+ISSUE_DEFECTS = [("dipped_joint", "left", 150.0, 1.0, 2.0), ("dipped_joint", "right", 250.0, 0.6, 1.5),
+                 ("weld", "left", 350.0, 0.5, 0.8), ("dipped_joint", "left", 450.0, 1.5, 3.0),
+                 ("squat", "right", 550.0, 0.4, 0.05)]
 
 
 def estimate(run, cfg: EstimatorConfig | None = None) -> ProfileBlock:
@@ -35,77 +42,163 @@ def estimate(run, cfg: EstimatorConfig | None = None) -> ProfileBlock:
     return ProfileBlock.concat(feed_recording(rec, est, block=max(500, int(run.fs_Hz / 2))))
 
 
-def judged_range(prof: ProfileBlock, margin_m: float = 8.0) -> tuple[float, float]:
-    return float(prof.x_m[0] + margin_m), float(prof.x_m[-1] - margin_m)
+def judged(prof: ProfileBlock, truth: list[dict], margin_m: float) -> tuple[list[dict], float]:
+    lo, hi = float(prof.x_m[0] + margin_m), float(prof.x_m[-1] - margin_m)
+    return [t for t in truth if lo <= t["chainage_m"] <= hi], (hi - lo) / 1000
+
+
+def defect(kind, rail, x, a, L) -> dict:
+    return {"kind": kind, "rail": str(rail), "chainage_m": float(x), "amplitude_mm": float(a), "length_m": float(L)}
+
+
+def mixed_defects(seed: int, end_m: float) -> list[dict]:
+    rng = np.random.default_rng([seed, 14])
+    out = []
+    for x in np.arange(60.0, end_m - 60.0, 55.0):
+        rail = rng.choice(["left", "right"])
+        if rng.uniform() < 0.5:
+            out.append(defect("weld", rail, x + rng.uniform(-5, 5), rng.uniform(0.3, 0.8), rng.uniform(0.3, 1.5)))
+        else:
+            out.append(defect("dipped_joint", rail, x + rng.uniform(-5, 5), rng.uniform(0.5, 1.5),
+                              rng.uniform(1.0, 5.0)))
+    return out
+
+
+def squats(seed: int, end_m: float) -> list[dict]:
+    rng = np.random.default_rng([seed, 15])
+    return [defect("squat", rng.choice(["left", "right"]), x, rng.uniform(0.2, 0.5), rng.uniform(0.03, 0.06))
+            for x in np.arange(40.0, end_m - 40.0, 40.0)]
+
+
+def summarise(name: str, m: dict) -> None:
+    amp, ln = np.array(m["amplitude_rel_errors"] or [np.nan]), np.array(m["length_rel_errors"] or [np.nan])
+    print(f"{name}: {m['n_matched']} of {m['n_true']} found (recall {m['recall'] or 0:.3f}), "
+          f"{m['n_detected']} detections (precision {m['precision'] or 0:.3f}), {m['n_misjudged']} misjudged, "
+          f"{m['false_alarms']} false; depth error median {100 * np.nanmedian(amp):.1f} %, "
+          f"p95 {100 * np.nanpercentile(amp, 95):.1f} %, max {100 * np.nanmax(amp):.1f} %; length error median "
+          f"{100 * np.nanmedian(ln):.1f} %, max {100 * np.nanmax(ln):.1f} %")
+    for key in ("by_kind", "by_length"):
+        for k, v in m[key].items():
+            print(f"    {k:>12}: true {v['n_true']:3d}, found {v['n_found']:3d}, recall {_f(v['recall'])}, "
+                  f"precision {_f(v['precision'])}")
+
+
+def _f(v: float | None) -> str:
+    return "-" if v is None else f"{v:.3f}"
+
+
+def pool(results: list[dict]) -> dict:
+    """Pairs of several runs re-scored as one (truth and detections concatenated, rails
+    made unique per run)."""
+    det, tru = [], []
+    for k, (d, t) in enumerate(results):
+        det += [{**x, "rail": f"{k}:{x['rail']}"} for x in d]
+        tru += [{**x, "rail": f"{k}:{x['rail']}"} for x in t]
+    return match_defects(det, tru)
+
+
+def figures(out: Path, long_m: dict, squat_m: dict, overall: dict) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    out.mkdir(parents=True, exist_ok=True)
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
+    for ax, (title, m) in zip(axes[:2], (("welds and dipped joints, 1 kHz", long_m), ("squats, 10 kHz", squat_m))):
+        t = np.array([p[0]["amplitude_mm"] for p in m["pairs"]])
+        d = np.array([p[1]["amplitude_mm"] for p in m["pairs"]])
+        kinds = [p[0]["kind"] for p in m["pairs"]]
+        for kind, colour in (("weld", "C0"), ("dipped_joint", "C1"), ("squat", "C2")):
+            s = np.array([k == kind for k in kinds], bool)
+            if s.any():
+                ax.plot(t[s], d[s], "o", ms=4, color=colour, label=f"{kind} ({s.sum()})")
+        if kinds and "squat" in kinds:
+            seen = np.array([p[1].get("seen_mm", np.nan) for p in m["pairs"]])
+            ax.plot(t, seen, "x", ms=4, color="0.5", label="squat: depth the wheel sees")
+        lim = [0, max(1.6, float(np.max(t)) * 1.1 if t.size else 1.6)]
+        ax.plot(lim, lim, "k-", lw=0.8)
+        ax.fill_between(lim, [0.8 * v for v in lim], [1.2 * v for v in lim], color="g", alpha=0.1, label="±20 %")
+        ax.set(xlim=lim, ylim=lim, xlabel="true depth (mm)", ylabel="reported depth (mm)", title=title)
+        ax.legend(fontsize=7, loc="upper left")
+    kinds_t = [k for k in ("weld", "dipped_joint", "squat", "false") if k in overall["confusion"]]
+    kinds_d = ["weld", "dipped_joint", "squat", "other", "missed"]
+    mat = np.array([[overall["confusion"].get(a, {}).get(b, 0) for b in kinds_d] for a in kinds_t])
+    ax = axes[2]
+    ax.imshow(mat, cmap="Blues")
+    for (i, j), v in np.ndenumerate(mat):
+        ax.text(j, i, str(v), ha="center", va="center", color="white" if v > mat.max() / 2 else "black")
+    ax.set_xticks(range(len(kinds_d)), kinds_d, rotation=30, fontsize=8)
+    ax.set_yticks(range(len(kinds_t)), kinds_t, fontsize=8)
+    ax.set(xlabel="reported", ylabel="true", title="confusion (located pairs)")
+    ax.grid(False)
+    fig.tight_layout()
+    fig.savefig(out / "bench_defects.png", dpi=110)
+    plt.close(fig)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=10)
-    ap.add_argument("--duration", type=float, default=30.0)
+    ap.add_argument("--out", default="out/bench_defects")
     args = ap.parse_args()
-    tp = fp = fn = 0
-    tp3 = fn3 = 0
-    loc, amp = [], []
+    margin = EstimatorConfig().detector.margin_m
+    runs_long, runs_squat = [], []
+    # 1. welds and dipped joints at 1 kHz
     for seed in range(1, args.seeds + 1):
-        run = simulate_scenario(SCENARIOS["S5"], seed=seed, duration_s=args.duration)
+        truth = mixed_defects(seed, 20 * 150 / 3.6)
+        run = simulate_scenario(SCENARIOS["S2"], seed=seed, duration_s=20.0, defects=truth)
         prof = estimate(run)
-        truth = [d.record() for d in run.track.defects]
-        lo, hi = judged_range(prof)
-        truth = [t for t in truth if lo <= t["chainage_m"] <= hi]
+        truth, _ = judged(prof, truth, margin)
         m = match_defects(prof.defects, truth)
-        tp += m["n_matched"]
-        fp += len(prof.defects) - m["n_matched"]
-        fn += len(truth) - m["n_matched"]
-        for t, d in m["pairs"]:
-            loc.append(abs(d["chainage_m"] - t["chainage_m"]))
-            amp.append(abs(d["amplitude_mm"] - t["amplitude_mm"]) / t["amplitude_mm"])
-        big = [t for t in truth if t["amplitude_mm"] >= 0.3]
-        mb = match_defects(prof.defects, big)
-        tp3 += mb["n_matched"]
-        fn3 += len(big) - mb["n_matched"]
-        missed = [f"{t['rail']} {t['chainage_m']:.1f} m a={t['amplitude_mm']:.2f}" for t in truth
-                  if all(t is not p[0] for p in m["pairs"])]
-        print(f"S5 seed {seed:2d}: {len(truth)} welds, {len(prof.defects)} detections, {m['n_matched']} matched"
-              + (f"; missed {', '.join(missed)}" if missed else ""))
-    loc, amp = np.array(loc), np.array(amp)
-    print(f"S5 x {args.seeds}: recall {tp / max(tp + fn, 1):.3f} (a >= 0.3 mm: {tp3 / max(tp3 + fn3, 1):.3f}), "
-          f"precision {tp / max(tp + fp, 1):.3f}; location error mean {loc.mean():.3f} m, max {loc.max():.3f} m; "
-          f"amplitude error mean {100 * amp.mean():.1f} %, max {100 * amp.max():.1f} %")
-    # S2: false alarms and the quality index
+        runs_long.append((prof.defects, truth))
+        print(f"1 kHz seed {seed:2d}: {m['n_matched']}/{m['n_true']} found, {m['false_alarms']} false"
+              + "".join(f"; missed {t['kind']} {t['rail']} {t['chainage_m']:.1f} m a={t['amplitude_mm']:.2f} "
+                        f"L={t['length_m']:.2f}" for t in m["missed"]), flush=True)
+    long_m = pool(runs_long)
+    summarise("welds + dipped joints, 1 kHz", long_m)
+    # 2. squats at 10 kHz
+    for seed in range(1, args.seeds + 1):
+        truth = squats(seed, 8 * 150 / 3.6)
+        run = simulate_scenario(SCENARIOS["S2"], seed=100 + seed, duration_s=8.0, fs_Hz=10000.0, defects=truth)
+        prof = estimate(run, EstimatorConfig(dx_m=0.004))
+        truth, _ = judged(prof, truth, margin)
+        runs_squat.append((prof.defects, truth))
+        m = match_defects(prof.defects, truth)
+        print(f"10 kHz seed {seed:2d}: {m['n_matched']}/{m['n_true']} squats found, {m['false_alarms']} false",
+              flush=True)
+    squat_m = pool(runs_squat)
+    summarise("squats, 10 kHz (depth corrected for the wheel)", squat_m)
+    seen = [abs(d["seen_mm"] - t["amplitude_mm"]) / t["amplitude_mm"] for t, d in squat_m["pairs"]]
+    if seen:
+        print(f"    uncorrected (the envelope's depth, what the wheel sees): error median "
+              f"{100 * np.median(seen):.1f} %, max {100 * np.max(seen):.1f} % (always shallower)")
+    # 3. S2: false alarms
     km = 0.0
-    fa = 0
-    worst = 0.0
-    for seed in range(1, max(2, args.seeds // 2) + 1):
-        run = simulate_scenario(SCENARIOS["S2"], seed=seed, duration_s=args.duration)
+    fa = []
+    runs_s2 = []
+    for seed in range(1, args.seeds + 1):
+        run = simulate_scenario(SCENARIOS["S2"], seed=seed, duration_s=30.0)
         prof = estimate(run)
-        lo, hi = judged_range(prof)
-        km += (hi - lo) / 1000
-        fa += len(prof.defects)
-        x = prof.x_m
-        qt = quality_of(x, run.track("left", x), run.track("right", x), x[1] - x[0])
-        for qe, qtr in zip(prof.quality, qt):
-            if qe["complete"]:
-                for rail in ("left", "right"):
-                    worst = max(worst, abs(qe[f"{rail}_sd_mm"] / qtr[f"{rail}_sd_mm"] - 1))
-        print(f"S2 seed {seed}: {len(prof.defects)} false alarms over {(hi - lo) / 1000:.2f} km; quality "
-              + ", ".join(f"{q['start_m']:.0f}-{q['end_m']:.0f} m L {q['left_sd_mm']:.3f}/"
-                          f"{t['left_sd_mm']:.3f} R {q['right_sd_mm']:.3f}/{t['right_sd_mm']:.3f} mm"
-                          for q, t in zip(prof.quality, qt) if q["complete"]))
-    print(f"S2: {fa / km:.2f} false alarms per km; quality index within {100 * worst:.1f} % of the truth's "
-          f"(complete 200 m segments, est/true)")
-    # squats at 10 kHz
-    rng = np.random.default_rng(7)
-    defects = [{"kind": "squat", "rail": r, "chainage_m": float(c), "amplitude_mm": float(a), "length_m": float(L)}
-               for r, c, a, L in zip(rng.choice(["left", "right"], 8), np.linspace(100, 380, 8),
-                                     rng.uniform(0.2, 0.5, 8), rng.uniform(0.03, 0.06, 8))]
-    run = simulate_scenario(SCENARIOS["S2"], seed=11, duration_s=10.0, fs_Hz=10000.0, welds=0, defects=defects)
-    prof = estimate(run, EstimatorConfig(dx_m=0.004))
-    m = match_defects(prof.defects, defects)
-    kinds = [d["kind"] for _, d in m["pairs"]]
-    le = [abs(d["chainage_m"] - t["chainage_m"]) for t, d in m["pairs"]]
-    print(f"squats at 10 kHz: {m['n_matched']} of {len(defects)} found, {len(prof.defects) - m['n_matched']} false; "
-          f"kinds {kinds}; location error max {max(le) if le else float('nan'):.3f} m")
+        _, length_km = judged(prof, [], margin)
+        km += length_km
+        fa += prof.defects
+        runs_s2.append((prof.defects, []))
+    print(f"S2 x {args.seeds}: {len(fa)} false alarms over {km:.2f} km = {len(fa) / km:.2f} per km"
+          + "".join(f"; {d['kind']} {d['amplitude_mm']:.2f} mm" for d in fa))
+    overall = pool(runs_long + runs_squat + runs_s2)
+    print(f"overall: precision {overall['precision']:.3f}, recall {overall['recall']:.3f}")
+    print("confusion (true -> reported, located pairs): " + json.dumps(overall["confusion"]))
+    # 4. the issue's run
+    truth = [defect(*d) for d in ISSUE_DEFECTS]
+    run = simulate_scenario(SCENARIOS["S2"], seed=7, duration_s=16.0, defects=truth)
+    prof = estimate(run)
+    m = match_defects(prof.defects, truth)
+    print(f"issue 14's run: {m['n_matched']} of 5 found, {m['false_alarms']} false, {m['n_misjudged']} misjudged")
+    for t, d in sorted(m["pairs"], key=lambda p: p[0]["chainage_m"]):
+        print(f"    {t['kind']:>12} {t['rail']:>5} {t['chainage_m']:.0f} m {t['amplitude_mm']:.2f} mm "
+              f"{t['length_m']:.2f} m -> {d['kind']} {d['chainage_m']:.2f} m {d['amplitude_mm']:.2f} mm "
+              f"{d['length_m']:.2f} m ({d['level']}{'' if d['resolved'] else ', unresolved at 1 kHz'})")
+    figures(Path(args.out), long_m, squat_m, overall)
+    print(f"figures: {Path(args.out) / 'bench_defects.png'}")
 
 
 if __name__ == "__main__":

@@ -15,7 +15,7 @@ from train_track_monitor.detection.quality import QualityIndex, quality_of
 from train_track_monitor.pipeline.recording import Recording, write_run_bag
 from train_track_monitor.rail.roughness import Defect
 from train_track_monitor.sim.scenarios import SCENARIOS
-from train_track_monitor.evaluation.scoring import match_defects
+from train_track_monitor.evaluation.defect_scoring import match_defects
 from train_track_monitor.sim.scenarios import simulate_scenario
 from train_track_monitor.detection.limits import load_limits
 

@@ -32,8 +32,9 @@ subtracted from the band-passed window; the search repeats on the residual
 on the residual of the joint. All defects whose extents overlap are refitted
 jointly (least squares on the AR-whitened window), so a weld inside a dip
 does not bias the dip's depth and vice versa. A new shape nearly collinear
-with one already taken (normalised correlation > ``collinear``) is the same
-defect's misfit, not a new defect.
+with one already taken (normalised correlation > ``collinear``), or scoring
+less than ``inside_ratio`` × the score of a defect whose extent holds it, is
+that defect's misfit, not a new defect.
 
 Depth: the least-squares depth after whitening by an AR(p) model of the
 window's own background (Yule–Walker), on the band that holds the template
@@ -105,6 +106,7 @@ class DetectorConfig:
     min_other_fit: float = 0.2                        # ... and to explain this share of the local energy
     squat_band_max_m: float = 0.3                     # the squats' band: 2.2 dx … this wavelength
     collinear: float = 0.8                            # a new shape this similar to a taken one: the same defect
+    inside_ratio: float = 0.3                         # inside a taken defect, a new one needs this × its score
     max_per_window: int = 30                          # matching-pursuit steps per window, rail and band
     detect_ar_order: int = 0                          # AR whitening of the long band's detection (0: curvature)
     detect_ar_floor: float = 1e-3
@@ -387,7 +389,10 @@ class DefectDetector:
                 P = np.where(ok[:, None], corr[:, w] ** 2 / energy, -np.inf)
                 j, di = np.unravel_index(int(np.argmax(P)), P.shape)
                 t, i, e = self._refine(bank, zb, bank.templates[j], w.start + int(di))
-                if any(d["bank"] == b and _similar(t, i, d["t"], d["i"]) > c.collinear for d in taken) \
+                inside = [d for d in taken if d["bank"] == b and abs(d["i"] - i) * self.dx
+                          < 0.5 * (d["t"].length_m + t.length_m)]
+                if any(_similar(t, i, d["t"], d["i"]) > c.collinear for d in inside) \
+                        or any(score < c.inside_ratio * d["score"] for d in inside) \
                         or (t.kind == "squat" and not self._squat_explains(resid, i)):
                     blocked[b][max(0, i0 - sep // 2):i0 + sep // 2 + 1] = True
                     continue
@@ -442,7 +447,8 @@ class DefectDetector:
         nz = [np.flatnonzero(col) for col in cols]
         a0, a1 = min(n[0] for n in nz), max(n[-1] for n in nz) + 1
         G = np.column_stack([col[a0:a1] for col in cols])
-        for d, beta in zip(grp, np.linalg.lstsq(G, zw[a0:a1], rcond=None)[0]):
+        # near-collinear shapes cannot trade huge depths: singular values below 5 % dropped
+        for d, beta in zip(grp, np.linalg.lstsq(G, zw[a0:a1], rcond=0.05)[0]):
             d["beta"] = float(beta)
             d["contrib"] = d["beta"] * self._raw(d["t"], d["i"], z.size)
         return z - sum((d["contrib"] for d in taken), np.zeros(z.size))

@@ -5,8 +5,7 @@ grid, the first and last 50 m dropped, both band-passed with the same
 zero-phase 4th-order Butterworth in wavelength, then per band the Pearson
 correlation, the normalised RMS error and the PSD ratio (dB) in one-third
 octave wavelength bands (Welch, the same segments for both).
-Defects: a detection matches a true defect on the same rail within ±1.0 m;
-each truth matches at most one detection.
+Defects: evaluation/defect_scoring.py (kind, location and depth must all match).
 """
 from __future__ import annotations
 
@@ -16,7 +15,6 @@ from scipy import signal
 from ..detection.filters import BANDS_M, bandpass
 
 EDGE_M = 50.0
-MATCH_TOL_M = 1.0
 
 
 def third_octave_psd(z: np.ndarray, dx_m: float, band_m: tuple[float, float], nperseg: int | None = None
@@ -84,37 +82,4 @@ def score_profile(x_m: np.ndarray, est_m: np.ndarray, truth_x_m: np.ndarray, tru
             "rms_true_mm": float(1e3 * np.sqrt(np.mean(tb ** 2))),
             "psd_ratio_db": {f"{lc:.3g}": float(10 * np.log10(a / b)) for lc, a, b in zip(lam, pe, pt)},
         }
-    return out
-
-
-def match_defects(detected: list[dict], truth: list[dict], tol_m: float = MATCH_TOL_M,
-                  length_km: float | None = None) -> dict:
-    """Recall, precision, false alarms per km and location errors (evaluation.md)."""
-    used: set[int] = set()
-    errors: list[float] = []
-    matches: list[tuple[dict, dict]] = []
-    for t in sorted(truth, key=lambda d: d["chainage_m"]):
-        best, best_err = None, tol_m
-        for i, d in enumerate(detected):
-            if i in used or d["rail"] != t["rail"]:
-                continue
-            err = abs(d["chainage_m"] - t["chainage_m"])
-            if err <= best_err:
-                best, best_err = i, err
-        if best is not None:
-            used.add(best)
-            errors.append(best_err)
-            matches.append((t, detected[best]))
-    n_fa = len(detected) - len(used)
-    out = {"n_true": len(truth), "n_detected": len(detected), "n_matched": len(used),
-           "recall": len(used) / len(truth) if truth else None,
-           "precision": len(used) / len(detected) if detected else None,
-           "false_alarms": n_fa,
-           "mean_location_error_m": float(np.mean(errors)) if errors else None,
-           "max_location_error_m": float(np.max(errors)) if errors else None,
-           "amplitude_rel_errors": [abs(d["amplitude_mm"] - t["amplitude_mm"]) / abs(t["amplitude_mm"])
-                                    for t, d in matches if t["amplitude_mm"]],
-           "pairs": matches}
-    if length_km:
-        out["false_alarms_per_km"] = n_fa / length_km
     return out
