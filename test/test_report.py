@@ -3,7 +3,11 @@ from __future__ import annotations
 
 import struct
 
+import numpy as np
+import pytest
+
 from train_track_monitor.cli import main
+from train_track_monitor.pipeline import report
 from train_track_monitor.pipeline.recording import write_run_bag
 from train_track_monitor.sim.scenarios import SCENARIOS
 from train_track_monitor.sim.scenarios import simulate_scenario
@@ -15,14 +19,34 @@ def png_size(path) -> tuple[int, int]:
     return struct.unpack(">II", head[16:24])
 
 
-def test_report_renders_every_figure(tmp_path, capsys):
+@pytest.fixture(scope="module")
+def estimate_folder(tmp_path_factory):
+    tmp_path = tmp_path_factory.mktemp("report")
     run = simulate_scenario(SCENARIOS["S5"], seed=6, duration_s=10.0)
     write_run_bag(run, tmp_path / "bag")
     est = tmp_path / "est"
     assert main(["estimate", str(tmp_path / "bag"), "--out", str(est)]) == 0
     assert main(["tune", str(tmp_path / "bag"), "--out", str(tmp_path / "tune"), "--seconds", "3",
-                 "--per-decade", "1"]) == 0
-    assert main(["report", str(est), "--tune", str(tmp_path / "tune")]) == 0
+                 "--per-decade", "2"]) == 0
+    return est, tmp_path / "tune"
+
+
+def _legends_clear_of_data(fig) -> int:
+    """Every legend (axes' and figure's) lies outside every axes' plotting area."""
+    fig.canvas.draw()
+    rend = fig.canvas.get_renderer()
+    legends = [ax.get_legend() for ax in fig.axes if ax.get_legend()] + list(fig.legends)
+    for lg in legends:
+        box = lg.get_window_extent(rend)
+        for ax in fig.axes:
+            if ax.axison:
+                assert not box.overlaps(ax.get_window_extent(rend)), (lg.get_texts()[0].get_text(), ax.get_title())
+    return len(legends)
+
+
+def test_report_renders_every_figure(estimate_folder, capsys):
+    est, tune = estimate_folder
+    assert main(["report", str(est), "--tune", str(tune)]) == 0
     assert "report:" in capsys.readouterr().out
     rep = est / "report"
     for name in ("profile_left", "profile_right", "psd", "defects", "quality", "scores", "l_curve"):
@@ -30,7 +54,59 @@ def test_report_renders_every_figure(tmp_path, capsys):
         w, h = png_size(f)
         assert w >= 600 and h >= 250 and f.stat().st_size > 20_000, (name, w, h, f.stat().st_size)
     md = (rep / "report.md").read_text()
-    assert "| chainage (m) | rail | kind |" in md and md.count("| weld |") >= 3
+    for text in ("recorded (UTC", "vehicle", "direction", "speed | 150–150 km/h", "## Thresholds",
+                 "**score**", "Why the ranges differ", "| # | level | chainage (m) |", "EN 13848-5"):
+        assert text in md, text
+    assert md.count("| weld") >= 3
+    assert "<table>" in (rep / "report.html").read_text()
+
+
+def test_profile_figure_truth_offset_legend_outside_markers_on_their_axis(estimate_folder):
+    r = report.load(estimate_folder[0])
+    fig = report.plot_profile(r, "left")
+    assert _legends_clear_of_data(fig) >= 3
+    est_line, truth_line = fig.axes[0].get_lines()[:2]
+    ye, yt = est_line.get_ydata(), truth_line.get_ydata()
+    assert np.mean(ye) - np.mean(yt) > 3 * np.std(yt)                 # both visible: the truth is drawn lower
+    assert [t.get_text() for t in fig.axes[2].get_yticklabels()] == ["truth", "detected"]
+    assert {ln.get_label() for ln in fig.axes[2].get_lines()} >= {"true defect"}
+
+
+def test_psd_bands_are_labelled_with_their_limits(estimate_folder):
+    fig = report.plot_psd(report.load(estimate_folder[0]))
+    labels = {t.get_gid(): t.get_text() for ax in fig.axes for t in ax.texts}
+    assert "3–25 m" in labels["band-label:D1"] and "1–3 m" in labels["band-label:short"]
+    assert _legends_clear_of_data(fig) == 1
+
+
+def test_defect_close_ups_have_a_legend_of_the_levels(estimate_folder):
+    fig, n = report.plot_defects(report.load(estimate_folder[0]))
+    assert n >= 3
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert labels[:4] == ["monitor", "alert", "intervention", "immediate"]
+    _legends_clear_of_data(fig)
+
+
+def test_quality_chart_draws_the_configured_limit_lines(estimate_folder):
+    r = report.load(estimate_folder[0])
+    fig = report.plot_quality(r)
+    lines = {ln.get_gid(): ln.get_ydata()[0] for ln in fig.axes[0].get_lines() if ln.get_gid()}
+    cls = report.speed_class(r)
+    assert cls["max_speed_kmh"] == 160
+    assert lines == {f"limit:{k}": cls[k] for k in ("alert", "intervention", "immediate")}
+    assert _legends_clear_of_data(fig) == 1
+    r["run"] = {}                                           # no speed known: no speed class, no lines
+    assert not [ln for ln in report.plot_quality(r).axes[0].get_lines() if ln.get_gid()]
+
+
+def test_l_curve_labels_do_not_collide(estimate_folder):
+    fig = report.plot_lcurve(estimate_folder[1] / "l_curve.json")
+    fig.canvas.draw()
+    rend = fig.canvas.get_renderer()
+    boxes = [t.get_window_extent(rend) for t in fig.axes[0].texts if t.get_gid() == "qv-label"]
+    assert len(boxes) >= 4
+    assert not any(a.overlaps(b) for i, a in enumerate(boxes) for b in boxes[i + 1:])
+    _legends_clear_of_data(fig)
 
 
 def test_report_of_a_folder_that_is_not_an_estimate(tmp_path, capsys):

@@ -105,23 +105,38 @@ def curvature(t: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return (a1 * b2 - a2 * b1) / np.maximum((a1 ** 2 + b1 ** 2) ** 1.5, 1e-300)
 
 
-def plot_l_curve(lc: LCurve, path) -> None:
-    """The L-curve on log–log axes with the corner marked (PNG)."""
+def l_curve_figure(lc: LCurve):
+    """The L-curve on log–log axes with the corner marked; a point's Q^v label is kept
+    only where it collides with no label already placed (the points crowd at the corner)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(6, 4.5), dpi=120)
-    ax.loglog(lc.residual, lc.input_norm, "o-", ms=3, lw=1)
+    fig, ax = plt.subplots(figsize=(7, 4.8), dpi=120)
+    ax.loglog(lc.residual, lc.input_norm, "o-", ms=3, lw=1, label="$Q^v$ sweep (labels: $Q^v$, N²)")
     ax.loglog(lc.residual[lc.best], lc.input_norm[lc.best], "r*", ms=14,
               label=f"{lc.rule}: $Q^v$ = {lc.Qv_best:.3g} N²")
-    for i in range(0, lc.Qv.size, max(1, lc.Qv.size // 6)):
-        ax.annotate(f"{lc.Qv[i]:.0e}", (lc.residual[i], lc.input_norm[i]), fontsize=7,
-                    textcoords="offset points", xytext=(4, 4))
     ax.set_xlabel("residual norm ‖y − Cξ − Dp‖ (m/s², RMS)")
     ax.set_ylabel("input norm ‖p‖ (N, RMS, high-passed)")
     ax.set_title("L-curve of the DKF input noise $Q^v$")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend()
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     fig.tight_layout()
+    renderer = fig.canvas.get_renderer()
+    placed = []
+    for i in [lc.best] + [k for k in range(lc.Qv.size) if k != lc.best]:
+        a = ax.annotate(f"{lc.Qv[i]:.0e}", (lc.residual[i], lc.input_norm[i]), fontsize=7,
+                        textcoords="offset points", xytext=(5, 5), gid="qv-label")
+        box = a.get_window_extent(renderer)
+        if any(box.overlaps(b) for b in placed):
+            a.remove()
+        else:
+            placed.append(box)
+    return fig
+
+
+def plot_l_curve(lc: LCurve, path) -> None:
+    """The L-curve (``l_curve_figure``) as a PNG."""
+    import matplotlib.pyplot as plt
+    fig = l_curve_figure(lc)
     fig.savefig(path)
     plt.close(fig)
