@@ -108,8 +108,6 @@ class DetectorConfig:
     collinear: float = 0.8                            # a new shape this similar to a taken one: the same defect
     inside_ratio: float = 0.3                         # inside a taken defect, a new one needs this × its score
     max_per_window: int = 30                          # matching-pursuit steps per window, rail and band
-    detect_ar_order: int = 0                          # AR whitening of the long band's detection (0: curvature)
-    detect_ar_floor: float = 1e-3
     ar_order: int = 16                                # AR whitening of the depth estimate (minimum order)
     ar_span: float = 0.5                              # ... at least this × the defect's length (in samples)
     ar_max_order: int = 64
@@ -140,9 +138,8 @@ def _shape(kind: str, length_m: float, dx: float) -> np.ndarray:
 
 
 class _Bank:
-    """Templates that share one analysis band: its zero-phase band-pass, the
-    pre-whitening (curvature, or the window's own AR whitener: ``set_whitener``), and the
-    FFT correlation of a window with every template."""
+    """Templates that share one analysis band: its zero-phase band-pass, the curvature
+    pre-whitening, and the FFT correlation of a window with every template."""
 
     def __init__(self, dx_m: float, band_m: tuple[float, float], pad_m: float):
         nyq = 0.5 / dx_m
@@ -150,34 +147,24 @@ class _Bank:
         if lo >= hi:
             raise ValueError(f"the detection band {band_m} m needs a grid finer than {dx_m} m")
         self.dx, self.band, self.pad = dx_m, band_m, int(pad_m / dx_m)
-        self.adaptive = False                            # whitened per window by its AR model
         self.sos = signal.butter(4, [lo / nyq, hi / nyq], btype="bandpass", output="sos")
         self.filtfilt = ZeroPhase(self.sos)
         self.templates: list[_Template] = []
-        self.w: np.ndarray | None = None                 # the current whitener (None: curvature)
         self._cache: dict[tuple[str, float], _Template] = {}
         self._shapes: dict[tuple[str, float], np.ndarray] = {}    # band-passed unit shapes
         self._spec: dict[int, np.ndarray] = {}
 
-    def set_whitener(self, w: np.ndarray | None) -> None:
-        """Whiten by the FIR ``w`` from now on (the templates follow)."""
-        self.w = w
-        self._cache.clear()
-        self._spec.clear()
-        self.templates = [self.template(t.kind, t.length_m, resolved=t.resolved) for t in self.templates]
-
     def whiten(self, zb: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
-        """Pre-whiten a band-passed profile by the FIR ``w``, else the bank's whitener, else
-        by the second difference (curvature, 1/m): the background roughness falls as Ω⁻⁴
-        (vehicle.md), so its curvature is nearly white."""
-        w = self.w if w is None else w
+        """Pre-whiten a band-passed profile by the FIR ``w``, else by the second difference
+        (curvature, 1/m): the background roughness falls as Ω⁻⁴ (vehicle.md), so its
+        curvature is nearly white."""
         if w is None:
             return np.convolve(zb, [1.0, -2.0, 1.0], mode="same") / self.dx ** 2
         return np.convolve(zb, w, mode="same")
 
     def template(self, kind: str, length_m: float, w: np.ndarray | None = None, resolved: bool = True
                  ) -> _Template:
-        """The band-passed, whitened unit-depth template (with the bank's whitener: cached)."""
+        """The band-passed, whitened unit-depth template (curvature-whitened ones cached)."""
         key = (kind, round(length_m, 6))
         if w is None and key in self._cache:
             return self._cache[key]
@@ -222,7 +209,6 @@ class DefectDetector:
         if 1.0 / c.band_m[1] >= 0.5 / dx_m:
             raise ValueError(f"the detection band {c.band_m} m needs a grid finer than {dx_m} m")
         long = _Bank(dx_m, c.band_m, 4 * c.band_m[1])
-        long.adaptive = c.detect_ar_order > 0
         for kind, lengths in (("weld", c.weld_lengths_m), ("dipped_joint", c.joint_lengths_m)):
             long.templates += [long.template(kind, L) for L in lengths if L >= 4 * dx_m]
         self.banks = [long]
@@ -241,13 +227,11 @@ class DefectDetector:
         self._judged_to: float | None = None          # chainage judged so far
         self.defects: list[dict] = []
 
-    def _ar_whitener(self, zb: np.ndarray, order: int, floor: float = 0.0) -> np.ndarray:
+    def _ar_whitener(self, zb: np.ndarray, order: int) -> np.ndarray:
         """Whitening FIR of this window's band-passed profile ``zb``: AR(p) by Yule–Walker
-        (``scipy.linalg.solve_toeplitz``); ``floor`` adds white noise of that share of the
-        variance (diagonal loading: the band-pass's stop band is not amplified)."""
+        (``scipy.linalg.solve_toeplitz``), for the depth estimate."""
         p = int(min(order, zb.size // 4))
         r = np.array([zb[: zb.size - k] @ zb[k:] for k in range(p + 1)]) / zb.size
-        r[0] *= 1.0 + floor
         if not r[0] > 0 or p < 1:
             return np.array([1.0])
         return np.r_[1.0, -linalg.solve_toeplitz(r[:p], r[1:p + 1])]
@@ -357,26 +341,30 @@ class DefectDetector:
         # another); those whose centre lies in [lo, hi) are this window's to report
         judged = (x >= x[0] + c.margin_m) & (x < hi)
         taken: list[dict] = []                     # {bank, t, i, score, beta, ...} in this window
-        blocked = [np.zeros(x.size, bool) for _ in self.banks]   # peaks resolved as misfits
+        # peaks resolved as misfits, per template (a shape too shallow there leaves the others)
+        blocked = [np.zeros((len(bank.templates), x.size), bool) for bank in self.banks]
         resid = z
         for b in range(len(self.banks) - 1, -1, -1):   # squats first, the long band on their residual
             bank = self.banks[b]
-            sigma = var_w = None
-            if bank.adaptive:                       # detection whitened by the window's own AR model
-                bank.set_whitener(self._ar_whitener(bank.filtfilt(resid), c.detect_ar_order, c.detect_ar_floor))
+            sigma = var_w = seen = None
             for _ in range(3 * c.max_per_window):
                 if sum(d["bank"] == b for d in taken) >= c.max_per_window:
                     break
-                zb = bank.whiten(bank.filtfilt(resid))
-                corr = bank.correlate(zb)
+                if seen is not resid:               # the residual changed: correlate it again
+                    zb = bank.whiten(bank.filtfilt(resid))
+                    corr = bank.correlate(zb)
+                    seen = resid
+                    # squats: where the profile is no deeper than the reportable depth, none (cheap test)
+                    shallow = (np.abs(self._sample_depths(resid)) * 1e3 < c.min_amplitude_mm
+                               if bank.templates[0].kind == "squat" else np.zeros(x.size, bool))
                 if sigma is None:                   # the noise level of the window as it came
                     sub = corr[:, ::3]              # every third sample: as good, 3x cheaper
                     mad = np.median(np.abs(sub - np.median(sub, axis=1, keepdims=True)), axis=1, keepdims=True)
                     sigma = np.where(mad > 0, 1.4826 * mad, np.inf)
                     var_w = (1.4826 * np.median(np.abs(zb - np.median(zb)))) ** 2
-                S = np.abs(corr) / sigma
+                S = np.where(blocked[b], 0.0, np.abs(corr) / sigma)
                 s = S.max(axis=0)
-                s[~judged | blocked[b]] = 0.0
+                s[~judged | shallow] = 0.0
                 i0 = int(np.argmax(s))
                 if s[i0] < c.threshold:
                     break
@@ -394,7 +382,7 @@ class DefectDetector:
                 if any(_similar(t, i, d["t"], d["i"]) > c.collinear for d in inside) \
                         or any(score < c.inside_ratio * d["score"] for d in inside) \
                         or (t.kind == "squat" and not self._squat_explains(resid, i)):
-                    blocked[b][max(0, i0 - sep // 2):i0 + sep // 2 + 1] = True
+                    blocked[b][:, max(0, i0 - sep // 2):i0 + sep // 2 + 1] = True
                     continue
                 conf, alt = self._kind_confidence(bank, zb, t, i, e, var_w)
                 taken.append({"bank": b, "t": t, "i": i, "score": score, "conf": conf, "alt": alt})
@@ -404,7 +392,7 @@ class DefectDetector:
                     taken.pop()
                     for d in taken:
                         d["contrib"], d["beta"], d["squat"] = d["prev"]
-                    blocked[b][max(0, i0 - sep // 2):i0 + sep // 2 + 1] = True
+                    blocked[b][j, max(0, i0 - sep // 2):i0 + sep // 2 + 1] = True
                     continue
                 resid = trial
         out = [d for d in (self._record(rail, x, z, resid, d) for d in taken) if d is not None]
@@ -455,8 +443,9 @@ class DefectDetector:
 
     def _squat_explains(self, own: np.ndarray, i: int) -> bool:
         """Whether a squat explains the profile around sample i better than the shortest
-        weld or the kink of a dipped joint (both also have energy in the squats' band):
-        residuals of the least-squares fits, a straight line free, over ±0.25 m."""
+        weld or a kink (a slope change within ±1 sample of i: a dipped joint's ends and
+        centre), which also have energy in the squats' band: residuals of the
+        least-squares fits, a straight line free, over ±0.25 m."""
         n = int(round(0.25 / self.dx))
         a0, a1 = max(0, i - n), min(own.size, i + n + 1)
         Q = np.linalg.qr(np.column_stack([np.ones(a1 - a0), np.arange(a1 - a0)]))[0]
@@ -466,9 +455,8 @@ class DefectDetector:
             return float(seg @ seg - (seg @ m) ** 2 / max(m @ m, 1e-300))
         c = self.cfg
         rivals = [self._raw(_Template("weld", min(c.weld_lengths_m), np.zeros(1), 1.0), i, own.size)[a0:a1]]
-        if c.joint_lengths_m:
-            rivals.append(self._raw(_Template("dipped_joint", min(c.joint_lengths_m), np.zeros(1), 1.0), i,
-                                    own.size)[a0:a1])
+        u = np.arange(a0, a1) - i
+        rivals += [np.maximum(0.0, u - k).astype(float) for k in (-1, 0, 1)]     # kinks at i - 1, i, i + 1
         if self.squats_resolved:
             a, L, sh, _ = self._squat_fit(own, i)
             squat = self._envelope_at(a, L, i, sh, own.size)[a0:a1]
@@ -477,12 +465,19 @@ class DefectDetector:
             squat[i - a0] = -1.0
         return resid(squat) < min(resid(m) for m in rivals)
 
+    def _sample_depths(self, own: np.ndarray) -> np.ndarray:
+        """At every sample, the profile below the straight line through the samples 2–4 grid
+        steps either side (on a grid that resolves squats, 40–60 mm either side): that line
+        at the centre is the neighbours' mean (symmetric), so this is one FIR. An
+        unresolved short dip's depth: the grid's sample of the wheel's path."""
+        k0, k1 = (2, 5) if not self.squats_resolved else (int(0.04 / self.dx), int(0.06 / self.dx) + 1)
+        h = np.zeros(2 * k1 - 1)
+        h[k1 - 1 + np.r_[-np.arange(k0, k1), np.arange(k0, k1)]] = 1.0 / (2 * (k1 - k0))
+        h[k1 - 1] -= 1.0
+        return np.convolve(own, h, mode="same")
+
     def _sample_depth(self, own: np.ndarray, i: int) -> float:
-        """An unresolved short dip: the grid's sample of the wheel's path below the straight
-        line through the samples 2–4 grid steps either side."""
-        nb = [k for k in (*range(i - 4, i - 1), *range(i + 2, i + 5)) if 0 <= k < own.size]
-        coef = np.polyfit(nb, own[nb], 1)
-        return float(np.polyval(coef, i) - own[i])
+        return float(self._sample_depths(own[max(0, i - 20):i + 21])[min(i, 20)])
 
     def _envelope_at(self, a_m: float, length_m: float, i: int, shift_m: float, n: int) -> np.ndarray:
         """The wheel envelope of a cosine dip (a, λ) centred at sample i + shift, n samples."""
