@@ -34,7 +34,7 @@ def test_a_bad_limits_file_exits_2_in_one_line(tmp_path, capsys, edit, reason):
     text = config_path("limits.yaml").read_text()
     assert edit[0] in text
     (tmp_path / "lim.yaml").write_text(text.replace(edit[0], edit[1], 1))
-    (tmp_path / "p.yaml").write_text("estimator:\n  defect_limits: lim.yaml\n")
+    (tmp_path / "p.yaml").write_text(f"estimator:\n  defect_limits: {tmp_path / 'lim.yaml'}\n")
     with pytest.raises(ValueError, match=re.escape(reason)):
         load_limits(tmp_path / "lim.yaml")
     assert main(["estimate", str(Path(__file__).parent.parent / "bags" / "sample_150kmh"), "--out", str(tmp_path / "o"),

@@ -41,6 +41,8 @@ def test_round_trip_of_every_setting(tmp_path):
         elif isinstance(s.default, float):
             lo, hi = s.low, s.high
             values[s.name] = math.sqrt(lo * hi) if lo and lo > 0 else (lo + hi) / 3
+        elif isinstance(s.default, str):                    # a file name (defect_limits)
+            values[s.name] = "my limits.yaml"
         else:
             raise AssertionError(s.name)
     cfg = config_from_values(values)

@@ -78,7 +78,7 @@ of a run is not judged either (filter edges).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
@@ -114,7 +114,7 @@ class DetectorConfig:
     window_m: float = 80.0
     hop_m: float = 20.0
     margin_m: float = 20.0
-    limits: DefectLimits = field(default_factory=load_limits)
+    limits_file: str = ""                             # severity limits YAML; empty: config/limits.yaml
 
 
 @dataclass
@@ -206,6 +206,7 @@ class DefectDetector:
         self.cfg = c = config or DetectorConfig()
         self.dx = dx_m
         self.wheel_radius_m = wheel_radius_m          # the wheel's geometric filter of squats
+        self.limits: DefectLimits = load_limits(c.limits_file or None)
         if 1.0 / c.band_m[1] >= 0.5 / dx_m:
             raise ValueError(f"the detection band {c.band_m} m needs a grid finer than {dx_m} m")
         long = _Bank(dx_m, c.band_m, 4 * c.band_m[1])
@@ -339,7 +340,8 @@ class DefectDetector:
         sep = max(1, int(round(c.separation_m / self.dx)))
         # every defect of the window away from its filter edges is fitted (so none biases
         # another); those whose centre lies in [lo, hi) are this window's to report
-        judged = (x >= x[0] + c.margin_m) & (x < hi)
+        # (up to half a margin past hi: a defect just beyond it must not pass for another inside)
+        judged = (x >= x[0] + c.margin_m) & (x < max(hi, x[-1] - 0.5 * c.margin_m))
         taken: list[dict] = []                     # {bank, t, i, score, beta, ...} in this window
         # peaks resolved as misfits, per template (a shape too shallow there leaves the others)
         blocked = [np.zeros((len(bank.templates), x.size), bool) for bank in self.banks]
@@ -566,7 +568,7 @@ class DefectDetector:
         return {"chainage_m": float(xi), "rail": rail, "kind": kind, "amplitude_mm": a_mm,
                 "length_m": length_m, "seen_mm": seen_mm, "score": d["score"], "fit": fit,
                 "confidence": conf, "alt_kind": alt or "", "resolved": bool(t.resolved),
-                "level": c.limits.level(kind, abs(a_mm))}
+                "level": self.limits.level(kind, abs(a_mm))}
 
 
 SQUAT_FIT_HALF_M = 0.06

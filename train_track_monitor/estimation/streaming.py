@@ -91,6 +91,7 @@ class StreamingEstimator:
             raise ValueError(f"grid step must be positive, got {self.cfg.dx_m}")
         self.kH = vehicle.kH_N_per_m
         self.delay = vehicle.wheel_delay_m.copy()
+        self.wheel_radius_m = vehicle.wheel_radius_m         # the detector's squat envelopes
         rails = vehicle.rail_of_wheel()
         self.left = [j for j, r in enumerate(rails) if r == "left"]
         self.right = [j for j, r in enumerate(rails) if r == "right"]
@@ -131,7 +132,8 @@ class StreamingEstimator:
         self._wv = np.zeros((0, n_wheels))           # 1 where the wheel's channel was measured
         self._next_i: int | None = None              # next grid index to emit
         self._drift = DriftHighpass(self.cfg.dx_m, self.cfg.highpass_wavelength_m)
-        self.detector = DefectDetector(self.cfg.dx_m, self.cfg.detector) if self.cfg.detect else None
+        self.detector = (DefectDetector(self.cfg.dx_m, self.cfg.detector, self.wheel_radius_m)
+                         if self.cfg.detect else None)
         self.quality = (QualityIndex(self.cfg.dx_m, self.cfg.quality.segment_m, margin_m=self.cfg.quality.margin_m)
                         if self.cfg.quality.segment_m else None)
 
