@@ -326,7 +326,7 @@ def test_parameters_refused_with_reason_and_old_value_kept():
         assert est.intake.saturation == 300.0
         assert not est.set_parameters([Parameter("modes", value=8)])[0].successful     # read-only
         assert not est.set_parameters([Parameter("defect_limits", value="x.yaml")])[0].successful   # read-only
-        assert est.est.detector.cfg.limits.defects_mm["weld"][0] == 0.3     # config/limits.yaml
+        assert est.est.detector.limits.defects_mm["weld"][0] == 0.3     # config/limits.yaml
         d = est.describe_parameter("Qv")
         assert "N^2" in d.description and d.floating_point_range[0].to_value == 1e30
     with ros_context() as (ctx, ex, nodes), pytest.raises(ValueError, match="input must be one of"):
