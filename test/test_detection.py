@@ -19,6 +19,7 @@ from train_track_monitor.evaluation.defect_scoring import match_defects
 from train_track_monitor.sim.scenarios import simulate_scenario
 from train_track_monitor.detection.limits import load_limits
 
+
 def _estimate(run):
     rec = Recording.from_run(run)
     _, est, _ = build_estimator(None, 16, run.fs_Hz)

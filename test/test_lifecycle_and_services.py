@@ -171,11 +171,11 @@ def test_save_calibration_writes_a_params_file_that_estimate_reads(tmp_path):
         save = client.create_client(Trigger, "/estimator_node/save_calibration")
         r = call(ex, save, Trigger.Request())
         assert r.success and str(target) in r.message
-        est.set_parameters([rclpy.parameter.Parameter("defect_alarm_mm", value=0.8)])
+        est.set_parameters([rclpy.parameter.Parameter("saturation_mps2", value=300.0)])
         assert call(ex, save, Trigger.Request()).success                  # the live value is the one saved
         saved = config_values(load_params(target))                       # every setting, read back
         assert saved == {s.name: est.p[s.name] for s in SETTINGS}
-        assert saved["Qv"] == 3e8 and saved["defect_threshold"] == 7.5 and saved["defect_alarm_mm"] == 0.8
+        assert saved["Qv"] == 3e8 and saved["defect_threshold"] == 7.5 and saved["saturation_mps2"] == 300.0
         assert target.read_text().startswith("# written by estimator_node /estimator_node")
         # a path that cannot be written: refused with the reason, the node goes on
         est.set_parameters([rclpy.parameter.Parameter("calibration_file", value=str(tmp_path))])
@@ -204,7 +204,7 @@ def test_defect_markers_unit():
 def test_defect_markers_and_log_levels_follow_the_defects():
     got = {"markers": [], "log": []}
     with ros_context() as (ctx, ex, nodes):
-        est = EstimatorNode(context=ctx, parameter_overrides=params(defect_alarm_mm=0.4))
+        est = EstimatorNode(context=ctx, parameter_overrides=params())
         probe = Probe(ctx, {m.DEFECTS_TOPIC: m.DIAGNOSTIC_ARRAY})
         probe.node.create_subscription(MarkerArray, MARKERS_TOPIC, got["markers"].append, qos_profile(100))
         probe.node.create_subscription(Log, "/rosout", got["log"].append, qos_profile(1000))
@@ -219,13 +219,13 @@ def test_defect_markers_and_log_levels_follow_the_defects():
                    for d in m.decode_defects(deserialize_message(data, DiagnosticArray))]
     bodies = [mk for a in got["markers"] for mk in a.markers if mk.type == Marker.CYLINDER]
     assert len(defects) >= 8 and len(bodies) == len(defects)
-    levels = {d["level"] for d in defects}
-    assert levels == {1, 2}, levels                                          # both WARN and ERROR in the run
+    diag = {d["level"]: m.DEFECT_DIAGNOSTIC_LEVEL[d["level"]] for d in defects}      # severity -> WARN/ERROR
+    assert {"WARN", "ERROR"} <= set(diag.values()), diag                    # both in the run
     for d, mk in zip(defects, bodies):
         assert mk.header.frame_id == "track" and abs(mk.pose.position.x - d["chainage_m"]) < 1e-3  # status: 6 digits
-        assert (mk.pose.position.y > 0) == (d["rail"] == "left") and (mk.color.g < 0.1) == (d["level"] == 2)
+        assert (mk.pose.position.y > 0) == (d["rail"] == "left") and (mk.color.g < 0.1) == (diag[d["level"]] == "ERROR")
     # each defect logged once, at ERROR or WARN as its status says (what the report calls inspect / monitor)
     logged = sorted((int(lg.level), lg.msg.split(" m,")[0].rsplit(" ", 1)[-1]) for lg in got["log"]
                     if lg.name == "estimator_node" and lg.msg.startswith("defect ("))
-    assert logged == sorted((int(Log.ERROR if d["level"] == 2 else Log.WARN), f"{d['chainage_m']:.2f}")
+    assert logged == sorted((int(Log.ERROR if diag[d["level"]] == "ERROR" else Log.WARN), f"{d['chainage_m']:.2f}")
                             for d in defects)

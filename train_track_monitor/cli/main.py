@@ -216,8 +216,8 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
                                                   for b in ("D1", "short", "D2")))
     defects = summary.get("defects") or []
     from ..detection.limits import DEFECT_LEVELS
-    line = f"defects: {len(defects)} (" + ", ".join(f"{sum(d['level'] == lv for d in defects)} {lv}"
-                                                     for lv in reversed(DEFECT_LEVELS)) + ")"
+    counts = ", ".join(f"{sum(d['level'] == lv for d in defects)} {lv}" for lv in reversed(DEFECT_LEVELS))
+    line = f"defects: {len(defects)} ({counts})"
     ds = summary.get("defect_scores")
     if ds:
         line += f"; against the truth: {ds['n_matched']} of {ds['n_true']} found, {ds['false_alarms']} false"

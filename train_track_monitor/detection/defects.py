@@ -452,6 +452,7 @@ class DefectDetector:
         a0, a1 = max(0, i - n), min(own.size, i + n + 1)
         Q = np.linalg.qr(np.column_stack([np.ones(a1 - a0), np.arange(a1 - a0)]))[0]
         seg = own[a0:a1] - Q @ (Q.T @ own[a0:a1])
+
         def resid(m: np.ndarray) -> float:
             m = m - Q @ (Q.T @ m)
             return float(seg @ seg - (seg @ m) ** 2 / max(m @ m, 1e-300))

@@ -47,7 +47,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats
 
-from ..detection.defects import DetectorConfig
+from ..detection.limits import load_limits
 from ..rail.roughness import Defect
 
 DAY_NS = 86_400 * 10 ** 9
@@ -59,7 +59,7 @@ class TrendConfig:
     worsening_rate_per_year: float = 0.10      # relative growth of a segment's index that is flagged
     alert_sd_mm: float = 1.5                   # D1 SD alert limit; EN 13848-5 sets it by speed class: set per line
     growth_mm_per_month: float = 0.02          # defect depth growth that is flagged
-    alarm_mm: float = DetectorConfig().alarm_mm   # the defect depth of an ERROR (the detector's)
+    alarm_mm: float = load_limits().defects_mm["weld"][1]   # a weld's intervention depth (config/limits.yaml)
     cluster_tol_m: float = 1.0                 # detections of one defect across runs
     cover_margin_m: float = 10.0               # a run covers x when x is this far inside its range
     min_seen: int = 2

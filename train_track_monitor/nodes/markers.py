@@ -15,6 +15,8 @@ from builtin_interfaces.msg import Time
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
+from ..io import messages as m
+
 MARKERS_TOPIC = "roughness/defect_markers"
 FRAME = "track"
 COLOURS = {"WARN": ColorRGBA(r=1.0, g=0.55, b=0.0, a=0.9), "ERROR": ColorRGBA(r=0.9, g=0.05, b=0.05, a=0.95)}
@@ -24,9 +26,11 @@ LABEL_HEIGHT_M = 0.25       # text above the rail
 
 
 def level_name(level) -> str:
-    """'ERROR' or 'WARN' from the detector's string or a DiagnosticStatus level (int or one byte)."""
+    """'ERROR' or 'WARN' from the detector's severity (monitor/alert: WARN, intervention/immediate:
+    ERROR, messages.DEFECT_DIAGNOSTIC_LEVEL), a level name or a DiagnosticStatus level (int or one byte)."""
     if isinstance(level, (bytes, bytearray)):
         level = level[0]
+    level = m.DEFECT_DIAGNOSTIC_LEVEL.get(level, level) if isinstance(level, str) else level
     return "ERROR" if level in ("ERROR", 2) else "WARN"
 
 

@@ -417,8 +417,8 @@ def _markdown(r: dict, files: list[Path], n_def: int) -> str:
         lines += ["No defects detected.", ""]
     else:
         if not sig:
-            lines += ["Location ± and depth ±: not available (defects.csv carries no σ columns; the "
-                      "location is to the grid, ±" f"{det.get('dx_m', 0.04) / 2:.2f} m, plus the odometry's error).", ""]
+            lines += ["Location ± and depth ±: not available (defects.csv carries no σ columns; the location is "
+                      f"to the grid, ±{det.get('dx_m', 0.04) / 2:.2f} m, plus the odometry's error).", ""]
         lines += ["| # | level | chainage (m) | rail | kind | confidence | depth (mm) | length (m) | score | action |",
                   "|---|---|---|---|---|---|---|---|---|---|"]
         action = {"immediate": "restrict speed, send a crew now", "intervention": "plan repair",
