@@ -12,6 +12,7 @@ from nav_msgs.msg import Odometry  # noqa: E402
 from rclpy.serialization import deserialize_message  # noqa: E402
 from sensor_msgs.msg import Imu, PointCloud2  # noqa: E402
 
+from train_track_monitor.detection.defects import DetectorConfig  # noqa: E402
 from train_track_monitor.io import messages as m  # noqa: E402
 from train_track_monitor.io.bags import BagWriter, qos  # noqa: E402
 from train_track_monitor.pipeline.estimate import run_estimate  # noqa: E402
@@ -124,7 +125,8 @@ def test_replay_of_the_sample_bag_equals_estimate(tmp_path):
     # the same defects, as soon as final (the run's last window is judged only by estimate's finish)
     off = np.genfromtxt(tmp_path / "offline" / "defects.csv", delimiter=",", names=True, dtype=None,
                         encoding="utf-8")
-    horizon = node_prof["x"].max() - 20.0
+    dc = DetectorConfig()                      # a defect is final margin + one hop after the profile passes it
+    horizon = node_prof["x"].max() - (dc.margin_m + dc.hop_m)
     expect = sorted((round(float(d["chainage_m"]), 3), str(d["rail"])) for d in np.atleast_1d(off)
                     if d["chainage_m"] < horizon)
     got = sorted((round(d["chainage_m"], 3), d["rail"]) for d in live_defects if d["chainage_m"] < horizon)

@@ -54,7 +54,7 @@ def test_report_renders_every_figure(estimate_folder, capsys):
         w, h = png_size(f)
         assert w >= 600 and h >= 250 and f.stat().st_size > 20_000, (name, w, h, f.stat().st_size)
     md = (rep / "report.md").read_text()
-    for text in ("recorded (UTC", "vehicle", "direction", "speed | 150–150 km/h", "## Thresholds",
+    for text in ("recorded (UTC", "vehicle", "direction", "speed | 150 to 150 km/h", "## Thresholds",
                  "**score**", "Why the ranges differ", "| # | level | chainage (m) |", "EN 13848-5"):
         assert text in md, text
     assert md.count("| weld") >= 3

@@ -59,6 +59,8 @@ def _read_csv(path: Path) -> np.ndarray | None:
         return None
     with path.open() as f:
         header = f.readline().strip().split(",")
+        if not f.readline().strip():                    # the header only: no rows
+            return np.zeros(0, dtype=[(c, "U16") for c in header])
     text = {c: str for c in ("rail", "kind", "level", "alt_kind") if c in header}   # empty stays a string
     data = np.genfromtxt(path, delimiter=",", names=True, dtype=None, encoding="utf-8", converters=text)
     return np.atleast_1d(data)
@@ -381,7 +383,7 @@ def write_report(dir_: str | Path, tune: str | Path | None = None) -> list[Path]
 
 
 def _range(v, unit: str, fmt: str = ".1f") -> str:
-    return "not recorded" if not v else f"{v[0]:{fmt}}–{v[1]:{fmt}} {unit}"
+    return "not recorded" if not v else f"{v[0]:{fmt}} to {v[1]:{fmt}} {unit}"
 
 
 def _markdown(r: dict, files: list[Path], n_def: int) -> str:
