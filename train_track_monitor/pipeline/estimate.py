@@ -22,7 +22,8 @@ from ..estimation.setup import build_estimator, load_params
 from ..estimation.streaming import ProfileBlock, StreamingEstimator
 from .recording import BagStream, Recording, StreamBatch, simulation_config
 from ..detection.quality import QualityConfig, QualityIndex
-from ..evaluation.scoring import match_defects
+from ..detection.limits import load_limits
+from ..evaluation.defect_scoring import match_defects
 from ..evaluation.streaming_scores import RailScore
 
 
@@ -103,13 +104,15 @@ def csv_rows(row_fmt: str, arr: np.ndarray) -> str:
 
 PROFILE_CSV = ("chainage_m,left_m,right_m,left_sigma_m,right_sigma_m", "%.6f,%.9e,%.9e,%.3e,%.3e")
 TRUTH_CSV = ("chainage_m,left_m,right_m", "%.6f,%.9e,%.9e")
-DEFECTS_HEADER = "chainage_m,rail,kind,amplitude_mm,length_m,score"
+DEFECTS_HEADER = "chainage_m,rail,kind,amplitude_mm,length_m,score,level,confidence,alt_kind,resolved,fit,seen_mm"
 QUALITY_HEADER = "start_m,end_m,left_sd_mm,right_sd_mm,coverage,complete"
 
 
 def defect_line(d: dict) -> str:
+    """One row of defects.csv (detection/defects.py's record; the truth's lack level, confidence, fit)."""
     return (f"{d['chainage_m']:.3f},{d['rail']},{d['kind']},{d['amplitude_mm']:.4f},{d['length_m']:.3f},"
-            f"{d['score']:.3f}")
+            f"{d['score']:.3f},{d.get('level', '')},{d.get('confidence', 1.0):.3f},{d.get('alt_kind', '')},"
+            f"{int(d.get('resolved', True))},{d.get('fit', 1.0):.3f},{d.get('seen_mm', d['amplitude_mm']):.4f}")
 
 
 def quality_line(q: dict) -> str:
@@ -295,8 +298,17 @@ def run_estimate(bag: str, out: str, modes: int | None = 16, vehicle: str | None
     outs = EstimateOutputs(out_dir, veh.half_gauge_m, cfg.dx_m, cfg.quality.segment_m,
                            expect_truth=m.TRUTH_PROFILE_TOPIC in stream.topics)
     try:
+        seen = {"stamp": None, "v": [], "s": [], "truth": []}     # the run's facts for the report
+
         def batches_with_truth():
             for b in itertools.chain(head, batches):
+                if seen["stamp"] is None and b.stamps_ns.size:
+                    seen["stamp"] = int(b.stamps_ns[0])
+                if b.odom_speed_mps.size:
+                    seen["v"] += [float(b.odom_speed_mps.min()), float(b.odom_speed_mps.max())]
+                    seen["s"] += [float(b.odom_chainage_m[0]), float(b.odom_chainage_m[-1])]
+                if b.truth_x_m.size:
+                    seen["truth"] += [float(b.truth_x_m[0]), float(b.truth_x_m[-1])]
                 outs.add_truth(b.truth_x_m, b.truth_left_m, b.truth_right_m)
                 yield b
         feed_stream(batches_with_truth(), est, outs.add,
@@ -326,10 +338,34 @@ def run_estimate(bag: str, out: str, modes: int | None = 16, vehicle: str | None
         "defects": outs.defects,
         "track_quality": outs.quality,
         "nis_mean": _nis(est),
+        "run": _run_facts(seen, veh, cfg, outs, stream.notes),
         **truth_part,
     }
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True, default=_json))
     return summary
+
+
+def _run_facts(seen: dict, veh, cfg, outs, notes: list[str]) -> dict:
+    """What the report needs to say what was run: dates, train, speeds, direction, the
+    chainage judged, the detection thresholds and the severity limits."""
+    import datetime as dt
+    utc = dt.timezone.utc
+    d = cfg.detector
+    v, s, tr = seen["v"], seen["s"], seen["truth"]
+    return {"estimated_utc": dt.datetime.now(utc).isoformat(timespec="seconds"),
+            "recorded_utc": dt.datetime.fromtimestamp(seen["stamp"] * 1e-9, utc).isoformat(timespec="seconds")
+            if seen["stamp"] is not None else None,
+            "train": next((n.split(":", 1)[1].strip() for n in notes if n.lower().startswith("train:")), None),
+            "vehicle": veh.name, "wheel_radius_m": veh.wheel_radius_m,
+            "wheelbase_span_m": float(veh.wheel_delay_m.max()),
+            "speed_kmh": [3.6 * min(v), 3.6 * max(v)] if v else None,
+            "direction": ("increasing chainage" if s[-1] >= s[0] else "decreasing chainage") if s else None,
+            "odometry_chainage_m": [s[0], s[-1]] if s else None,
+            "truth_chainage_m": [min(tr), max(tr)] if tr else None,
+            "judged_chainage_m": [outs.first_x + d.margin_m, outs.last_x - d.margin_m] if outs.points else None,
+            "detector": {"threshold": d.threshold, "min_amplitude_mm": d.min_amplitude_mm, "margin_m": d.margin_m,
+                         "dx_m": cfg.dx_m, "squats_resolved": cfg.dx_m * 4 <= 0.08},
+            "limits": load_limits(d.limits_file or None).as_dict()}
 
 
 def _nis(est: StreamingEstimator) -> float | None:
