@@ -22,7 +22,8 @@ from train_track_monitor.estimation.calibration import track_scales
 from train_track_monitor.estimation.setup import build_estimator, estimator_track
 from train_track_monitor.estimation.settings import config_from_values
 from train_track_monitor.estimation.streaming import EstimatorConfig, ProfileBlock
-from train_track_monitor.evaluation.scoring import EDGE_M, match_defects, score_profile
+from train_track_monitor.evaluation.defect_scoring import match_defects
+from train_track_monitor.evaluation.scoring import EDGE_M, score_profile
 from train_track_monitor.model.modal import default_modes
 from train_track_monitor.model.vehicle import load_vehicle
 from train_track_monitor.pipeline.estimate import feed_recording

@@ -17,7 +17,8 @@ import numpy as np
 
 from train_track_monitor.estimation.setup import build_estimator
 from train_track_monitor.estimation.streaming import ProfileBlock
-from train_track_monitor.evaluation.scoring import BANDS_M, bandpass, match_defects, score_profile
+from train_track_monitor.evaluation.defect_scoring import match_defects
+from train_track_monitor.evaluation.scoring import BANDS_M, bandpass, score_profile
 from train_track_monitor.pipeline.estimate import feed_recording
 from train_track_monitor.pipeline.recording import Recording, truth_grid
 from train_track_monitor.sim.scenarios import SCENARIOS, simulate_scenario

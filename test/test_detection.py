@@ -15,8 +15,9 @@ from train_track_monitor.detection.quality import QualityIndex, quality_of
 from train_track_monitor.pipeline.recording import Recording, write_run_bag
 from train_track_monitor.rail.roughness import Defect
 from train_track_monitor.sim.scenarios import SCENARIOS
-from train_track_monitor.evaluation.scoring import match_defects
+from train_track_monitor.evaluation.defect_scoring import match_defects
 from train_track_monitor.sim.scenarios import simulate_scenario
+from train_track_monitor.detection.limits import load_limits
 
 
 def _estimate(run):
@@ -40,8 +41,9 @@ def test_welds_found_where_they_are(s5):
     assert m["recall"] == 1.0 and m["precision"] == 1.0
     assert m["max_location_error_m"] <= 0.25
     assert max(m["amplitude_rel_errors"]) <= 0.3
-    assert all(d["kind"] == "weld" and d["level"] in ("WARN", "ERROR") for d in prof.defects)
-    assert all((d["level"] == "ERROR") == (d["amplitude_mm"] >= 0.5) for d in prof.defects)
+    lim = load_limits()
+    assert all(d["kind"] == "weld" and d["level"] == lim.level("weld", d["amplitude_mm"]) for d in prof.defects)
+    assert {d["level"] for d in prof.defects} >= {"alert", "intervention"}
 
 
 def test_no_false_alarms_on_plain_track():
@@ -96,7 +98,7 @@ def test_estimate_writes_defects_quality_and_scores(s5, tmp_path, capsys):
     assert main(["estimate", str(bag), "--out", str(out)]) == 0
     capsys.readouterr()
     lines = (out / "defects.csv").read_text().splitlines()
-    assert lines[0].startswith("chainage_m,rail,kind,amplitude_mm,length_m,score") and len(lines) >= 9   # + ±
+    assert lines[0].startswith("chainage_m,rail,kind,amplitude_mm,length_m,score,level,") and len(lines) >= 9
     s = json.loads((out / "summary.json").read_text())
     assert s["defect_scores"]["recall"] == 1.0 and s["defect_scores"]["false_alarms"] == 0
     assert s["track_quality"] and (out / "quality.csv").is_file()
@@ -110,7 +112,47 @@ def test_estimate_writes_defects_quality_and_scores(s5, tmp_path, capsys):
 
 def test_fast_filtfilt_is_scipys():
     from scipy import signal
-    det = DefectDetector(0.04)
-    for n in (20, 1500):
-        z = np.random.default_rng(n).normal(size=n)
-        assert np.array_equal(det._filtfilt(z), signal.sosfiltfilt(det.sos, z, padlen=min(n - 1, det._filtfilt.padlen)))
+    for bank in DefectDetector(0.04).banks:
+        for n in (20, 1500):
+            z = np.random.default_rng(n).normal(size=n)
+            assert np.array_equal(bank.filtfilt(z), signal.sosfiltfilt(bank.sos, z,
+                                                                       padlen=min(n - 1, bank.filtfilt.padlen)))
+
+
+def _synthetic(dx, defects, seed=3, length_m=400.0):
+    """A German-spectrum rail (the simulator's) with defects added, on the estimator's grid."""
+    from train_track_monitor.rail.roughness import Track
+    x = np.arange(0, length_m, dx)
+    z = Track.random(seed).left(x)
+    for d in defects:
+        z = z + d(x)
+    det = DefectDetector(dx)
+    det.add(x, z, np.zeros(x.size))
+    det.finish()
+    return det.defects
+
+
+def test_a_weld_inside_a_dipped_joint_is_separated_and_both_measured():
+    truth = [Defect("dipped_joint", "left", 200.0, 1.2, 3.0), Defect("weld", "left", 200.6, 0.5, 0.6),
+             Defect("dipped_joint", "left", 100.0, 0.8, 2.0)]
+    found = _synthetic(0.04, truth)
+    assert len(found) == 3, found
+    for t in truth:
+        d = min(found, key=lambda d: abs(d["chainage_m"] - t.chainage_m))
+        assert d["kind"] == t.kind and abs(d["chainage_m"] - t.chainage_m) < 0.1, (t, d)
+        assert abs(d["amplitude_mm"] / t.amplitude_mm - 1) < 0.2, (t, d)
+        assert d["confidence"] > 0.5 and d["level"] == load_limits().level(t.kind, d["amplitude_mm"])
+
+
+def test_squats_measured_through_the_wheel_at_10_kHz_and_flagged_unresolved_at_1_kHz():
+    truth = [Defect("squat", "left", 100.0, 0.4, 0.05), Defect("squat", "left", 150.0, 0.25, 0.035)]
+    fine = _synthetic(0.004, truth, length_m=200.0)
+    assert [d["kind"] for d in fine] == ["squat", "squat"] and all(d["resolved"] for d in fine)
+    for t, d in zip(truth, fine):
+        assert abs(d["chainage_m"] - t.chainage_m) < 0.01
+        assert abs(d["amplitude_mm"] / t.amplitude_mm - 1) < 0.2          # corrected for the wheel
+        assert d["seen_mm"] < d["amplitude_mm"]                             # what the wheel's path shows
+        assert abs(d["length_m"] / t.length_m - 1) < 0.25
+    coarse = _synthetic(0.04, truth[:1], length_m=200.0)
+    assert len(coarse) == 1 and coarse[0]["kind"] == "squat" and not coarse[0]["resolved"]
+    assert abs(coarse[0]["chainage_m"] - 100.0) < 0.05 and coarse[0]["length_m"] <= 0.08

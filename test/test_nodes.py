@@ -12,6 +12,7 @@ from nav_msgs.msg import Odometry  # noqa: E402
 from rclpy.serialization import deserialize_message  # noqa: E402
 from sensor_msgs.msg import Imu, PointCloud2  # noqa: E402
 
+from train_track_monitor.detection.defects import DetectorConfig  # noqa: E402
 from train_track_monitor.io import messages as m  # noqa: E402
 from train_track_monitor.io.bags import BagWriter, qos  # noqa: E402
 from train_track_monitor.pipeline.estimate import run_estimate  # noqa: E402
@@ -124,12 +125,13 @@ def test_replay_of_the_sample_bag_equals_estimate(tmp_path):
     # the same defects, as soon as final (the run's last window is judged only by estimate's finish)
     off = np.genfromtxt(tmp_path / "offline" / "defects.csv", delimiter=",", names=True, dtype=None,
                         encoding="utf-8")
-    horizon = node_prof["x"].max() - 20.0
+    dc = DetectorConfig()                      # a defect is final margin + one hop after the profile passes it
+    horizon = node_prof["x"].max() - (dc.margin_m + dc.hop_m)
     expect = sorted((round(float(d["chainage_m"]), 3), str(d["rail"])) for d in np.atleast_1d(off)
                     if d["chainage_m"] < horizon)
     got = sorted((round(d["chainage_m"], 3), d["rail"]) for d in live_defects if d["chainage_m"] < horizon)
     assert len(expect) >= 8 and got == expect
-    assert all(d["level"] in (1, 2) for d in live_defects)
+    assert all(d["level"] in ("monitor", "alert", "intervention", "immediate") for d in live_defects)
 
 
 # ------------------------------------------------------------------ bad input
@@ -325,8 +327,8 @@ def test_parameters_refused_with_reason_and_old_value_kept():
         assert est.set_parameters([Parameter("saturation_mps2", value=300.0)])[0].successful
         assert est.intake.saturation == 300.0
         assert not est.set_parameters([Parameter("modes", value=8)])[0].successful     # read-only
-        assert est.set_parameters([Parameter("defect_alarm_mm", value=0.3)])[0].successful
-        assert est.est.detector.cfg.alarm_mm == 0.3
+        assert not est.set_parameters([Parameter("defect_limits", value="x.yaml")])[0].successful   # read-only
+        assert est.est.detector.limits.defects_mm["weld"][0] == 0.3     # config/limits.yaml
         d = est.describe_parameter("Qv")
         assert "N^2" in d.description and d.floating_point_range[0].to_value == 1e30
     with ros_context() as (ctx, ex, nodes), pytest.raises(ValueError, match="input must be one of"):

@@ -46,6 +46,8 @@ def test_round_trip_of_every_setting(tmp_path):
             values[s.name] = s.high if s.default != s.high else s.low
         elif isinstance(s.default, list):                           # channel_gains (issue 13)
             values[s.name] = [1.1] * len(s.default)
+        elif isinstance(s.default, str):                    # a file name (defect_limits)
+            values[s.name] = "my limits.yaml"
         else:
             raise AssertionError(s.name)
     cfg = config_from_values(values)

@@ -9,7 +9,8 @@ import pytest
 
 from train_track_monitor.estimation.setup import build_estimator
 from train_track_monitor.estimation.streaming import ProfileBlock
-from train_track_monitor.evaluation.scoring import bandpass, match_defects, score_profile
+from train_track_monitor.evaluation.defect_scoring import match_defects
+from train_track_monitor.evaluation.scoring import bandpass, score_profile
 from train_track_monitor.pipeline.estimate import feed_recording
 from train_track_monitor.pipeline.recording import Recording, truth_grid, write_run_bag
 from train_track_monitor.sim.faults import OdometryFaults, OdometryStream, Slide

@@ -1,64 +1,120 @@
-"""Isolated defects (welds, dipped joints, squats) on each rail's fused profile, streaming.
+"""Isolated defects (welds, dipped joints, squats, anything else) on each rail's fused profile, streaming.
 
-Method: a matched-filter bank. The profile z(x) (m, on the estimator's grid
-dx) is band-passed (zero-phase 4th-order Butterworth in wavelength,
-0.2–3 m by default) and pre-whitened by its second difference (the
+Method: a matched-filter bank with matching pursuit. The profile z(x) (m, on
+the estimator's grid dx) is band-passed (zero-phase 4th-order Butterworth in
+wavelength, 0.2–15 m by default, reaching down to the grid's resolution when
+squats are in the bank) and pre-whitened by its second difference (the
 background spectrum falls as Ω⁻⁴, so its curvature is about white); so is
-every template of the bank:
+every template of the bank, each in the band that holds it:
 
-- cosine dips of unit depth, h(u) = −½(1 − cos 2πu/λ), λ = 0.3 … 1.5 m (welds,
-  vehicle.md), and 0.02 … 0.08 m (squats) where the grid resolves them;
-- V dips of unit depth over a length L = 0.3 … 1.5 m (dipped joints).
+- cosine dips of unit depth, h(u) = −½(1 − cos 2πu/λ): welds λ = 0.3 … 1.5 m
+  (vehicle.md), squats / wheel-burns λ = 20 … 80 mm where the grid resolves
+  them (λ ≥ 4 dx, i.e. 10 kHz input at 150 km/h); on a coarser grid one
+  *unresolved short dip* (λ = 2 dx) stands for them: such a detection is a
+  ``squat`` with ``resolved = False``, its depth the grid's sample of the
+  wheel's path (a lower bound) and its length at most 2 dx;
+- V dips of unit depth over L = 1 … 5 m (dipped joints).
 
 For each template g the correlation c(x) = Σ z_bp(x+u) g(u) gives the
 least-squares depth â = c/‖g‖² of that shape centred at x, and its score
-|c| / σ_c, with σ_c = 1.4826·MAD(c) over the analysis window: a robust
-noise level of that filter's own output, so coloured background roughness
-and estimator noise are both accounted for. A defect is a local maximum of
-the best score over the bank, above ``threshold``, the largest within
-±``separation_m``. Its chainage is refined by a parabola through the score
-peak; its kind is that of the best template (``weld`` for a cosine of
-λ ≥ 0.15 m, ``squat`` below, ``dipped_joint`` for a V), ``unknown`` when the
-best template explains less than ``min_fit`` of the local signal energy
-(reported only above ``unknown_factor`` × the threshold);
-its length is the template's, refined; its amplitude (mm, positive = dip,
-negative = raised) the least-squares depth after whitening by an AR(16)
-model of the window's own background (Yule–Walker), which the simulated
-rails (no roughness below 1 m) leave far from Ω⁻⁴; its level WARN, or ERROR at |amplitude| ≥ ``alarm_mm``.
+|c| / σ_c, with σ_c = 1.4826·MAD(c) over the analysis window: a robust noise
+level of that filter's own output (coloured background roughness and
+estimator noise both), so ``score`` reads as "robust standard deviations of
+the matched filter" and ``threshold`` = 6 means a 6σ event.
 
-Streaming: analysis windows of ``window_m`` end on a fixed chainage grid
-(every ``hop_m``); a window's final region is its last hop short of the
-edge margin, so every chainage is judged by exactly one window, whatever
-the chunking of the input, and a defect is out ``margin_m`` + one hop after
-the profile passes it. ``finish`` judges the rest but the last ``margin_m``;
-the first ``margin_m`` of a run is not judged either (filter edges).
+Matching pursuit (overlapping defects): in each window and rail, squats first
+(a squat is taken only where its wheel-envelope shape fits the raw profile
+better than the shortest weld or a joint's kink), then the long band on their
+residual, the highest score above ``threshold`` is taken, its shape refined (length on a 5× finer
+grid, centre ±2 samples), its depth fitted, and its fitted contribution
+subtracted from the band-passed window; the search repeats on the residual
+(up to ``max_per_window`` times). A weld inside a dipped joint is then found
+on the residual of the joint. All defects whose extents overlap are refitted
+jointly (least squares on the AR-whitened window), so a weld inside a dip
+does not bias the dip's depth and vice versa. A new shape nearly collinear
+with one already taken (normalised correlation > ``collinear``), or scoring
+less than ``inside_ratio`` × the score of a defect whose extent holds it, is
+that defect's misfit, not a new defect.
+
+Depth: the least-squares depth after whitening by an AR(p) model of the
+window's own background (Yule–Walker), on the band that holds the template
+(the wide band above; the simulated rails have no roughness below 1 m and are
+far from Ω⁻⁴ there), with p growing with the defect's length (``ar_span``)
+so that the whitener spans the defect's own wavelengths.
+
+An ``other`` overlapping a fitted kind is dropped as that defect's misfit.
+
+Kind and confidence: ``kind`` is the best template's kind; ``confidence`` the
+posterior probability of that kind against the best other kind (equal priors,
+Gaussian residual of the whitened window's robust variance), and
+``alt_kind`` the other kind when the confidence is below 0.9. ``other`` is
+reported when the best template explains less than ``min_fit`` of the local
+signal energy (and only above ``unknown_factor`` × the threshold), with the
+best template's length.
+
+Level: ``level`` is one of ``monitor`` (reported, below the alert depth),
+``alert``, ``intervention``, ``immediate`` from the kind's depth limits
+(config/limits.yaml through detection/limits.py); the ROS diagnostic level maps from it
+(messages.defect_status).
+
+Squats at 10 kHz (grid ≤ 20 mm): the axle box sees the wheel's path, the
+envelope h(x) = max_ξ [z(ξ) + √(R² − (x − ξ)²)] − R, not the dip. The depth a
+and length λ are those of the cosine dip whose envelope (wheel radius R of the
+vehicle) fits the profile best (a grid of (a, λ), a sub-sample shift and a
+straight line free): the geometric filtering is corrected; ``seen_mm`` keeps
+the envelope's depth, what the wheel's path shows. At 1 kHz a squat is one
+grid sample: ``resolved`` is false, ``amplitude_mm`` = ``seen_mm`` is that
+sample's depth below the line through its neighbours (a lower bound of the
+envelope's depth), ``length_m`` = 2 dx an upper bound.
+
+Streaming and memory: analysis windows of ``window_m`` end on a fixed
+chainage grid (every ``hop_m``); every defect of a window away from its filter
+edges is fitted, and a window reports those whose centre lies in its final
+region, its last hop short of the edge margin, so every chainage is judged by exactly one window,
+whatever the chunking of the input, and a defect is out ``margin_m`` + one hop
+after the profile passes it. The buffer holds one window per rail.
+``finish`` judges the rest but the last ``margin_m``; the first ``margin_m``
+of a run is not judged either (filter edges).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
-from scipy import linalg
+from scipy import linalg, signal
+from scipy.ndimage import grey_dilation
 
+from .limits import DefectLimits, load_limits
 from .filters import ZeroPhase
+
+KINDS = ("weld", "dipped_joint", "squat", "other")
+SQUAT_RANGE_M = (0.02, 0.08)        # the squat / wheel-burn lengths the bank covers where resolved
 
 
 @dataclass
 class DetectorConfig:
-    band_m: tuple[float, float] = (0.2, 3.0)          # analysis band, wavelengths (m)
+    band_m: tuple[float, float] = (0.2, 15.0)         # analysis band, wavelengths (m)
     weld_lengths_m: tuple[float, ...] = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0, 1.2, 1.5)
-    joint_lengths_m: tuple[float, ...] = (0.3, 0.5, 0.8, 1.2, 1.5)
-    squat_lengths_m: tuple[float, ...] = (0.02, 0.03, 0.04, 0.06, 0.08)
+    joint_lengths_m: tuple[float, ...] = (1.0, 1.25, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0)
+    squat_lengths_m: tuple[float, ...] = (0.02, 0.03, 0.04, 0.05, 0.06, 0.08)
     threshold: float = 6.0                            # score (robust σ of the filter output)
     min_amplitude_mm: float = 0.1                     # smaller estimated depths are not reported
-    alarm_mm: float = 0.5                             # ERROR at or above this depth
-    separation_m: float = 1.0                         # one defect per ±separation
+    separation_m: float = 1.0                         # peak search: one candidate per ±separation
     min_fit: float = 0.5                              # fraction of local energy the template explains
-    unknown_factor: float = 1.5                       # "unknown" shapes need this × threshold
-    ar_order: int = 16                                # AR whitening of the depth estimate
-    window_m: float = 50.0
+    unknown_factor: float = 1.5                       # "other" shapes need this × threshold
+    min_other_fit: float = 0.2                        # ... and to explain this share of the local energy
+    squat_band_max_m: float = 0.3                     # the squats' band: 2.2 dx … this wavelength
+    collinear: float = 0.8                            # a new shape this similar to a taken one: the same defect
+    inside_ratio: float = 0.3                         # inside a taken defect, a new one needs this × its score
+    max_per_window: int = 30                          # matching-pursuit steps per window, rail and band
+    ar_order: int = 16                                # AR whitening of the depth estimate (minimum order)
+    ar_span: float = 0.5                              # ... at least this × the defect's length (in samples)
+    ar_max_order: int = 64
+    window_m: float = 80.0
     hop_m: float = 20.0
-    margin_m: float = 8.0
+    margin_m: float = 20.0
+    limits_file: str = ""                             # severity limits YAML; empty: config/limits.yaml
 
 
 @dataclass
@@ -67,6 +123,7 @@ class _Template:
     length_m: float
     g: np.ndarray          # band-passed unit-depth template (odd length, centred)
     energy: float          # ‖g‖²
+    resolved: bool = True
 
 
 def _shape(kind: str, length_m: float, dx: float) -> np.ndarray:
@@ -80,73 +137,109 @@ def _shape(kind: str, length_m: float, dx: float) -> np.ndarray:
     return -np.where(inside, h, 0.0)
 
 
-class DefectDetector:
-    """Feed ``add(x, left, right)`` with consecutive profile points; read final defects."""
+class _Bank:
+    """Templates that share one analysis band: its zero-phase band-pass, the curvature
+    pre-whitening, and the FFT correlation of a window with every template."""
 
-    def __init__(self, dx_m: float, config: DetectorConfig | None = None):
-        self.cfg = c = config or DetectorConfig()
-        self.dx = dx_m
+    def __init__(self, dx_m: float, band_m: tuple[float, float], pad_m: float):
         nyq = 0.5 / dx_m
-        lo, hi = 1.0 / c.band_m[1], 1.0 / c.band_m[0]
-        if lo >= nyq:
-            raise ValueError(f"the detection band {c.band_m} m needs a grid finer than {dx_m} m")
-        # squats need λ ≥ 4 dx and a band reaching them
-        self.squat_lengths = [L for L in c.squat_lengths_m if L >= 4 * dx_m]
-        if self.squat_lengths:
-            hi = max(hi, 1.0 / (0.5 * min(self.squat_lengths)))
-        from scipy import signal               # scipy.signal only when a detector is made (start-up)
-        self.sos = signal.butter(4, [lo / nyq, min(hi, 0.9 * nyq) / nyq], btype="bandpass", output="sos")
-        self._filtfilt = ZeroPhase(self.sos)
+        lo, hi = 1.0 / band_m[1], min(1.0 / band_m[0], 0.9 * nyq)
+        if lo >= hi:
+            raise ValueError(f"the detection band {band_m} m needs a grid finer than {dx_m} m")
+        self.dx, self.band, self.pad = dx_m, band_m, int(pad_m / dx_m)
+        self.sos = signal.butter(4, [lo / nyq, hi / nyq], btype="bandpass", output="sos")
+        self.filtfilt = ZeroPhase(self.sos)
         self.templates: list[_Template] = []
-        self._bank_spec: dict[int, np.ndarray] = {}
         self._cache: dict[tuple[str, float], _Template] = {}
-        for kind, lengths in (("weld", c.weld_lengths_m), ("dipped_joint", c.joint_lengths_m),
-                              ("squat", self.squat_lengths)):
-            for L in lengths:
-                if L < 4 * dx_m:
-                    continue
-                self.templates.append(self._template(kind, L))
-        self._x0: float | None = None                 # chainage of buffer index 0
-        self._buf = {"left": np.zeros(0), "right": np.zeros(0)}
-        self._next_end: float | None = None           # end of the next analysis window
-        self._judged_to: float | None = None          # chainage judged so far
-        self.defects: list[dict] = []
+        self._shapes: dict[tuple[str, float], np.ndarray] = {}    # band-passed unit shapes
+        self._spec: dict[int, np.ndarray] = {}
 
-    def _bandpass(self, z: np.ndarray, w: np.ndarray | None = None, prefiltered: bool = False) -> np.ndarray:
-        """Band-pass (unless ``prefiltered``), then pre-whiten: by default by the second
-        difference (curvature, 1/m) — the background roughness falls as Ω⁻⁴
-        (vehicle.md), so its curvature is nearly white and the matched filter is
-        close to the optimal detector — or by the FIR ``w``."""
-        zb = z if prefiltered else self._filtfilt(z)
+    def whiten(self, zb: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
+        """Pre-whiten a band-passed profile by the FIR ``w``, else by the second difference
+        (curvature, 1/m): the background roughness falls as Ω⁻⁴ (vehicle.md), so its
+        curvature is nearly white."""
         if w is None:
             return np.convolve(zb, [1.0, -2.0, 1.0], mode="same") / self.dx ** 2
         return np.convolve(zb, w, mode="same")
 
-    def _ar_whitener(self, zb: np.ndarray) -> np.ndarray:
-        """Whitening FIR of this window's band-passed profile ``zb``: AR(p) by Yule–Walker
-        (``scipy.linalg.solve_toeplitz``), for the depth estimate (see ``_refine``)."""
-        p = self.cfg.ar_order
-        r = np.array([zb[: zb.size - k] @ zb[k:] for k in range(p + 1)]) / zb.size
-        if not r[0] > 0:
-            return np.array([1.0])
-        return np.r_[1.0, -linalg.solve_toeplitz(r[:p], r[1:p + 1])]
+    def template(self, kind: str, length_m: float, w: np.ndarray | None = None, resolved: bool = True
+                 ) -> _Template:
+        """The band-passed, whitened unit-depth template (curvature-whitened ones cached)."""
+        key = (kind, round(length_m, 6))
+        if w is None and key in self._cache:
+            return self._cache[key]
+        h = _shape(kind, length_m, self.dx)
+        if key not in self._shapes:
+            self._shapes[key] = self.filtfilt(np.r_[np.zeros(self.pad), h, np.zeros(self.pad)])
+        g = self.whiten(self._shapes[key], w)
+        n = int(length_m / self.dx)
+        g = g[self.pad - n: self.pad + h.size + n]
+        if g.size % 2 == 0:
+            g = g[:-1]
+        t = _Template(kind, length_m, g, float(g @ g), resolved)
+        if w is None:
+            self._cache[key] = t
+        return t
 
-    def _correlate_bank(self, zb: np.ndarray) -> np.ndarray:
+    def correlate(self, zb: np.ndarray) -> np.ndarray:
         """Correlation of zb with every template (rows), 'same' alignment: one forward
         FFT of zb, the templates' spectra cached per FFT length."""
         glen = max(t.g.size for t in self.templates)
         nfft = int(2 ** np.ceil(np.log2(zb.size + glen)))
-        spec = self._bank_spec.get(nfft)
+        spec = self._spec.get(nfft)
         if spec is None:
             # correlation = convolution with the reversed template
             spec = np.array([np.fft.rfft(t.g[::-1], nfft) for t in self.templates])
-            self._bank_spec[nfft] = spec
+            self._spec[nfft] = spec
         full = np.fft.irfft(np.fft.rfft(zb, nfft)[None, :] * spec, nfft, axis=1)
         out = np.empty((len(self.templates), zb.size))
         for k, t in enumerate(self.templates):
             h = t.g.size // 2
             out[k] = full[k, h:h + zb.size]
         return out
+
+
+class DefectDetector:
+    """Feed ``add(x, left, right)`` with consecutive profile points; read final defects."""
+
+    def __init__(self, dx_m: float, config: DetectorConfig | None = None, wheel_radius_m: float = 0.46):
+        self.cfg = c = config or DetectorConfig()
+        self.dx = dx_m
+        self.wheel_radius_m = wheel_radius_m          # the wheel's geometric filter of squats
+        self.limits: DefectLimits = load_limits(c.limits_file or None)
+        if 1.0 / c.band_m[1] >= 0.5 / dx_m:
+            raise ValueError(f"the detection band {c.band_m} m needs a grid finer than {dx_m} m")
+        long = _Bank(dx_m, c.band_m, 4 * c.band_m[1])
+        for kind, lengths in (("weld", c.weld_lengths_m), ("dipped_joint", c.joint_lengths_m)):
+            long.templates += [long.template(kind, L) for L in lengths if L >= 4 * dx_m]
+        self.banks = [long]
+        # squats need λ ≥ 4 dx; on a coarser grid one unresolved short dip (2 dx) stands for them
+        self.squat_lengths = [L for L in c.squat_lengths_m if L >= 4 * dx_m]
+        self.squats_resolved = bool(self.squat_lengths)
+        if c.squat_lengths_m:
+            short = _Bank(dx_m, (2.2 * dx_m, c.squat_band_max_m), 4 * c.squat_band_max_m)
+            short.templates = ([short.template("squat", L) for L in self.squat_lengths] if self.squats_resolved
+                               else [short.template("squat", 2 * dx_m, resolved=False)])
+            self.banks.append(short)
+        self.templates = [t for b in self.banks for t in b.templates]
+        self._x0: float | None = None                 # chainage of buffer index 0
+        self._buf = {"left": np.zeros(0), "right": np.zeros(0)}
+        self._next_end: float | None = None           # end of the next analysis window
+        self._judged_to: float | None = None          # chainage judged so far
+        self.defects: list[dict] = []
+
+    def _ar_whitener(self, zb: np.ndarray, order: int) -> np.ndarray:
+        """Whitening FIR of this window's band-passed profile ``zb``: AR(p) by Yule–Walker
+        (``scipy.linalg.solve_toeplitz``), for the depth estimate."""
+        p = int(min(order, zb.size // 4))
+        r = np.array([zb[: zb.size - k] @ zb[k:] for k in range(p + 1)]) / zb.size
+        if not r[0] > 0 or p < 1:
+            return np.array([1.0])
+        return np.r_[1.0, -linalg.solve_toeplitz(r[:p], r[1:p + 1])]
+
+    def _ar_order(self, length_m: float) -> int:
+        c = self.cfg
+        return int(np.clip(round(c.ar_span * length_m / self.dx), c.ar_order, c.ar_max_order))
 
     # ---------------------------------------------------------------- input
     def add(self, x_m: np.ndarray, left_m: np.ndarray, right_m: np.ndarray) -> list[dict]:
@@ -199,104 +292,324 @@ class DefectDetector:
         self.defects += found
         return found
 
-    def _template(self, kind: str, length_m: float, w: np.ndarray | None = None) -> _Template:
-        """The band-passed, whitened unit-depth template (curvature-whitened ones cached)."""
-        key = (kind, round(length_m, 6))
-        if w is None and key in self._cache:
-            return self._cache[key]
-        t = self._make_template(kind, length_m, w)
-        if w is None:
-            self._cache[key] = t
-        return t
-
-    def _make_template(self, kind: str, length_m: float, w: np.ndarray | None) -> _Template:
-        c = self.cfg
-        h = _shape(kind, length_m, self.dx)
-        pad = int(4 * c.band_m[1] / self.dx)
-        g = self._bandpass(np.r_[np.zeros(pad), h, np.zeros(pad)], w)
-        g = g[pad - int(length_m / self.dx): pad + h.size + int(length_m / self.dx)]
-        if g.size % 2 == 0:
-            g = g[:-1]
-        return _Template(kind, length_m, g, float(g @ g))
-
-    def _project(self, zb: np.ndarray, t: _Template, i: int) -> tuple[float, float]:
+    @staticmethod
+    def _project(zb: np.ndarray, t: _Template, i: int) -> tuple[float, float]:
         """(explained energy c²/E, depth c/E) of template t centred at sample i."""
         cc = _corr_at(zb, t.g, i)
         return cc * cc / t.energy, cc / t.energy
 
-    def _refine(self, zb: np.ndarray, j: int, i: int, zw: np.ndarray, w: np.ndarray
-                ) -> tuple[_Template, int, float]:
+    def _refine(self, bank: _Bank, zb: np.ndarray, t0: _Template, i: int) -> tuple[_Template, int, float]:
         """Length on a 5× finer grid between the bank's neighbours and centre within ±2
-        samples, the pair explaining most energy of the curvature-whitened window ``zb``;
-        then the depth (m) by least squares on the AR-whitened window ``zw`` (the
-        background's own spectrum, so the rail's 1–3 m roughness biases it least).
-        Returns (template, centre index, depth)."""
-        t0 = self.templates[j]
-        same = sorted(t.length_m for t in self.templates if t.kind == t0.kind)
+        samples, the pair explaining most energy of the curvature-whitened window ``zb``.
+        Returns (template, centre index, explained energy)."""
+        same = sorted(t.length_m for t in bank.templates if t.kind == t0.kind)
         k = same.index(t0.length_m)
         lo, hi = same[max(0, k - 1)], same[min(len(same) - 1, k + 1)]
         best = (self._project(zb, t0, i)[0], t0, i)
-        for L in np.linspace(lo, hi, 11):
-            t = t0 if np.isclose(L, t0.length_m) else self._template(t0.kind, float(L))
+        lengths = np.linspace(lo, hi, 11) if t0.resolved else [t0.length_m]
+        for L in lengths:
+            t = t0 if np.isclose(L, t0.length_m) else bank.template(t0.kind, float(L))
             for ii in range(max(0, i - 2), min(zb.size, i + 3)):
                 e = self._project(zb, t, ii)[0]
                 if e > best[0]:
                     best = (e, t, ii)
-        _, t, ii = best
-        return t, ii, self._project(zw, self._template(t.kind, t.length_m, w), ii)[1]
+        e, t, ii = best
+        return t, ii, e
+
+    def _kind_confidence(self, bank: _Bank, zb: np.ndarray, t: _Template, i: int, e_best: float, var: float
+                         ) -> tuple[float, str | None]:
+        """P(kind | data) of the best template's kind against the best other kind of the
+        bank (equal priors; the explained-energy difference over twice the whitened
+        noise variance is the log-likelihood ratio), and that other kind. A bank of one
+        kind (squats) gives the share of the local energy the shape explains."""
+        best_other, other = -np.inf, None
+        for u in bank.templates:
+            if u.kind == t.kind:
+                continue
+            for ii in range(max(0, i - 2), min(zb.size, i + 3)):
+                e = self._project(zb, u, ii)[0]
+                if e > best_other:
+                    best_other, other = e, u.kind
+        if other is None:
+            return _fit(zb, t, i), None
+        llr = (e_best - best_other) / (2 * max(var, 1e-300))
+        return float(1.0 / (1.0 + np.exp(-np.clip(llr, -50, 50)))), other
 
     def _detect(self, rail: str, x: np.ndarray, z: np.ndarray, lo: float, hi: float) -> list[dict]:
         c = self.cfg
-        zb0 = self._filtfilt(z)
-        zb = self._bandpass(zb0, prefiltered=True)
-        corr = self._correlate_bank(zb)
-        energy = np.array([t.energy for t in self.templates])[:, None]
-        sub = corr[:, ::3]                         # the robust level from every third sample: as good, 3x cheaper
-        mad = np.median(np.abs(sub - np.median(sub, axis=1, keepdims=True)), axis=1, keepdims=True)
-        S = np.abs(corr) / np.where(mad > 0, 1.4826 * mad, np.inf)
-        P = corr ** 2 / energy                     # energy the scaled template explains
-        s = S.max(axis=0)
         sep = max(1, int(round(c.separation_m / self.dx)))
-        local_max = s == _running_max(s, sep)
-        cand = np.flatnonzero(local_max & (s >= c.threshold) & (x >= lo) & (x < hi))
-        out = []
-        if cand.size:
-            w_ar = self._ar_whitener(zb0)
-            zw = self._bandpass(zb0, w_ar, prefiltered=True)
-        for i0 in cand:
-            # the shape: the template explaining most energy near the peak (GLRT for an
-            # unknown depth), among those that detect it; its own peak gives the centre
-            w = slice(max(0, i0 - sep // 2), min(x.size, i0 + sep // 2 + 1))
-            ok = S[:, i0] >= 0.5 * c.threshold
-            Pw = np.where(ok[:, None], P[:, w], -np.inf)
-            j, di = np.unravel_index(int(np.argmax(Pw)), Pw.shape)
-            i = w.start + int(di)
-            t, i, beta = self._refine(zb, j, i, zw, w_ar)
-            a_mm = beta * 1e3                               # the template is a unit dip: depth > 0
-            if abs(a_mm) < c.min_amplitude_mm:
-                continue
-            # sub-grid centre: a parabola through the score peak
-            xi = x[i]
-            if 0 < i < x.size - 1:
-                y0, y1, y2 = (self._project(zb, t, k)[0] for k in (i - 1, i, i + 1))
-                den = y0 - 2 * y1 + y2
-                if den < 0:
-                    xi += 0.5 * (y0 - y2) / den * self.dx
-            # fit: the share of the local band-passed energy the scaled template explains
-            h = t.g.size // 2
-            a0, a1 = max(0, i - h), min(x.size, i + h + 1)
-            seg, gg = zb[a0:a1], t.g[h - (i - a0): h + (a1 - i)]
-            fit = float(beta ** 2 * (gg @ gg) / max(seg @ seg, 1e-300))
-            kind = t.kind if fit >= c.min_fit else "unknown"
-            if kind == "unknown" and s[i0] < c.unknown_factor * c.threshold:
-                continue                                   # no shape fits: it must stand out more
-            if any(d["rail"] == rail and abs(d["chainage_m"] - xi) < c.separation_m
-                   for d in self.defects[-20:] + out):
-                continue                                   # reported by the neighbour window already
-            out.append({"chainage_m": float(xi), "rail": rail, "kind": kind, "amplitude_mm": a_mm,
-                        "length_m": float(t.length_m), "score": float(s[i0]), "fit": fit,
-                        "level": "ERROR" if abs(a_mm) >= c.alarm_mm else "WARN"})
+        # every defect of the window away from its filter edges is fitted (so none biases
+        # another); those whose centre lies in [lo, hi) are this window's to report
+        # (up to half a margin past hi: a defect just beyond it must not pass for another inside)
+        judged = (x >= x[0] + c.margin_m) & (x < max(hi, x[-1] - 0.5 * c.margin_m))
+        taken: list[dict] = []                     # {bank, t, i, score, beta, ...} in this window
+        # peaks resolved as misfits, per template (a shape too shallow there leaves the others)
+        blocked = [np.zeros((len(bank.templates), x.size), bool) for bank in self.banks]
+        resid = z
+        for b in range(len(self.banks) - 1, -1, -1):   # squats first, the long band on their residual
+            bank = self.banks[b]
+            sigma = var_w = seen = None
+            for _ in range(3 * c.max_per_window):
+                if sum(d["bank"] == b for d in taken) >= c.max_per_window:
+                    break
+                if seen is not resid:               # the residual changed: correlate it again
+                    zb = bank.whiten(bank.filtfilt(resid))
+                    corr = bank.correlate(zb)
+                    seen = resid
+                    # squats: where the profile is no deeper than the reportable depth, none (cheap test)
+                    shallow = (np.abs(self._sample_depths(resid)) * 1e3 < c.min_amplitude_mm
+                               if bank.templates[0].kind == "squat" else np.zeros(x.size, bool))
+                if sigma is None:                   # the noise level of the window as it came
+                    sub = corr[:, ::3]              # every third sample: as good, 3x cheaper
+                    mad = np.median(np.abs(sub - np.median(sub, axis=1, keepdims=True)), axis=1, keepdims=True)
+                    sigma = np.where(mad > 0, 1.4826 * mad, np.inf)
+                    var_w = (1.4826 * np.median(np.abs(zb - np.median(zb)))) ** 2
+                S = np.where(blocked[b], 0.0, np.abs(corr) / sigma)
+                s = S.max(axis=0)
+                s[~judged | shallow] = 0.0
+                i0 = int(np.argmax(s))
+                if s[i0] < c.threshold:
+                    break
+                score = float(s[i0])
+                # the shape: the template explaining most energy near the peak (GLRT for an
+                # unknown depth), among those that detect it; its own peak gives the centre
+                w = slice(max(0, i0 - sep // 2), min(x.size, i0 + sep // 2 + 1))
+                ok = S[:, i0] >= 0.5 * c.threshold
+                energy = np.array([t.energy for t in bank.templates])[:, None]
+                P = np.where(ok[:, None], corr[:, w] ** 2 / energy, -np.inf)
+                j, di = np.unravel_index(int(np.argmax(P)), P.shape)
+                t, i, e = self._refine(bank, zb, bank.templates[j], w.start + int(di))
+                inside = [d for d in taken if d["bank"] == b and abs(d["i"] - i) * self.dx
+                          < 0.5 * (d["t"].length_m + t.length_m)]
+                if any(_similar(t, i, d["t"], d["i"]) > c.collinear for d in inside) \
+                        or any(score < c.inside_ratio * d["score"] for d in inside) \
+                        or (t.kind == "squat" and not self._squat_explains(resid, i)):
+                    blocked[b][:, max(0, i0 - sep // 2):i0 + sep // 2 + 1] = True
+                    continue
+                conf, alt = self._kind_confidence(bank, zb, t, i, e, var_w)
+                taken.append({"bank": b, "t": t, "i": i, "score": score, "conf": conf, "alt": alt})
+                trial = self._refit(z, taken)
+                if abs(taken[-1]["beta"]) * 1e3 < c.min_amplitude_mm:
+                    # significant but too shallow to report (a neighbour's misfit): never taken
+                    taken.pop()
+                    for d in taken:
+                        d["contrib"], d["beta"], d["squat"] = d["prev"]
+                    blocked[b][j, max(0, i0 - sep // 2):i0 + sep // 2 + 1] = True
+                    continue
+                resid = trial
+        out = [d for d in (self._record(rail, x, z, resid, d) for d in taken) if d is not None]
+        # a shape no template fits, overlapping one that fits, is that defect's misfit
+        typed = [d for d in out if d["kind"] != "other"]
+        return [d for d in out if lo <= d["chainage_m"] < hi and (d["kind"] != "other" or not any(
+            abs(d["chainage_m"] - e["chainage_m"]) < 0.5 * (d["length_m"] + e["length_m"]) for e in typed))]
+
+    def _refit(self, z: np.ndarray, taken: list[dict]) -> np.ndarray:
+        """Fit the newest taken defect together with those of its bank whose extents overlap
+        it (the others keep their fits), each on the profile less every other defect's
+        fitted contribution; returns the raw residual z − Σ contributions. Squats: the
+        wheel-envelope fit (``_squat_fit``), one at a time; the rest: joint least squares
+        on the bank's AR-whitened window (order from the group's longest defect)."""
+        new = taken[-1]
+        grp = [d for d in taken if d["bank"] == new["bank"] and abs(d["i"] - new["i"]) * self.dx
+               < 0.5 * (d["t"].length_m + new["t"].length_m) + self.cfg.separation_m]
+        for d in taken:
+            d.setdefault("contrib", np.zeros(z.size))
+            d["prev"] = (d["contrib"], d.get("beta", 0.0), d.get("squat"))
+        total = sum((d["contrib"] for d in taken), np.zeros(z.size))
+        bank = self.banks[new["bank"]]
+        if new["t"].kind == "squat":
+            for d in grp:
+                own = z - (total - d["contrib"])
+                if d["t"].resolved:
+                    d["squat"] = self._squat_fit(own, d["i"])
+                    a, L, sh, _ = d["squat"]
+                    d["beta"], d["contrib"] = a, self._envelope_at(a, L, d["i"], sh, z.size)
+                else:
+                    d["beta"] = self._sample_depth(own, d["i"])
+                    d["contrib"] = d["beta"] * self._raw(d["t"], d["i"], z.size)
+                total = sum((e["contrib"] for e in taken), np.zeros(z.size))
+            return z - total
+        rest = z - (total - sum((d["contrib"] for d in grp), np.zeros(z.size)))
+        zb0 = bank.filtfilt(rest)
+        w_ar = self._ar_whitener(zb0, self._ar_order(max(d["t"].length_m for d in grp)))
+        zw = bank.whiten(zb0, w_ar)
+        cols = [self._placed(bank.template(d["t"].kind, d["t"].length_m, w_ar), d["i"], z.size) for d in grp]
+        nz = [np.flatnonzero(col) for col in cols]
+        a0, a1 = min(n[0] for n in nz), max(n[-1] for n in nz) + 1
+        G = np.column_stack([col[a0:a1] for col in cols])
+        # near-collinear shapes cannot trade huge depths: singular values below 5 % dropped
+        for d, beta in zip(grp, np.linalg.lstsq(G, zw[a0:a1], rcond=0.05)[0]):
+            d["beta"] = float(beta)
+            d["contrib"] = d["beta"] * self._raw(d["t"], d["i"], z.size)
+        return z - sum((d["contrib"] for d in taken), np.zeros(z.size))
+
+    def _squat_explains(self, own: np.ndarray, i: int) -> bool:
+        """Whether a squat explains the profile around sample i better than the shortest
+        weld or a kink (a slope change within ±1 sample of i: a dipped joint's ends and
+        centre), which also have energy in the squats' band: residuals of the
+        least-squares fits, a straight line free, over ±0.25 m."""
+        n = int(round(0.25 / self.dx))
+        a0, a1 = max(0, i - n), min(own.size, i + n + 1)
+        Q = np.linalg.qr(np.column_stack([np.ones(a1 - a0), np.arange(a1 - a0)]))[0]
+        seg = own[a0:a1] - Q @ (Q.T @ own[a0:a1])
+
+        def resid(m: np.ndarray) -> float:
+            m = m - Q @ (Q.T @ m)
+            return float(seg @ seg - (seg @ m) ** 2 / max(m @ m, 1e-300))
+        c = self.cfg
+        rivals = [self._raw(_Template("weld", min(c.weld_lengths_m), np.zeros(1), 1.0), i, own.size)[a0:a1]]
+        u = np.arange(a0, a1) - i
+        rivals += [np.maximum(0.0, u - k).astype(float) for k in (-1, 0, 1)]     # kinks at i - 1, i, i + 1
+        if self.squats_resolved:
+            a, L, sh, _ = self._squat_fit(own, i)
+            squat = self._envelope_at(a, L, i, sh, own.size)[a0:a1]
+        else:
+            squat = np.zeros(a1 - a0)
+            squat[i - a0] = -1.0
+        return resid(squat) < min(resid(m) for m in rivals)
+
+    def _sample_depths(self, own: np.ndarray) -> np.ndarray:
+        """At every sample, the profile below the straight line through the samples 2–4 grid
+        steps either side (on a grid that resolves squats, 40–60 mm either side): that line
+        at the centre is the neighbours' mean (symmetric), so this is one FIR. An
+        unresolved short dip's depth: the grid's sample of the wheel's path."""
+        k0, k1 = (2, 5) if not self.squats_resolved else (int(0.04 / self.dx), int(0.06 / self.dx) + 1)
+        h = np.zeros(2 * k1 - 1)
+        h[k1 - 1 + np.r_[-np.arange(k0, k1), np.arange(k0, k1)]] = 1.0 / (2 * (k1 - k0))
+        h[k1 - 1] -= 1.0
+        return np.convolve(own, h, mode="same")
+
+    def _sample_depth(self, own: np.ndarray, i: int) -> float:
+        return float(self._sample_depths(own[max(0, i - 20):i + 21])[min(i, 20)])
+
+    def _envelope_at(self, a_m: float, length_m: float, i: int, shift_m: float, n: int) -> np.ndarray:
+        """The wheel envelope of a cosine dip (a, λ) centred at sample i + shift, n samples."""
+        depth, length, u, table = _envelope_table(self.wheel_radius_m)
+        k, j = int(np.argmin(np.abs(depth - a_m))), int(np.argmin(np.abs(length - length_m)))
+        h = int(u[-1] / self.dx)
+        a0, a1 = max(0, i - h), min(n, i + h + 1)
+        out = np.zeros(n)
+        out[a0:a1] = np.interp((np.arange(a0, a1) - i) * self.dx - shift_m, u, table[k, j])
         return out
+
+    def _squat_fit(self, own: np.ndarray, i: int) -> tuple[float, float, float, float]:
+        """A squat seen through the wheel: the cosine dip (depth a, length λ) whose wheel
+        envelope (the path of a wheel of radius R over it, as the axle box sees it) best
+        fits the profile within ±``SQUAT_FIT_HALF_M`` of sample i, a straight line and a
+        sub-sample shift free. Returns (a m, λ m, centre offset m, envelope depth m)."""
+        n = int(round(SQUAT_FIT_HALF_M / self.dx))
+        a0, a1 = max(0, i - n), min(own.size, i + n + 1)
+        xs = (np.arange(a0, a1) - i) * self.dx
+        seg = own[a0:a1]
+        depth, length, u, table = _envelope_table(self.wheel_radius_m)
+        Q = np.linalg.qr(np.column_stack([np.ones_like(xs), xs]))[0]   # the local straight line
+        d = seg - Q @ (Q.T @ seg)
+        best = (np.inf, 0, 0.0)
+        flat = table.reshape(-1, u.size)
+        for sh in np.linspace(-1.5 * self.dx, 1.5 * self.dx, 13):
+            q = np.clip((xs - sh - u[0]) / (u[1] - u[0]), 0, u.size - 1.001)     # linear interpolation
+            k0 = q.astype(int)
+            M = flat[:, k0] * (1 - (q - k0)) + flat[:, k0 + 1] * (q - k0)
+            # ‖P(d − m)‖² with P = I − QQᵀ, elementwise (no BLAS call per model)
+            r = ((d[None, :] - M) ** 2).sum(axis=1) - ((M * Q[:, 0]).sum(axis=1) ** 2
+                                                       + (M * Q[:, 1]).sum(axis=1) ** 2)
+            m = int(np.argmin(r))
+            if r[m] < best[0]:
+                best = (r[m], m, sh)
+        _, m, sh = best
+        k, j = divmod(m, length.size)
+        return float(depth[k]), float(length[j]), float(sh), float(-flat[m].min())
+
+    def _raw(self, t: _Template, i: int, n: int) -> np.ndarray:
+        """The unit-depth shape of t centred at sample i, in an array of n."""
+        h = _shape(t.kind, t.length_m, self.dx)
+        out = np.zeros(n)
+        k = h.size // 2
+        a0, a1 = max(0, i - k), min(n, i + k + 1)
+        out[a0:a1] = h[k - (i - a0): k + (a1 - i)]
+        return out
+
+    @staticmethod
+    def _placed(t: _Template, i: int, n: int) -> np.ndarray:
+        """Template t centred at sample i in an array of n (zero outside)."""
+        out = np.zeros(n)
+        h = t.g.size // 2
+        a0, a1 = max(0, i - h), min(n, i + h + 1)
+        out[a0:a1] = t.g[h - (i - a0): h + (a1 - i)]
+        return out
+
+    def _record(self, rail: str, x: np.ndarray, z: np.ndarray, resid: np.ndarray, d: dict) -> dict | None:
+        c = self.cfg
+        bank, t, i, beta = self.banks[d["bank"]], d["t"], d["i"], d["beta"]
+        own_raw = resid + d["contrib"]                     # this defect's signal (others removed)
+        a_mm = beta * 1e3                                   # the template is a unit dip: depth > 0
+        if abs(a_mm) < c.min_amplitude_mm:
+            return None
+        own = bank.whiten(bank.filtfilt(own_raw))
+        # sub-grid centre: a parabola through the explained-energy peak
+        xi = x[i]
+        if 0 < i < x.size - 1:
+            y0, y1, y2 = (self._project(own, t, k)[0] for k in (i - 1, i, i + 1))
+            den = y0 - 2 * y1 + y2
+            if den < 0:
+                xi += float(np.clip(0.5 * (y0 - y2) / den, -1, 1)) * self.dx
+        fit = _fit(own, t, i)
+        length_m, seen_mm = float(t.length_m), a_mm
+        if d.get("squat"):                                  # the wheel envelope's fit
+            _, length_m, shift, seen = d["squat"]
+            xi, seen_mm = float(x[i] + shift), seen * 1e3
+            fit = max(fit, c.min_fit)                       # the envelope, not the cosine, is its shape
+        kind = t.kind if fit >= c.min_fit else "other"
+        if kind == "other" and (d["score"] < c.unknown_factor * c.threshold or fit < c.min_other_fit):
+            return None                                    # no shape fits: it must stand out more
+        if any(e["rail"] == rail and abs(e["chainage_m"] - xi) < 0.5 * self.dx for e in self.defects[-20:]):
+            return None                                    # reported by the neighbour window already
+        conf = d["conf"] if kind != "other" else 0.0
+        alt = (d["alt"] if conf < 0.9 else None) if kind != "other" else t.kind
+        return {"chainage_m": float(xi), "rail": rail, "kind": kind, "amplitude_mm": a_mm,
+                "length_m": length_m, "seen_mm": seen_mm, "score": d["score"], "fit": fit,
+                "confidence": conf, "alt_kind": alt or "", "resolved": bool(t.resolved),
+                "level": self.limits.level(kind, abs(a_mm))}
+
+
+SQUAT_FIT_HALF_M = 0.06
+
+
+@lru_cache(maxsize=4)
+def _envelope_table(radius_m: float, step_m: float = 5e-4, half_m: float = 0.1
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Wheel envelopes of cosine dips on a (depth, length) grid: the grey dilation of the
+    dip by the wheel's circle, h(x) = max_ξ [z(ξ) + √(R² − (x − ξ)²)] − R (rail/roughness.py
+    draws squats the same way). Returns (depths m, lengths m, u m, table[depth, length, u] m)."""
+    depth = np.geomspace(0.05e-3, 2.0e-3, 36)
+    length = np.arange(0.015, 0.0901, 0.0025)
+    u = np.arange(-int(half_m / step_m), int(half_m / step_m) + 1) * step_m
+    off = np.arange(-int(0.05 / step_m), int(0.05 / step_m) + 1) * step_m   # ±50 mm of wheel: > 2 mm deep
+    circle = np.sqrt(radius_m ** 2 - off ** 2) - radius_m
+    table = np.empty((depth.size, length.size, u.size))
+    for j, L in enumerate(length):
+        shape = np.where(np.abs(u) < L / 2, -0.5 * (1 + np.cos(2 * np.pi * u / L)), 0.0)
+        for k, a in enumerate(depth):
+            table[k, j] = grey_dilation(a * shape, structure=circle, mode="constant", cval=0.0)
+    return depth, length, u, table
+
+
+def _fit(zb: np.ndarray, t: _Template, i: int) -> float:
+    """The share of the local (whitened, band-passed) energy the scaled template explains."""
+    h = t.g.size // 2
+    a0, a1 = max(0, i - h), min(zb.size, i + h + 1)
+    seg, gg = zb[a0:a1], t.g[h - (i - a0): h + (a1 - i)]
+    cc = float(seg @ gg)
+    return float(cc * cc / (gg @ gg) / max(seg @ seg, 1e-300))
+
+
+def _similar(t1: _Template, i1: int, t2: _Template, i2: int) -> float:
+    """Normalised correlation |<g1, g2>| / (‖g1‖ ‖g2‖) of two placed templates."""
+    n = t1.g.size + t2.g.size + abs(i1 - i2) + 2
+    base = min(i1, i2) - t1.g.size // 2 - t2.g.size // 2 - 1
+    a = DefectDetector._placed(t1, i1 - base, n)
+    b = DefectDetector._placed(t2, i2 - base, n)
+    return float(abs(a @ b) / np.sqrt(t1.energy * t2.energy))
 
 
 def _corr_at(zb: np.ndarray, g: np.ndarray, i: int) -> float:
@@ -304,9 +617,3 @@ def _corr_at(zb: np.ndarray, g: np.ndarray, i: int) -> float:
     h = g.size // 2
     a0, a1 = max(0, i - h), min(zb.size, i + h + 1)
     return float(zb[a0:a1] @ g[h - (i - a0): h + (a1 - i)])
-
-
-def _running_max(s: np.ndarray, half: int) -> np.ndarray:
-    """max of s over [i − half, i + half] (scipy's maximum filter)."""
-    from scipy.ndimage import maximum_filter1d
-    return maximum_filter1d(s, size=2 * half + 1, mode="nearest")

@@ -22,7 +22,9 @@ from ..estimation.setup import build_estimator, load_params
 from ..estimation.streaming import ProfileBlock, StreamingEstimator
 from .recording import Recording, load_recording, simulation_config
 from ..detection.quality import QualityConfig, quality_of
-from ..evaluation.scoring import match_defects, score_profile
+from ..detection.limits import load_limits
+from ..evaluation.defect_scoring import match_defects
+from ..evaluation.scoring import score_profile
 
 
 def feed_recording(rec: Recording, est: StreamingEstimator, block: int = 500, progress=None) -> list[ProfileBlock]:
@@ -110,11 +112,20 @@ def write_profile_csv(path: Path, prof: ProfileBlock) -> None:
     write_csv(path, "chainage_m,left_m,right_m,left_sigma_m,right_sigma_m,valid", "%.6f,%.9e,%.9e,%.3e,%.3e,%d", arr)
 
 
+DEFECTS_HEADER = "chainage_m,rail,kind,amplitude_mm,length_m,score,level,confidence,alt_kind,resolved,fit,seen_mm"
+
+
+def defect_line(d: dict) -> str:
+    """One row of defects.csv (detection/defects.py's record; the truth's lack level, confidence, fit)."""
+    return (f"{d['chainage_m']:.3f},{d['rail']},{d['kind']},{d['amplitude_mm']:.4f},{d['length_m']:.3f},"
+            f"{d['score']:.3f},{d.get('level', '')},{d.get('confidence', 1.0):.3f},{d.get('alt_kind', '')},"
+            f"{int(d.get('resolved', True))},{d.get('fit', 1.0):.3f},{d.get('seen_mm', d['amplitude_mm']):.4f}")
+
+
 def write_defects_csv(path: Path, defects: list[dict]) -> None:
     bounds = bool(defects) and all("depth_pm_mm" in d for d in defects)   # uncertainty.py, last columns
-    lines = ["chainage_m,rail,kind,amplitude_mm,length_m,score" + (",depth_pm_mm,location_pm_m" if bounds else "")]
-    lines += [f"{d['chainage_m']:.3f},{d['rail']},{d['kind']},{d['amplitude_mm']:.4f},{d['length_m']:.3f},"
-              f"{d['score']:.3f}" + (f",{d['depth_pm_mm']:.4f},{d['location_pm_m']:.3f}" if bounds else "")
+    lines = [DEFECTS_HEADER + (",depth_pm_mm,location_pm_m" if bounds else "")]
+    lines += [defect_line(d) + (f",{d['depth_pm_mm']:.4f},{d['location_pm_m']:.3f}" if bounds else "")
               for d in defects]
     path.write_text("\n".join(lines) + "\n")
 
@@ -216,6 +227,7 @@ def run_estimate(bag: str, out: str, modes: int | None = 16, vehicle: str | None
         "defects": defects,
         "track_quality": prof.quality,
         "nis_mean": _nis(est),
+        "run": _run_facts(rec, prof, veh, cfg),
         "chainage": est.chain.summary() if est.chain is not None else None,
         "sensor_health": est.health.report() if est.health is not None else None,
     }
@@ -318,3 +330,27 @@ def _metadata_duration_s(path: Path) -> float | None:
         return info["duration"]["nanoseconds"] * 1e-9
     except (OSError, ValueError, KeyError, TypeError):   # no or odd metadata: the loss is unknown
         return None
+
+
+def _run_facts(rec: Recording, prof: ProfileBlock, veh, cfg) -> dict:
+    """What the report needs to say what was run: dates, train, speeds, direction, the
+    chainage judged, the detection thresholds and the severity limits."""
+    import datetime as dt
+    utc = dt.timezone.utc
+    d = cfg.detector
+    v, s = rec.odom_speed_mps, rec.odom_chainage_m
+    return {"estimated_utc": dt.datetime.now(utc).isoformat(timespec="seconds"),
+            "recorded_utc": dt.datetime.fromtimestamp(int(rec.stamps_ns[0]) * 1e-9, utc).isoformat(timespec="seconds")
+            if rec.stamps_ns.size else None,
+            "train": next((n.split(":", 1)[1].strip() for n in rec.notes if n.lower().startswith("train:")), None),
+            "vehicle": veh.name, "wheel_radius_m": veh.wheel_radius_m,
+            "wheelbase_span_m": float(veh.wheel_delay_m.max()),
+            "speed_kmh": [3.6 * float(v.min()), 3.6 * float(v.max())] if v.size else None,
+            "direction": ("increasing chainage" if s[-1] >= s[0] else "decreasing chainage") if s.size else None,
+            "odometry_chainage_m": [float(s[0]), float(s[-1])] if s.size else None,
+            "truth_chainage_m": [float(rec.truth_x_m[0]), float(rec.truth_x_m[-1])] if rec.has_truth else None,
+            "judged_chainage_m": [float(prof.x_m[0]) + d.margin_m, float(prof.x_m[-1]) - d.margin_m]
+            if prof.x_m.size else None,
+            "detector": {"threshold": d.threshold, "min_amplitude_mm": d.min_amplitude_mm, "margin_m": d.margin_m,
+                         "dx_m": cfg.dx_m, "squats_resolved": cfg.dx_m * 4 <= 0.08},
+            "limits": load_limits(d.limits_file or None).as_dict()}

@@ -77,7 +77,7 @@ def run_simulate(args: argparse.Namespace) -> int:
     if scn.simulator == "field":
         check_run_size(duration, args.internal_rate or INTERNAL_HZ, 1)
     else:
-        check_run_size(duration, args.fs, args.oversample)
+        check_run_size(duration, args.fs, args.oversample or scn.oversample)
     try:
         odo, ch = faults_of(args, scn)
         res = simulate_scenario(scn, seed=args.seed, duration_s=args.duration, vehicle_path=args.vehicle,
