@@ -89,6 +89,8 @@ class InputLag:
     @property
     def overloaded(self) -> bool:
         return self.lag_s > self.OVERLOAD_S
+
+
 def _guarded(callback):
     """A callback that never takes the node down: an exception is counted, logged once per
     kind, reported on /diagnostics, and the stream restarts cold."""

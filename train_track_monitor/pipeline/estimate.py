@@ -89,6 +89,8 @@ def _add_odometry(est: StreamingEstimator, msgs: list[tuple[int, float, float]])
         return []
     cols = [np.array(col) for col in zip(*msgs)]               # stamp, chainage, speed[, variance]
     return est.add_odometry_many(cols[0].astype(np.int64), cols[1], cols[2], cols[3] if len(cols) > 3 else None)
+
+
 def _add_bounds(prof: ProfileBlock, est: StreamingEstimator) -> None:
     """Defects get depth ± and location ±, quality segments their ± (estimation/uncertainty.py)."""
     if est.band_sigma is None:

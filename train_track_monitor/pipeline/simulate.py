@@ -30,6 +30,8 @@ def check_run_size(duration_s: float, fs_Hz: float, oversample: int) -> None:
     if not steps <= MAX_SIM_STEPS:
         raise UsageError(f"{duration_s:g} s at {fs_Hz:g} Hz x {oversample} is {steps:.3g} simulation steps, more "
                          f"than the {MAX_SIM_STEPS:.0e} this command holds in memory (~300 bytes each)")
+
+
 def faults_of(args: argparse.Namespace, scn: Scenario) -> tuple[OdometryFaults | None, ChannelFaults | None]:
     """The scenario's measurement faults, replaced by the ones given on the command line."""
     odo, ch = scn.odometry, scn.channels
