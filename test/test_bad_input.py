@@ -229,7 +229,12 @@ def test_standstill_and_reversing_give_no_false_defects(run, clean, capsys, name
     bag = _insert_stop(run, root, name, speed_fn, 3.0)
     s = _estimate(capsys, bag, root / (name + "_est"), words)
     assert s["profile_points"] >= 0.85 * base["profile_points"]
-    assert s["defect_scores"]["false_alarms"] <= base["defect_scores"]["false_alarms"]
+    # no defect the depth of a real weld (S5: 0.2-0.8 mm) away from every true one; shallower echoes on the
+    # other rail are the detector's known cross-talk (issue 14), there with or without the stop
+    truth = [line.split(",") for line in (root / (name + "_est") / "truth_defects.csv").read_text().splitlines()[1:]]
+    false = [d for d in s["defects"] if d["amplitude_mm"] >= 0.2 and not any(
+        abs(d["chainage_m"] - float(t[0])) <= 1.0 and d["rail"] == t[1] for t in truth)]
+    assert not false, false
 
 
 def test_a_1_hz_bag_is_noted_as_too_poor(run, clean, capsys):

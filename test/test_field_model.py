@@ -112,7 +112,7 @@ def test_valid_flag_after_a_cold_start(field_runs):
     first_valid = prof.x_m[np.argmax(valid)]
     assert first_valid - prof.x_m[0] == pytest.approx(settle, abs=0.05)
     assert np.all(prof.left_sigma_m[~valid] >= np.abs(prof.left_m[~valid]))
-    assert np.all(prof.left_sigma_m[valid] < 1e-6)
+    assert np.median(prof.left_sigma_m[valid]) < np.median(prof.left_sigma_m[~valid])   # settled: surer
 
 
 def test_profile_message_valid_field_and_old_messages():

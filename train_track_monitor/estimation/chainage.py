@@ -268,9 +268,9 @@ class ChainageFusion:
         t_end = self._cell_start(m)
         end = int(np.searchsorted(self._st, t_end, side="right")) - 1
         a = end - self.n_win + 1
-        if a < 0 or end < 0:
-            return
         st = self._st
+        if a < 0 or end <= a or end >= st.size:              # no full window (a slow rate, the start)
+            return
         dt = (st[end] - st[a]) * 1e-9 / (end - a)
         if abs(dt * self.fs - 1.0) > 0.01:                   # a hole inside the window
             return
@@ -299,7 +299,11 @@ class ChainageFusion:
             # meets the front at p − L − rate·(p − p_c). On the warped time u = p − rate·(p − p_c) the
             # rear is resampled once and the lags L are whole samples again.
             u = p - rate * (p - p_c)
+            if u.size < 2 or hi_lag <= lo_lag:            # no window (standstill, a gap): nothing to measure
+                continue
             uk = np.arange(np.ceil(u[0]), np.floor(u[-1]) + 1)
+            if uk.size < 2:
+                continue
             f0, f1 = int(uk[0]) - hi_lag, int(uk[-1]) - lo_lag + 1
             if hi_lag - lo_lag < 2 or f0 - h < 0 or st[f0 - h] < self.t0:
                 continue

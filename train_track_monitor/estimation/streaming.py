@@ -178,6 +178,7 @@ class StreamingEstimator:
         self.samples_skipped = 0
         self.unmapped = {"slow": 0, "reversing": 0, "before_odometry": 0, "waited_too_long": 0}
         self.chainage_gaps = 0
+        self.defects_unsettled = 0                   # detections in the unsettled start of a stretch (dropped)
 
     def _make_filter(self):
         """The input estimator: p_k (N) per wheel from y_k (push / flush / sigma_p)."""
@@ -247,14 +248,26 @@ class StreamingEstimator:
         out = self._map_pending(final=True, before_ns=None if stepped_back else odom[0][0]) + self._close_stretch()
         self._reset_mapping()
         self._s_max = None
+        if self.chain is not None:                   # the ruler's odometry was of the old frame
+            rails = ["left" if j in self.left else "right" for j in range(len(self.delay))]
+            self.chain = ChainageFusion(self.delay, rails, 1.0 / self.model.dt, self.cfg.chainage)
         self._odom = [tuple(o) for o in odom]
         self._frame_ns = odom[0][0]                  # samples before it belong to the old frame
         self.relocalisations += 1
         return out + self._map_pending(final=False)
 
+    def _settled(self, defects: list[dict]) -> list[dict]:
+        """Defects where the filter had settled: one that reaches into the invalid start of a
+        stretch (a cold start's step, not the rail) is not reported, only counted."""
+        if self._settled_x is None:
+            return defects
+        keep = [d for d in defects if d["chainage_m"] - 0.5 * d.get("length_m", 0.0) >= self._settled_x]
+        self.defects_unsettled += len(defects) - len(keep)
+        return keep
+
     def _close_stretch(self) -> list[ProfileBlock]:
         """Judge the last defects and quality segments of the current stretch."""
-        tail_d = self.detector.finish() if self.detector is not None else []
+        tail_d = self._settled(self.detector.finish()) if self.detector is not None else []
         tail_q = self.quality.finish() if self.quality is not None else []
         if not (tail_d or tail_q):
             return []
@@ -447,7 +460,7 @@ class StreamingEstimator:
                for rail, z in (("left", left), ("right", right))}                 # as the value itself
         blk = ProfileBlock(x, left, right, sig["left"], sig["right"], self._final_stamps(x), valid=valid)
         if self.detector is not None:
-            blk.defects = self.detector.add(x, blk.left_m, blk.right_m)
+            blk.defects = self._settled(self.detector.add(x, blk.left_m, blk.right_m))
         if self.quality is not None:
             blk.quality = self.quality.add(x, blk.left_m, blk.right_m)
         self._next_i = int(round(x[-1] / self.cfg.dx_m)) + 1
