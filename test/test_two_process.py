@@ -96,7 +96,7 @@ def test_recorder_after_sigkill_is_recoverable(tmp_path, capsys):
         # kill once a few seconds of data are on disk (not after a fixed time: a busy machine starts slowly)
         deadline = time.monotonic() + 90.0
         while time.monotonic() < deadline and sum(
-                f.stat().st_size for f in tmp_path.glob(f".{bag.name}.*.partial/*/*.mcap")) < 60_000:
+                f.stat().st_size for f in tmp_path.glob(f".{bag.name}.*.partial/*/*.mcap")) < 150_000:
             time.sleep(0.2)
         time.sleep(0.5)
         rec.kill()                                        # SIGKILL: no clean-up at all
