@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..io.paths import config_path
-from ..io.yamlio import load_yaml
+from ..io.yamlio import load_yaml_file
 
 LEVELS = ("alert", "intervention", "immediate")           # EN 13848-5: AL, IL, IAL
 DEFECT_LEVELS = ("monitor",) + LEVELS                     # a defect's ``level``, by urgency
@@ -85,12 +85,7 @@ def _triple(where: str, d) -> tuple[float, float, float]:
 def load_limits(path: str | Path | None = None) -> DefectLimits:
     """The limits of ``path`` (default: the shipped config/limits.yaml), validated."""
     p = Path(path) if path is not None else config_path(DEFAULT_FILE)
-    try:
-        data = load_yaml(p.read_text())
-    except OSError as exc:
-        raise ValueError(f"{p}: cannot read limits ({exc.strerror})") from exc
-    except Exception as exc:  # noqa: BLE001 - YAML syntax
-        raise ValueError(f"{p}: not valid YAML ({str(exc).splitlines()[0]})") from exc
+    data = load_yaml_file(p, "limits")                  # ValueError naming the file
     if not isinstance(data, dict) or not isinstance(data.get("defects"), dict) \
             or not isinstance(data.get("quality"), list) or not data["quality"]:
         raise ValueError(f"{p}: expected 'defects' (a mapping by kind) and 'quality' (a list of speed classes)")

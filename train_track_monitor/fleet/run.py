@@ -66,7 +66,7 @@ def bag_info(bag: Path) -> dict:
     try:
         info = load_yaml((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
         sim = json.loads((info.get("custom_data") or {}).get(SIM_CUSTOM_KEY, "{}"))
-    except Exception:  # noqa: BLE001 - no or odd metadata: nothing declared
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):   # no or odd metadata: nothing declared
         return {}
     return dict(sim.get("fleet") or {})
 

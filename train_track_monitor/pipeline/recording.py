@@ -184,7 +184,7 @@ def simulation_config(path: str | Path) -> dict:
     try:
         info = load_yaml((Path(path) / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
         return json.loads(info["custom_data"][SIMULATION_KEY])
-    except Exception:  # noqa: BLE001 - a recorded (not simulated) or damaged bag: nothing known
+    except (OSError, ValueError, KeyError, TypeError):   # a recorded (not simulated) or damaged bag: nothing known
         return {}
 
 

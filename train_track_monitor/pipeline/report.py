@@ -26,12 +26,14 @@ from pathlib import Path
 
 import numpy as np
 
+from ..detection.filters import BANDS_M
+
 RAILS = ("left", "right")
 LEVEL_ORDER = ("immediate", "intervention", "alert", "monitor")          # most urgent first
 LEVEL_COLOUR = {"immediate": "purple", "intervention": "red", "alert": "darkorange", "monitor": "0.55"}
 QUALITY_COLOUR = {"alert": "darkorange", "intervention": "red", "immediate": "purple"}
-BANDS = (("short", 1.0, 3.0, "b"), ("D1", 3.0, 25.0, "g"), ("D2", 25.0, 70.0, "r"))
-SHOWN_M = 70.0   # profiles are drawn high-passed at the D2 band's upper wavelength
+BANDS = tuple((name, *BANDS_M[name], colour) for name, colour in (("short", "b"), ("D1", "g"), ("D2", "r")))
+SHOWN_M = BANDS_M["D2"][1]   # profiles are drawn high-passed at the D2 band's upper wavelength
 COLUMNS = {
     "chainage (m)": "centre of the defect, chainage of the leading wheelset's odometry frame",
     "±": "one standard deviation of the location / depth where the estimate gives one (defects.csv "
