@@ -369,7 +369,7 @@ class EstimatorNode(Node):
     def odom_absent(self) -> bool:
         """No odometry believed while samples come: none yet; none for odom_timeout_s of wall
         time while samples keep arriving; or the samples more than odom_timeout_s ahead of it in
-        stream time with none believed for a tenth of that (wall). A burst of samples ahead of
+        stream time with none believed for that long (wall). A burst of samples ahead of
         their odometry, or a future stamp (rejected), is not absence."""
         if self.intake.last_ns is None:
             return self.last_odom_stamp is None
@@ -378,7 +378,7 @@ class EstimatorNode(Node):
         timeout = self.p["odom_timeout_s"]
         now = time.monotonic()
         quiet = now - self.last_odom_wall
-        if (self.intake.last_ns - self.last_odom_stamp) * 1e-9 > timeout and quiet > 0.1 * timeout:
+        if (self.intake.last_ns - self.last_odom_stamp) * 1e-9 > timeout and quiet > timeout:
             return True
         return now - self.last_sample_wall <= timeout and quiet > timeout
 

@@ -41,7 +41,7 @@ def run_topics(input_form: str) -> list[tuple[str, str, object]]:
 
 
 def run_messages(result: SimResult, input_form: str = "block", block_len: int = 50,
-                 start_ns: int = DEFAULT_START_NS, half_gauge_m: float = 0.75,
+                 start_ns: int = DEFAULT_START_NS, half_gauge_m: float | None = None,
                  first_sample: int = 0, with_truth_defects: bool = True, truth_after_m: float | None = None
                  ) -> Iterator[tuple[int, list[tuple[str, int, bytes]]]]:
     """The messages of a simulated run, block by block, in stamp order.
@@ -55,8 +55,13 @@ def run_messages(result: SimResult, input_form: str = "block", block_len: int = 
     for a run sent in chunks (``simulation.simulate_chunks``), the latched
     defects go with the first chunk only and ``truth_after_m`` leaves out the
     truth an earlier chunk already sent.
+    The rails' y in the truth profile is ± the vehicle's half gauge (``half_gauge_m``,
+    by default the one the simulator recorded in ``result.config``).
     """
     run_topics(input_form)
+    gauge = result.config.get("half_gauge_m") if half_gauge_m is None else half_gauge_m
+    if gauge is None:
+        raise ValueError("the run does not say its vehicle's half gauge (config['half_gauge_m'])")
     stamps = start_ns + np.round(result.t_s * 1e9).astype(np.int64)
     if first_sample == 0 and with_truth_defects:
         statuses = [m.defect_status({**d.record(), "score": 1.0}, "OK") for d in result.track.defects]
@@ -81,7 +86,7 @@ def run_messages(result: SimResult, input_form: str = "block", block_len: int = 
         out: list[tuple[str, int, bytes]] = []
         while truth_blocks and truth_blocks[0][0] <= stamps[b1 - 1]:
             st, sl = truth_blocks.pop(0)
-            out.append((m.TRUTH_PROFILE_TOPIC, st, m.encode_rails(st, x[sl], left[sl], right[sl], half_gauge_m)))
+            out.append((m.TRUTH_PROFILE_TOPIC, st, m.encode_rails(st, x[sl], left[sl], right[sl], gauge)))
         for k in range(b0, b1):
             if k % odom_every == 0:
                 out.append((m.ODOM_TOPIC, int(stamps[k]), m.encode_odometry(int(stamps[k]), *odom_at(result, k))))
@@ -105,7 +110,7 @@ def odom_at(result: SimResult, k: int) -> tuple[float, float, float]:
 
 
 def write_run_bag(result: SimResult, path: str | Path, input_form: str = "block", block_len: int = 50,
-                  start_ns: int = DEFAULT_START_NS, overwrite: bool = False, half_gauge_m: float = 0.75,
+                  start_ns: int = DEFAULT_START_NS, overwrite: bool = False, half_gauge_m: float | None = None,
                   progress=None) -> Path:
     """Write a simulated run as a rosbag2 MCAP bag with ground truth."""
     topics = run_topics(input_form)

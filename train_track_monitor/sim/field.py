@@ -209,7 +209,8 @@ def simulate_field(vehicle: Vehicle, rails: Track, speed: SpeedProfile, fs_Hz: f
     force = (hertz[1] * np.maximum(hertz[0] + delta, 0) ** 1.5 if hertz is not None
              else P0 + vehicle.kH_N_per_m * delta)       # total wheel-rail force (linear: may pull)
     losses = contact_losses(force, wheel_x, t_int, vehicle.wheel_names)
-    cfg = {"simulator": "field", "fs_Hz": fs_Hz, "internal_Hz": internal_Hz, "seed": seed,
+    cfg = {"simulator": "field", "half_gauge_m": vehicle.half_gauge_m, "fs_Hz": fs_Hz, "internal_Hz": internal_Hz,
+           "seed": seed,
            "start_chainage_m": s0, "v_start_mps": speed.v_start_mps, "v_end_mps": speed.v_end_mps,
            "duration_s": speed.duration_s, "vehicle": vehicle.name, "spectrum": rails.level,
            "band_m": list(rails.band_m), "contact": contact, "static_wheel_load_N": P0,

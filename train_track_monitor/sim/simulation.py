@@ -149,7 +149,8 @@ def simulate(vehicle: Vehicle, track: Track, speed: SpeedProfile, fs_Hz: float =
     cfg = {"fs_Hz": fs_Hz, "oversample": oversample, "noise_rel": noise_rel,
            "noise_sigma_mps2": noise_sigma_mps2, "seed": seed, "start_chainage_m": s0,
            "v_start_mps": speed.v_start_mps, "v_end_mps": speed.v_end_mps, "duration_s": speed.duration_s,
-           "vehicle": vehicle.name, "spectrum": track.level, "band_m": list(track.band_m)}
+           "vehicle": vehicle.name, "half_gauge_m": vehicle.half_gauge_m, "spectrum": track.level,
+           "band_m": list(track.band_m)}
     return SimResult(t, noisy, y, s0 + speed.distance(t), speed.speed(t), fs_Hz, track,
                      vehicle.wheel_delay_m.copy(), vehicle.rail_of_wheel(), sigma, cfg)
 
@@ -192,6 +193,7 @@ def simulate_chunks(vehicle: Vehicle, track: Track, speed: SpeedProfile, fs_Hz: 
         noisy = y + rng.standard_normal(y.shape) * sigma
         cfg = {"fs_Hz": fs_Hz, "noise_rel": noise_rel, "seed": seed, "start_chainage_m": s0, "chunk": k,
                "v_start_mps": speed.v_start_mps, "v_end_mps": speed.v_end_mps, "duration_s": speed.duration_s,
-               "vehicle": vehicle.name, "spectrum": track.level, "band_m": list(track.band_m)}
+               "vehicle": vehicle.name, "half_gauge_m": vehicle.half_gauge_m, "spectrum": track.level,
+               "band_m": list(track.band_m)}
         yield SimResult(t, noisy, y, s, speed.speed(t), fs_Hz, track, vehicle.wheel_delay_m.copy(),
                         vehicle.rail_of_wheel(), sigma, cfg)
