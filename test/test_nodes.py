@@ -304,7 +304,7 @@ def test_odometry_absent_then_back(clean_run):
         if k == mid:
             seen["points_before"] = est.points_published
         if k == late:
-            spin_until(ex, lambda: False, 0.6)               # diagnostics periods in the outage
+            spin_until(ex, lambda: False, 1.7)               # odom_timeout_s (0.5 s) + a diagnostics period
             seen["points_during"] = est.points_published
             seen["absent"] = est.odom_absent()
     v, _, diags = _drive(msgs, extra=cut, per_spin=5)
