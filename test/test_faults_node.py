@@ -29,7 +29,7 @@ def runs():
     return {seed: simulate_scenario(SCENARIOS["S1"], seed=seed, duration_s=5.0) for seed in (4, 5)}
 
 
-def _drive(items, valid_from: int, burst: range | None = None, est_params=None):
+def _drive(items, valid_from: int, burst: range | None = None, est_params=None, pause_at: int | None = None):
     """Publish the items (index valid_from: the first valid one after the fault); returns what the
     node did: status values, profile stamps published after the fault, statuses after the fault."""
     with ros_context() as (ctx, ex, nodes):
@@ -51,6 +51,8 @@ def _drive(items, valid_from: int, burst: range | None = None, est_params=None):
                 continue                                   # queued: delivered at once
             for _ in range(4):
                 ex.spin_once(timeout_sec=0.0)
+            if k == pause_at:                              # a state that lasts a few diagnostics periods
+                spin_until(ex, lambda: False, 0.5)
         spin_until(ex, lambda: False, 0.8)
         alive = est.status_values()                        # the node still answers, after all of it
         profile = [m.stamp_ns(m.deserialize(d, m.POINTCLOUD2).header)
@@ -156,7 +158,7 @@ def test_standstill_pauses_the_profile_without_defects(runs):
     for it in items[i:]:
         it[1] += 10**9
     items = items[:i] + stop + items[i:]
-    v, profile, after, diags = _drive(items, i + len(stop))
+    v, profile, after, diags = _drive(items, i + len(stop), pause_at=i + len(stop) - 1)   # standing, 0.5 s wall
     assert v["samples_unmapped_slow"] >= 900 and v["standstill_restarts"] == 1 and v["defects_published"] == 0
     assert any("standing still" in s.message for s in diags)
     _assert_recovers(items, i + len(stop), profile, after)
