@@ -218,24 +218,29 @@ class _Bank:
         return t
 
     def correlate(self, zb: np.ndarray) -> np.ndarray:
-        """Correlation of zb with every template (rows), 'same' alignment: one forward
-        FFT of zb, the templates' spectra cached per FFT length; a bank of one short
-        template (the unresolved squat, 7 taps at 1 kHz) directly."""
+        """Correlation of zb with every template, 'same' alignment: (templates, samples) for
+        one profile, (profiles, templates, samples) for rows of profiles of one length. One
+        forward FFT per profile, the templates' spectra cached per FFT length, every row and
+        template in one inverse FFT; a bank of one short template (the unresolved squat,
+        7 taps at 1 kHz) directly."""
+        rows = np.atleast_2d(zb)
+        n = rows.shape[-1]
         if len(self.templates) == 1 and self.templates[0].g.size <= 31:
-            return np.correlate(zb, self.templates[0].g, mode="same")[None, :]
+            out = np.array([np.correlate(r, self.templates[0].g, mode="same") for r in rows])[:, None, :]
+            return out if zb.ndim > 1 else out[0]
         # the 'same' part of a linear correlation needs no more than zb and half a template
-        nfft = _fft_length(zb.size + max(t.g.size for t in self.templates) // 2)
+        nfft = _fft_length(n + max(t.g.size for t in self.templates) // 2)
         spec = self._spec.get(nfft)
         if spec is None:
             # correlation = convolution with the reversed template
             spec = np.array([np.fft.rfft(t.g[::-1], nfft) for t in self.templates])
             self._spec[nfft] = spec
-        full = np.fft.irfft(np.fft.rfft(zb, nfft)[None, :] * spec, nfft, axis=1)
-        out = np.empty((len(self.templates), zb.size))
+        full = np.fft.irfft(np.fft.rfft(rows, nfft, axis=-1)[:, None, :] * spec[None], nfft, axis=-1)
+        out = np.empty((rows.shape[0], len(self.templates), n))
         for k, t in enumerate(self.templates):
             h = t.g.size // 2
-            out[k] = full[k, h:h + zb.size]
-        return out
+            out[:, k] = full[:, k, h:h + n]
+        return out if zb.ndim > 1 else out[0]
 
 
 class DefectDetector:
@@ -267,6 +272,7 @@ class DefectDetector:
         self._buf = {"left": np.zeros(0), "right": np.zeros(0)}
         self._next_end: float | None = None           # end of the next analysis window
         self._judged_to: float | None = None          # chainage judged so far
+        self._off = 0                                 # buffer samples no later window needs (dropped by add)
         self.defects: list[dict] = []
 
     def _whitener(self, zb: np.ndarray, half: int) -> np.ndarray:
@@ -317,17 +323,22 @@ class DefectDetector:
             self._next_end = (np.floor((self._x0 + c.window_m) / c.hop_m) + 1) * c.hop_m
         for rail, z in (("left", left_m), ("right", right_m)):
             self._buf[rail] = np.concatenate([self._buf[rail], np.asarray(z, float)])
-        out: list[dict] = []
+        windows = []
         while self._x_end() >= self._next_end:
-            out += self._analyse(self._next_end, final=False)
+            windows.append(self._window(self._next_end, final=False))
             self._next_end += self.cfg.hop_m
+        out = self._analyse(windows)
+        if self._off:                                  # what no later window needs
+            for rail in self._buf:
+                self._buf[rail] = self._buf[rail][self._off:]
+            self._off = 0
         return out
 
     def finish(self) -> list[dict]:
         """End of data: judge what is left (to the last point)."""
         if self._x0 is None or self._buf["left"].size < 3:
             return []
-        return self._analyse(self._x_end(), final=True)
+        return self._analyse([self._window(self._x_end(), final=True)])
 
     @property
     def judged_to_m(self) -> float:
@@ -335,31 +346,93 @@ class DefectDetector:
         return self._judged_to if self._x0 is not None else -np.inf
 
     def _x_end(self) -> float:
-        return self._x0 + (self._buf["left"].size - 1) * self.dx if self._x0 is not None else -np.inf
+        return (self._x0 + (self._buf["left"].size - self._off - 1) * self.dx if self._x0 is not None
+                else -np.inf)
 
     # ------------------------------------------------------------- analysis
-    def _analyse(self, end_m: float, final: bool) -> list[dict]:
+    def _window(self, end_m: float, final: bool) -> tuple | None:
+        """The analysis window ending at end_m: (x, {rail: z}, lo, hi) to judge [lo, hi), or None
+        when it judges nothing; the chainage judged so far advances to hi, and the samples no
+        later window needs are marked dropped (``_off``; ``add`` drops them after its windows)."""
         c = self.cfg
         dx = self.dx
         i_end = int(round((end_m - self._x0) / dx)) + 1
         i_start = max(0, i_end - int(round(c.window_m / dx)))
         lo = self._judged_to
         hi = end_m - c.margin_m       # the filter's edge: the last margin is never judged
-        found = []
+        win = None
         if hi > lo and i_end - i_start > 3 * max(t.g.size for t in self.templates):
             x = self._x0 + np.arange(i_start, i_end) * dx
-            for rail in ("left", "right"):
-                found += self._detect(rail, x, self._buf[rail][i_start:i_end], lo, hi)
+            win = (x, {r: self._buf[r][self._off + i_start:self._off + i_end] for r in self._buf}, lo, hi)
         self._judged_to = max(lo, hi)
-        # drop what no later window needs
         keep_from = max(0, i_end - int(round(c.window_m / dx)) + int(round(c.hop_m / dx)))
         if not final and keep_from > 0:
-            for rail in self._buf:
-                self._buf[rail] = self._buf[rail][keep_from:]
+            self._off += keep_from
             self._x0 += keep_from * dx
-        found.sort(key=lambda d: d["chainage_m"])
-        self.defects += found
-        return found
+        return win
+
+    def _analyse(self, windows: list) -> list[dict]:
+        """Judge the windows in order; their first correlations (the profile as it came, both
+        rails) in one batched pass per ``SCREEN_BATCH`` windows of one length (``_screen``):
+        a rail none of whose banks scores ``threshold`` there has nothing to report."""
+        out: list[dict] = []
+        todo = [w for w in windows if w is not None]
+        k = 0
+        while k < len(todo):
+            n = todo[k][0].size
+            batch = [todo[k]]
+            while (k + len(batch) < len(todo) and len(batch) < SCREEN_BATCH
+                   and todo[k + len(batch)][0].size == n):
+                batch.append(todo[k + len(batch)])
+            k += len(batch)
+            rails = tuple(batch[0][1])
+            pre = self._screen(np.array([w[1][r] for w in batch for r in rails]),
+                               np.array([self._judged(w[0], w[3]) for w in batch for r in rails]))
+            for j, (x, zs, lo, hi) in enumerate(batch):
+                found = []
+                for q, rail in enumerate(rails):
+                    row = [None if p is None else {key: v[j * len(rails) + q] for key, v in p.items()}
+                           for p in pre]
+                    if any(r is not None and r["top"] >= self.cfg.threshold for r in row):
+                        found += self._detect(rail, x, zs[rail], lo, hi, row)
+                found.sort(key=lambda d: d["chainage_m"])
+                self.defects += found
+                out += found
+        return out
+
+    def _judged(self, x: np.ndarray, hi: float) -> np.ndarray:
+        """Where a window fits defects: away from its filter edges (every defect there is fitted,
+        so none biases another), up to half a margin past hi (a defect just beyond it must not
+        pass for another inside); those whose centre lies in [lo, hi) are the window's to report."""
+        c = self.cfg
+        return (x >= x[0] + c.margin_m) & (x < max(hi, x[-1] - 0.5 * c.margin_m))
+
+    def _screen(self, Z: np.ndarray, judged: np.ndarray) -> list[dict]:
+        """Each bank's first pass over profiles Z (rows, one length) as ``_detect`` makes it on a
+        window as it came: band-passed zbp, curvature-whitened zb, correlations, their robust
+        noise σ_c and scores |c|/σ_c, the squats' shallow mask, and the best judged score ``top``."""
+        c = self.cfg
+        out = []
+        for bank in self.banks:
+            zbp = bank.filtfilt(Z)
+            zb = np.array([bank.whiten(r) for r in zbp])
+            corr = bank.correlate(zb)
+            sub = corr[:, :, ::3]              # every third sample: as good, 3x cheaper
+            mad = _median_rows(np.abs(sub - _median_rows(sub)))
+            sigma = np.where(mad > 0, 1.4826 * mad, np.inf)
+            # squats: where the profile is no deeper than the reportable depth, none (cheap test)
+            shallow = (np.array([np.abs(self._sample_depths(r)) * 1e3 < c.min_amplitude_mm for r in Z])
+                       if bank.templates[0].kind == "squat" else np.zeros(Z.shape, bool))
+            # the best score |c|/σ_c where judged, over the judged span only (one contiguous range a row)
+            on = judged & ~shallow
+            a0, a1 = int(np.argmax(on.any(axis=0))), Z.shape[1] - int(np.argmax(on.any(axis=0)[::-1]))
+            A = np.abs(corr[:, :, a0:a1])
+            np.divide(A, sigma, out=A)
+            s = A.max(axis=1)
+            s[~on[:, a0:a1]] = 0.0
+            out.append({"zbp": zbp, "zb": zb, "corr": corr, "sigma": sigma, "shallow": shallow,
+                        "top": s.max(axis=1) if a1 > a0 else np.zeros(Z.shape[0])})
+        return out
 
     @staticmethod
     def _project(zb: np.ndarray, t: _Template, i: int) -> tuple[float, float]:
@@ -485,13 +558,13 @@ class DefectDetector:
         llr = (e_best - best_other) / (2 * max(var, 1e-300))
         return float(1.0 / (1.0 + np.exp(-np.clip(llr, -50, 50)))), other
 
-    def _detect(self, rail: str, x: np.ndarray, z: np.ndarray, lo: float, hi: float) -> list[dict]:
+    def _detect(self, rail: str, x: np.ndarray, z: np.ndarray, lo: float, hi: float,
+                pre: list[dict | None]) -> list[dict]:
+        """Matching pursuit on one rail's window z; ``pre``: each bank's ``_screen`` of z."""
         c = self.cfg
         sep = max(1, int(round(c.separation_m / self.dx)))
-        # every defect of the window away from its filter edges is fitted (so none biases
-        # another); those whose centre lies in [lo, hi) are this window's to report
-        # (up to half a margin past hi: a defect just beyond it must not pass for another inside)
-        judged = (x >= x[0] + c.margin_m) & (x < max(hi, x[-1] - 0.5 * c.margin_m))
+        judged = self._judged(x, hi)
+        self._memo = _Memo()                       # this window's filters, whiteners and templates
         taken: list[dict] = []                     # {bank, t, i, score, beta, ...} in this window
         # peaks resolved as misfits, per template (a shape too shallow there leaves the others)
         blocked = [np.zeros((len(bank.templates), x.size), bool) for bank in self.banks]
@@ -504,7 +577,13 @@ class DefectDetector:
             for _ in range(3 * c.max_per_window):
                 if sum(d["bank"] == b for d in taken) >= c.max_per_window:
                     break
-                if seen is not resid:               # the residual changed: correlate it again
+                if seen is None and resid is z:     # the window as it came: screened already
+                    p = pre[b]
+                    zbp, zb, corr, shallow, seen = p["zbp"], p["zb"], p["corr"], p["shallow"], resid
+                    zw = None
+                    sigma = p["sigma"]
+                    var_w = None if long_band else _robust_var(zb)
+                elif seen is not resid:             # the residual changed: correlate it again
                     zbp = bank.filtfilt(resid)
                     zb = bank.whiten(zbp)
                     corr = bank.correlate(zb)
@@ -537,8 +616,9 @@ class DefectDetector:
                 if long_band:                       # shape, length, centre and kind by GLS
                     if zw is None:
                         if w_ar is None:            # the window's own background, as it came
-                            w_ar = self._whitener(zbp, self._whiten_half(max(t.length_m for t in bank.templates)))
-                        zw = bank.whiten(zbp, w_ar)
+                            w_ar = self._memo(self._whitener, zbp,
+                                              self._whiten_half(max(t.length_m for t in bank.templates)))
+                        zw = self._memo(bank.whiten, zbp, w_ar)
                         if var_w is None:
                             var_w = _robust_var(zw)
                     t, i, e, conf, alt = self._refine_ar(bank, zw, w_ar, w.start + int(di), var_w, ar_bank)
@@ -602,15 +682,16 @@ class DefectDetector:
                 total = sum((e["contrib"] for e in taken), np.zeros(z.size))
             return z - total
         rest = z - (total - sum((d["contrib"] for d in grp), np.zeros(z.size)))
-        zb0 = bank.filtfilt(rest)
+        zb0 = self._memo(bank.filtfilt, rest)
         half = self._whiten_half(max(t.length_m for t in bank.templates))   # as the GLS search's whitener
         # the whitener of the background, not of the defects: fitted on the window less the
         # group's fit, after a first fit with that of the window as it is
         bg = zb0
         for k in range(2):
-            w_ar = self._whitener(bg, half)
-            zw = bank.whiten(zb0, w_ar)
-            cols = [self._placed(bank.template(d["t"].kind, d["t"].length_m, w_ar), d["i"], z.size) for d in grp]
+            w_ar = self._memo(self._whitener, bg, half)
+            zw = self._memo(bank.whiten, zb0, w_ar)
+            cols = [self._placed(self._memo(bank.template, d["t"].kind, d["t"].length_m, w_ar), d["i"], z.size)
+                    for d in grp]
             nz = [np.flatnonzero(col) for col in cols]
             a0, a1 = min(n[0] for n in nz), max(n[-1] for n in nz) + 1
             G = np.column_stack([col[a0:a1] for col in cols])
@@ -619,7 +700,7 @@ class DefectDetector:
             if k == 0:                                 # the background for the second fit's whitener
                 fitted = sum((float(b) * self._raw(d["t"], d["i"], z.size) for d, b in zip(grp, beta)),
                              np.zeros(z.size))
-                bg = bank.filtfilt(rest - fitted)
+                bg = self._memo(bank.filtfilt, rest - fitted)
         for d, b in zip(grp, beta):
             d["beta"] = float(b)
             d["contrib"] = d["beta"] * self._raw(d["t"], d["i"], z.size)
@@ -728,10 +809,10 @@ class DefectDetector:
         if abs(a_mm) < c.min_amplitude_mm:
             return None
         w = d.get("w")                                      # the long band's whitener, else curvature
-        zb_own = bank.filtfilt(own_raw)
-        own = bank.whiten(zb_own, w)
+        zb_own = self._memo(bank.filtfilt, own_raw)
+        own = self._memo(bank.whiten, zb_own, w)
         if w is not None:
-            t = bank.template(t.kind, t.length_m, w)
+            t = self._memo(bank.template, t.kind, t.length_m, w)
         # sub-grid centre: a parabola through the explained-energy peak
         xi = x[i]
         if 0 < i < x.size - 1:
@@ -772,6 +853,7 @@ class DefectDetector:
 
 
 SQUAT_FIT_HALF_M = 0.06
+SCREEN_BATCH = 8                       # windows screened in one batched pass (memory: ~2.5 MB a window at 1 kHz)
 
 
 @lru_cache(maxsize=4)
@@ -792,6 +874,31 @@ def _envelope_table(radius_m: float, step_m: float = 5e-4, half_m: float = 0.1
         for k, a in enumerate(depth):
             table[k, j] = grey_dilation(a * shape, structure=circle, mode="constant", cval=0.0)
     return depth, length, u, table
+
+
+class _Memo:
+    """A function's results on one window, reused when it is called again with arguments equal to
+    earlier ones (arrays: the same object or equal bit for bit; the rest: equal): the matching
+    pursuit filters and whitens the same profile several times (a window with one defect: its
+    refit's first whitener is that of the window as it came). Results are shared, never modified."""
+
+    def __init__(self):
+        self._items: list[tuple] = []
+
+    def __call__(self, fn, *args):
+        for f, a, r in self._items:
+            if f == fn and len(a) == len(args) and all(_same(u, v) for u, v in zip(a, args)):
+                return r
+        r = fn(*args)
+        self._items.append((fn, args, r))
+        return r
+
+
+def _same(u, v) -> bool:
+    if isinstance(u, np.ndarray) or isinstance(v, np.ndarray):
+        return u is v or (isinstance(u, np.ndarray) and isinstance(v, np.ndarray) and u.shape == v.shape
+                          and u.dtype == v.dtype and bool(np.array_equal(u, v)))
+    return type(u) is type(v) and u == v
 
 
 def _fft_length(n: int) -> int:
