@@ -188,13 +188,17 @@ class _Bank:
         self._spec: dict[int, np.ndarray] = {}
         self.fine: list | None = None          # the GLS search's shapes (DefectDetector._fine_spectra)
 
-    def whiten(self, zb: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
+    def whiten(self, zb: np.ndarray, w: np.ndarray | None = None, part: tuple[int, int] | None = None
+               ) -> np.ndarray:
         """Pre-whiten a band-passed profile by the FIR ``w``, else by the second difference
         (curvature, 1/m): the background roughness falls as Ω⁻⁴ (vehicle.md), so its
-        curvature is nearly white."""
+        curvature is nearly white. ``part`` (a0, a1): only those samples of the result."""
         if w is None:
-            return np.convolve(zb, [1.0, -2.0, 1.0], mode="same") / self.dx ** 2
-        return np.convolve(zb, w, mode="same")
+            out = np.convolve(zb, [1.0, -2.0, 1.0], mode="same") / self.dx ** 2
+            return out if part is None else out[part[0]:part[1]]
+        if part is None:
+            return np.convolve(zb, w, mode="same")
+        return _fir_part(zb, w, *part)
 
     def template(self, kind: str, length_m: float, w: np.ndarray | None = None, resolved: bool = True
                  ) -> _Template:
@@ -203,19 +207,26 @@ class _Bank:
         if w is None and key in self._cache:
             return self._cache[key]
         h = _shape(kind, length_m, self.dx)
-        if key not in self._shapes:
-            self._shapes[key] = self.filtfilt(np.r_[np.zeros(self.pad), h, np.zeros(self.pad)])
+        self.shape(kind, length_m)
         n = max(int(length_m / self.dx), 0 if w is None else w.size)   # the whitener's spread kept
         m = 2 if w is None else w.size                     # whiten only what the crop needs
         a0 = max(0, self.pad - n - m)
-        g = self.whiten(self._shapes[key][a0:self.pad + h.size + n + m], w)
-        g = g[self.pad - n - a0: self.pad + h.size + n - a0]
+        g = self.whiten(self._shapes[key][a0:self.pad + h.size + n + m], w,
+                        (self.pad - n - a0, self.pad + h.size + n - a0))
         if g.size % 2 == 0:
             g = g[:-1]
         t = _Template(kind, length_m, g, float(g @ g), resolved)
         if w is None:
             self._cache[key] = t
         return t
+
+    def shape(self, kind: str, length_m: float) -> np.ndarray:
+        """The band-passed unit-depth shape, ``pad`` samples of zeros either side before filtering (cached)."""
+        key = (kind, round(length_m, 6))
+        if key not in self._shapes:
+            self._shapes[key] = self.filtfilt(np.r_[np.zeros(self.pad), _shape(kind, length_m, self.dx),
+                                                    np.zeros(self.pad)])
+        return self._shapes[key]
 
     def correlate(self, zb: np.ndarray) -> np.ndarray:
         """Correlation of zb with every template, 'same' alignment: (templates, samples) for
@@ -372,32 +383,22 @@ class DefectDetector:
         return win
 
     def _analyse(self, windows: list) -> list[dict]:
-        """Judge the windows in order; their first correlations (the profile as it came, both
-        rails) in one batched pass per ``SCREEN_BATCH`` windows of one length (``_screen``):
-        a rail none of whose banks scores ``threshold`` there has nothing to report."""
+        """Judge the windows in order; each window's first pass (the profile as it came, both rails
+        at once: ``_screen``) tells which rails have a candidate: a rail none of whose banks scores
+        ``threshold`` there has nothing to report. (Screening several windows in one pass is no
+        cheaper: the arrays outgrow the cache.)"""
         out: list[dict] = []
-        todo = [w for w in windows if w is not None]
-        k = 0
-        while k < len(todo):
-            n = todo[k][0].size
-            batch = [todo[k]]
-            while (k + len(batch) < len(todo) and len(batch) < SCREEN_BATCH
-                   and todo[k + len(batch)][0].size == n):
-                batch.append(todo[k + len(batch)])
-            k += len(batch)
-            rails = tuple(batch[0][1])
-            pre = self._screen(np.array([w[1][r] for w in batch for r in rails]),
-                               np.array([self._judged(w[0], w[3]) for w in batch for r in rails]))
-            for j, (x, zs, lo, hi) in enumerate(batch):
-                found = []
-                for q, rail in enumerate(rails):
-                    row = [None if p is None else {key: v[j * len(rails) + q] for key, v in p.items()}
-                           for p in pre]
-                    if any(r is not None and r["top"] >= self.cfg.threshold for r in row):
-                        found += self._detect(rail, x, zs[rail], lo, hi, row)
-                found.sort(key=lambda d: d["chainage_m"])
-                self.defects += found
-                out += found
+        for x, zs, lo, hi in (w for w in windows if w is not None):
+            rails = tuple(zs)
+            judged = self._judged(x, hi)
+            pre = self._screen(np.array([zs[r] for r in rails]), np.array([judged] * len(rails)))
+            found = []
+            for rail, row in zip(rails, pre):
+                if any(p["top"] >= self.cfg.threshold for p in row):
+                    found += self._detect(rail, x, zs[rail], lo, hi, row)
+            found.sort(key=lambda d: d["chainage_m"])
+            self.defects += found
+            out += found
         return out
 
     def _judged(self, x: np.ndarray, hi: float) -> np.ndarray:
@@ -407,31 +408,40 @@ class DefectDetector:
         c = self.cfg
         return (x >= x[0] + c.margin_m) & (x < max(hi, x[-1] - 0.5 * c.margin_m))
 
-    def _screen(self, Z: np.ndarray, judged: np.ndarray) -> list[dict]:
+    def _screen(self, Z: np.ndarray, judged: np.ndarray) -> list[list[dict]]:
         """Each bank's first pass over profiles Z (rows, one length) as ``_detect`` makes it on a
-        window as it came: band-passed zbp, curvature-whitened zb, correlations, their robust
-        noise σ_c and scores |c|/σ_c, the squats' shallow mask, and the best judged score ``top``."""
+        window as it came: band-passed zbp, curvature-whitened zb, correlations and their robust
+        noise σ_c, the squats' shallow mask, and the best judged score |c|/σ_c, ``top``; per row,
+        a dict per bank. Squats are looked for only where the profile is deeper than the
+        reportable depth (``_sample_depths``): a row with no such judged sample has ``top`` 0
+        and the rest of that bank's pass is left to ``_detect``, if it needs it."""
         c = self.cfg
-        out = []
+        out: list[list[dict]] = [[] for _ in Z]
         for bank in self.banks:
-            zbp = bank.filtfilt(Z)
+            # squats: where the profile is no deeper than the reportable depth, none (cheap test)
+            shallow = (np.array([np.abs(self._sample_depths(r)) * 1e3 < c.min_amplitude_mm for r in Z])
+                       if bank.templates[0].kind == "squat" else np.zeros(Z.shape, bool))
+            on = judged & ~shallow
+            rows = np.flatnonzero(on.any(axis=1))
+            for q in range(Z.shape[0]):
+                out[q].append({"shallow": shallow[q], "top": 0.0})
+            if rows.size == 0:
+                continue
+            zbp = bank.filtfilt(Z[rows])
             zb = np.array([bank.whiten(r) for r in zbp])
             corr = bank.correlate(zb)
             sub = corr[:, :, ::3]              # every third sample: as good, 3x cheaper
             mad = _median_rows(np.abs(sub - _median_rows(sub)))
             sigma = np.where(mad > 0, 1.4826 * mad, np.inf)
-            # squats: where the profile is no deeper than the reportable depth, none (cheap test)
-            shallow = (np.array([np.abs(self._sample_depths(r)) * 1e3 < c.min_amplitude_mm for r in Z])
-                       if bank.templates[0].kind == "squat" else np.zeros(Z.shape, bool))
-            # the best score |c|/σ_c where judged, over the judged span only (one contiguous range a row)
-            on = judged & ~shallow
+            # the best score where judged, over the judged span only (one contiguous range a row)
+            on = on[rows]
             a0, a1 = int(np.argmax(on.any(axis=0))), Z.shape[1] - int(np.argmax(on.any(axis=0)[::-1]))
             A = np.abs(corr[:, :, a0:a1])
             np.divide(A, sigma, out=A)
             s = A.max(axis=1)
             s[~on[:, a0:a1]] = 0.0
-            out.append({"zbp": zbp, "zb": zb, "corr": corr, "sigma": sigma, "shallow": shallow,
-                        "top": s.max(axis=1) if a1 > a0 else np.zeros(Z.shape[0])})
+            for k, q in enumerate(rows):
+                out[q][-1].update(zbp=zbp[k], zb=zb[k], corr=corr[k], sigma=sigma[k], top=float(s[k].max()))
         return out
 
     @staticmethod
@@ -530,8 +540,7 @@ class DefectDetector:
             n = 2 * half + 1
             rows = []
             for L in lengths:
-                bank.template(kind, L)                          # caches the band-passed shape
-                bp = bank._shapes[(kind, round(L, 6))]
+                bp = bank.shape(kind, L)
                 c = bank.pad + _shape(kind, L, self.dx).size // 2
                 rows.append(np.pad(bp, half + m)[c: c + 2 * half + 2 * m + 1])
             nfft = _fft_length(n + 3 * m)                      # the whitened rows' linear convolution
@@ -559,7 +568,7 @@ class DefectDetector:
         return float(1.0 / (1.0 + np.exp(-np.clip(llr, -50, 50)))), other
 
     def _detect(self, rail: str, x: np.ndarray, z: np.ndarray, lo: float, hi: float,
-                pre: list[dict | None]) -> list[dict]:
+                pre: list[dict]) -> list[dict]:
         """Matching pursuit on one rail's window z; ``pre``: each bank's ``_screen`` of z."""
         c = self.cfg
         sep = max(1, int(round(c.separation_m / self.dx)))
@@ -577,7 +586,7 @@ class DefectDetector:
             for _ in range(3 * c.max_per_window):
                 if sum(d["bank"] == b for d in taken) >= c.max_per_window:
                     break
-                if seen is None and resid is z:     # the window as it came: screened already
+                if seen is None and resid is z and "zbp" in pre[b]:     # the window as it came: screened
                     p = pre[b]
                     zbp, zb, corr, shallow, seen = p["zbp"], p["zb"], p["corr"], p["shallow"], resid
                     zw = None
@@ -649,7 +658,11 @@ class DefectDetector:
                     blocked[b][j, max(0, i0 - sep // 2):i0 + sep // 2 + 1] = True
                     continue
                 resid = trial
-        out = [d for d in (self._record(rail, x, z, resid, d) for d in taken) if d is not None]
+        # only defects that can be reported ([lo, hi), a sub-sample shift of at most 1.5 dx) or can
+        # overlap one there (half the sum of two lengths: at most the longest shape) are recorded
+        reach = max(max(t.length_m for t in self.templates), *c.joint_lengths_m, *c.weld_lengths_m) + 2 * self.dx
+        out = [d for d in (self._record(rail, x, z, resid, d) for d in taken
+                           if lo - reach <= x[d["i"]] < hi + reach) if d is not None]
         # a shape no template fits, overlapping one that fits, is that defect's misfit
         typed = [d for d in out if d["kind"] != "other"]
         return [d for d in out if lo <= d["chainage_m"] < hi and (d["kind"] != "other" or not any(
@@ -689,14 +702,15 @@ class DefectDetector:
         bg = zb0
         for k in range(2):
             w_ar = self._memo(self._whitener, bg, half)
-            zw = self._memo(bank.whiten, zb0, w_ar)
             cols = [self._placed(self._memo(bank.template, d["t"].kind, d["t"].length_m, w_ar), d["i"], z.size)
                     for d in grp]
             nz = [np.flatnonzero(col) for col in cols]
             a0, a1 = min(n[0] for n in nz), max(n[-1] for n in nz) + 1
             G = np.column_stack([col[a0:a1] for col in cols])
+            zw = self._memo.get(bank.whiten, zb0, w_ar)          # the whole window's, if whitened already
+            zw = zw[a0:a1] if zw is not None else bank.whiten(zb0, w_ar, (a0, a1))
             # near-collinear shapes cannot trade huge depths: singular values below 5 % dropped
-            beta = np.linalg.lstsq(G, zw[a0:a1], rcond=0.05)[0]
+            beta = np.linalg.lstsq(G, zw, rcond=0.05)[0]
             if k == 0:                                 # the background for the second fit's whitener
                 fitted = sum((float(b) * self._raw(d["t"], d["i"], z.size) for d, b in zip(grp, beta)),
                              np.zeros(z.size))
@@ -853,7 +867,6 @@ class DefectDetector:
 
 
 SQUAT_FIT_HALF_M = 0.06
-SCREEN_BATCH = 8                       # windows screened in one batched pass (memory: ~2.5 MB a window at 1 kHz)
 
 
 @lru_cache(maxsize=4)
@@ -886,12 +899,18 @@ class _Memo:
         self._items: list[tuple] = []
 
     def __call__(self, fn, *args):
+        r = self.get(fn, *args)
+        if r is None:
+            r = fn(*args)
+            self._items.append((fn, args, r))
+        return r
+
+    def get(self, fn, *args):
+        """fn's result on these arguments if it was computed, else None."""
         for f, a, r in self._items:
             if f == fn and len(a) == len(args) and all(_same(u, v) for u, v in zip(a, args)):
                 return r
-        r = fn(*args)
-        self._items.append((fn, args, r))
-        return r
+        return None
 
 
 def _same(u, v) -> bool:
@@ -899,6 +918,15 @@ def _same(u, v) -> bool:
         return u is v or (isinstance(u, np.ndarray) and isinstance(v, np.ndarray) and u.shape == v.shape
                           and u.dtype == v.dtype and bool(np.array_equal(u, v)))
     return type(u) is type(v) and u == v
+
+
+def _fir_part(z: np.ndarray, w: np.ndarray, a0: int, a1: int) -> np.ndarray:
+    """``np.convolve(z, w, mode="same")[a0:a1]``, computing only those outputs where the FIR lies
+    inside z (the same dot product per output as the whole convolution: equal bit for bit)."""
+    k = w.size // 2
+    if w.size % 2 and z.size >= w.size and k <= a0 < a1 <= z.size - k:
+        return np.convolve(z[a0 - k:a1 + k], w, mode="valid")
+    return np.convolve(z, w, mode="same")[a0:a1]
 
 
 def _fft_length(n: int) -> int:
