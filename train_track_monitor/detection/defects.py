@@ -102,6 +102,15 @@ whatever the chunking of the input, and a defect is out ``margin_m`` + one hop
 after the profile passes it. The buffer holds one window per rail.
 ``finish`` judges the rest but the last ``margin_m``; the first ``margin_m``
 of a run is not judged either (filter edges).
+
+Cost: a window's first pass (band-pass, curvature, the bank's correlations, their robust
+σ, the best judged score) is made for both rails at once (``_screen``); a rail where no
+bank reaches ``threshold`` (four windows in five on S5) goes no further. That pass is
+FFT-, filter- and selection-bound (numpy's), and every sample is in four windows
+(``window_m`` / ``hop_m``): on the 2-core test machine ~1 ms a window, about half the
+detector's cost on S5; the matching pursuit of the windows with a candidate is the
+other half. Within a window, a filter, whitener or whitened template of bit-equal
+inputs is computed once (``_Memo``). Nothing of this changes a result.
 """
 from __future__ import annotations
 
