@@ -102,6 +102,15 @@ whatever the chunking of the input, and a defect is out ``margin_m`` + one hop
 after the profile passes it. The buffer holds one window per rail.
 ``finish`` judges the rest but the last ``margin_m``; the first ``margin_m``
 of a run is not judged either (filter edges).
+
+Cost: a window's first pass (band-pass, curvature, the bank's correlations, their robust
+σ, the best judged score) is made for both rails at once (``_screen``); a rail where no
+bank reaches ``threshold`` (four windows in five on S5) goes no further. That pass is
+FFT-, filter- and selection-bound (numpy's), and every sample is in four windows
+(``window_m`` / ``hop_m``): on the 2-core test machine ~1 ms a window, about half the
+detector's cost on S5; the matching pursuit of the windows with a candidate is the
+other half. Within a window, a filter, whitener or whitened template of bit-equal
+inputs is computed once (``_Memo``). Nothing of this changes a result.
 """
 from __future__ import annotations
 
@@ -188,13 +197,17 @@ class _Bank:
         self._spec: dict[int, np.ndarray] = {}
         self.fine: list | None = None          # the GLS search's shapes (DefectDetector._fine_spectra)
 
-    def whiten(self, zb: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
+    def whiten(self, zb: np.ndarray, w: np.ndarray | None = None, part: tuple[int, int] | None = None
+               ) -> np.ndarray:
         """Pre-whiten a band-passed profile by the FIR ``w``, else by the second difference
         (curvature, 1/m): the background roughness falls as Ω⁻⁴ (vehicle.md), so its
-        curvature is nearly white."""
+        curvature is nearly white. ``part`` (a0, a1): only those samples of the result."""
         if w is None:
-            return np.convolve(zb, [1.0, -2.0, 1.0], mode="same") / self.dx ** 2
-        return np.convolve(zb, w, mode="same")
+            out = np.convolve(zb, [1.0, -2.0, 1.0], mode="same") / self.dx ** 2
+            return out if part is None else out[part[0]:part[1]]
+        if part is None:
+            return np.convolve(zb, w, mode="same")
+        return _fir_part(zb, w, *part)
 
     def template(self, kind: str, length_m: float, w: np.ndarray | None = None, resolved: bool = True
                  ) -> _Template:
@@ -203,13 +216,12 @@ class _Bank:
         if w is None and key in self._cache:
             return self._cache[key]
         h = _shape(kind, length_m, self.dx)
-        if key not in self._shapes:
-            self._shapes[key] = self.filtfilt(np.r_[np.zeros(self.pad), h, np.zeros(self.pad)])
+        self.shape(kind, length_m)
         n = max(int(length_m / self.dx), 0 if w is None else w.size)   # the whitener's spread kept
         m = 2 if w is None else w.size                     # whiten only what the crop needs
         a0 = max(0, self.pad - n - m)
-        g = self.whiten(self._shapes[key][a0:self.pad + h.size + n + m], w)
-        g = g[self.pad - n - a0: self.pad + h.size + n - a0]
+        g = self.whiten(self._shapes[key][a0:self.pad + h.size + n + m], w,
+                        (self.pad - n - a0, self.pad + h.size + n - a0))
         if g.size % 2 == 0:
             g = g[:-1]
         t = _Template(kind, length_m, g, float(g @ g), resolved)
@@ -217,25 +229,38 @@ class _Bank:
             self._cache[key] = t
         return t
 
+    def shape(self, kind: str, length_m: float) -> np.ndarray:
+        """The band-passed unit-depth shape, ``pad`` samples of zeros either side before filtering (cached)."""
+        key = (kind, round(length_m, 6))
+        if key not in self._shapes:
+            self._shapes[key] = self.filtfilt(np.r_[np.zeros(self.pad), _shape(kind, length_m, self.dx),
+                                                    np.zeros(self.pad)])
+        return self._shapes[key]
+
     def correlate(self, zb: np.ndarray) -> np.ndarray:
-        """Correlation of zb with every template (rows), 'same' alignment: one forward
-        FFT of zb, the templates' spectra cached per FFT length; a bank of one short
-        template (the unresolved squat, 7 taps at 1 kHz) directly."""
+        """Correlation of zb with every template, 'same' alignment: (templates, samples) for
+        one profile, (profiles, templates, samples) for rows of profiles of one length. One
+        forward FFT per profile, the templates' spectra cached per FFT length, every row and
+        template in one inverse FFT; a bank of one short template (the unresolved squat,
+        7 taps at 1 kHz) directly."""
+        rows = np.atleast_2d(zb)
+        n = rows.shape[-1]
         if len(self.templates) == 1 and self.templates[0].g.size <= 31:
-            return np.correlate(zb, self.templates[0].g, mode="same")[None, :]
+            out = np.array([np.correlate(r, self.templates[0].g, mode="same") for r in rows])[:, None, :]
+            return out if zb.ndim > 1 else out[0]
         # the 'same' part of a linear correlation needs no more than zb and half a template
-        nfft = _fft_length(zb.size + max(t.g.size for t in self.templates) // 2)
+        nfft = _fft_length(n + max(t.g.size for t in self.templates) // 2)
         spec = self._spec.get(nfft)
         if spec is None:
             # correlation = convolution with the reversed template
             spec = np.array([np.fft.rfft(t.g[::-1], nfft) for t in self.templates])
             self._spec[nfft] = spec
-        full = np.fft.irfft(np.fft.rfft(zb, nfft)[None, :] * spec, nfft, axis=1)
-        out = np.empty((len(self.templates), zb.size))
+        full = np.fft.irfft(np.fft.rfft(rows, nfft, axis=-1)[:, None, :] * spec[None], nfft, axis=-1)
+        out = np.empty((rows.shape[0], len(self.templates), n))
         for k, t in enumerate(self.templates):
             h = t.g.size // 2
-            out[k] = full[k, h:h + zb.size]
-        return out
+            out[:, k] = full[:, k, h:h + n]
+        return out if zb.ndim > 1 else out[0]
 
 
 class DefectDetector:
@@ -267,6 +292,7 @@ class DefectDetector:
         self._buf = {"left": np.zeros(0), "right": np.zeros(0)}
         self._next_end: float | None = None           # end of the next analysis window
         self._judged_to: float | None = None          # chainage judged so far
+        self._off = 0                                 # buffer samples no later window needs (dropped by add)
         self.defects: list[dict] = []
 
     def _whitener(self, zb: np.ndarray, half: int) -> np.ndarray:
@@ -317,17 +343,22 @@ class DefectDetector:
             self._next_end = (np.floor((self._x0 + c.window_m) / c.hop_m) + 1) * c.hop_m
         for rail, z in (("left", left_m), ("right", right_m)):
             self._buf[rail] = np.concatenate([self._buf[rail], np.asarray(z, float)])
-        out: list[dict] = []
+        windows = []
         while self._x_end() >= self._next_end:
-            out += self._analyse(self._next_end, final=False)
+            windows.append(self._window(self._next_end, final=False))
             self._next_end += self.cfg.hop_m
+        out = self._analyse(windows)
+        if self._off:                                  # what no later window needs
+            for rail in self._buf:
+                self._buf[rail] = self._buf[rail][self._off:]
+            self._off = 0
         return out
 
     def finish(self) -> list[dict]:
         """End of data: judge what is left (to the last point)."""
         if self._x0 is None or self._buf["left"].size < 3:
             return []
-        return self._analyse(self._x_end(), final=True)
+        return self._analyse([self._window(self._x_end(), final=True)])
 
     @property
     def judged_to_m(self) -> float:
@@ -335,31 +366,92 @@ class DefectDetector:
         return self._judged_to if self._x0 is not None else -np.inf
 
     def _x_end(self) -> float:
-        return self._x0 + (self._buf["left"].size - 1) * self.dx if self._x0 is not None else -np.inf
+        return (self._x0 + (self._buf["left"].size - self._off - 1) * self.dx if self._x0 is not None
+                else -np.inf)
 
     # ------------------------------------------------------------- analysis
-    def _analyse(self, end_m: float, final: bool) -> list[dict]:
+    def _window(self, end_m: float, final: bool) -> tuple | None:
+        """The analysis window ending at end_m: (x, {rail: z}, lo, hi) to judge [lo, hi), or None
+        when it judges nothing; the chainage judged so far advances to hi, and the samples no
+        later window needs are marked dropped (``_off``; ``add`` drops them after its windows)."""
         c = self.cfg
         dx = self.dx
         i_end = int(round((end_m - self._x0) / dx)) + 1
         i_start = max(0, i_end - int(round(c.window_m / dx)))
         lo = self._judged_to
         hi = end_m - c.margin_m       # the filter's edge: the last margin is never judged
-        found = []
+        win = None
         if hi > lo and i_end - i_start > 3 * max(t.g.size for t in self.templates):
             x = self._x0 + np.arange(i_start, i_end) * dx
-            for rail in ("left", "right"):
-                found += self._detect(rail, x, self._buf[rail][i_start:i_end], lo, hi)
+            win = (x, {r: self._buf[r][self._off + i_start:self._off + i_end] for r in self._buf}, lo, hi)
         self._judged_to = max(lo, hi)
-        # drop what no later window needs
         keep_from = max(0, i_end - int(round(c.window_m / dx)) + int(round(c.hop_m / dx)))
         if not final and keep_from > 0:
-            for rail in self._buf:
-                self._buf[rail] = self._buf[rail][keep_from:]
+            self._off += keep_from
             self._x0 += keep_from * dx
-        found.sort(key=lambda d: d["chainage_m"])
-        self.defects += found
-        return found
+        return win
+
+    def _analyse(self, windows: list) -> list[dict]:
+        """Judge the windows in order; each window's first pass (the profile as it came, both rails
+        at once: ``_screen``) tells which rails have a candidate: a rail none of whose banks scores
+        ``threshold`` there has nothing to report. (Screening several windows in one pass is no
+        cheaper: the arrays outgrow the cache.)"""
+        out: list[dict] = []
+        for x, zs, lo, hi in (w for w in windows if w is not None):
+            rails = tuple(zs)
+            judged = self._judged(x, hi)
+            pre = self._screen(np.array([zs[r] for r in rails]), np.array([judged] * len(rails)))
+            found = []
+            for rail, row in zip(rails, pre):
+                if any(p["top"] >= self.cfg.threshold for p in row):
+                    found += self._detect(rail, x, zs[rail], lo, hi, row)
+            found.sort(key=lambda d: d["chainage_m"])
+            self.defects += found
+            out += found
+        return out
+
+    def _judged(self, x: np.ndarray, hi: float) -> np.ndarray:
+        """Where a window fits defects: away from its filter edges (every defect there is fitted,
+        so none biases another), up to half a margin past hi (a defect just beyond it must not
+        pass for another inside); those whose centre lies in [lo, hi) are the window's to report."""
+        c = self.cfg
+        return (x >= x[0] + c.margin_m) & (x < max(hi, x[-1] - 0.5 * c.margin_m))
+
+    def _screen(self, Z: np.ndarray, judged: np.ndarray) -> list[list[dict]]:
+        """Each bank's first pass over profiles Z (rows, one length) as ``_detect`` makes it on a
+        window as it came: band-passed zbp, curvature-whitened zb, correlations and their robust
+        noise σ_c, the squats' shallow mask, and the best judged score |c|/σ_c, ``top``; per row,
+        a dict per bank. Squats are looked for only where the profile is deeper than the
+        reportable depth (``_sample_depths``): a row with no such judged sample has ``top`` 0
+        and the rest of that bank's pass is left to ``_detect``, if it needs it."""
+        c = self.cfg
+        out: list[list[dict]] = [[] for _ in Z]
+        for bank in self.banks:
+            # squats: where the profile is no deeper than the reportable depth, none (cheap test)
+            shallow = (np.array([np.abs(self._sample_depths(r)) * 1e3 < c.min_amplitude_mm for r in Z])
+                       if bank.templates[0].kind == "squat" else np.zeros(Z.shape, bool))
+            on = judged & ~shallow
+            rows = np.flatnonzero(on.any(axis=1))
+            for q in range(Z.shape[0]):
+                out[q].append({"shallow": shallow[q], "top": 0.0})
+            if rows.size == 0:
+                continue
+            zbp = bank.filtfilt(Z[rows])
+            zb = np.array([bank.whiten(r) for r in zbp])
+            corr = bank.correlate(zb)
+            sub = corr[:, :, ::3]              # every third sample: as good, 3x cheaper
+            mad = _median_rows(np.abs(sub - _median_rows(sub)))
+            sigma = np.where(mad > 0, 1.4826 * mad, np.inf)
+            # the best score where judged, over the judged span only (one contiguous range a row)
+            on = on[rows]
+            a0, a1 = int(np.argmax(on.any(axis=0))), Z.shape[1] - int(np.argmax(on.any(axis=0)[::-1]))
+            A = np.abs(corr[:, :, a0:a1])
+            np.divide(A, sigma, out=A)
+            s = A.max(axis=1)
+            s[~on[:, a0:a1]] = 0.0
+            for k, q in enumerate(rows):
+                out[q][-1].update(zbp=zbp[k], zb=zb[k], corr=corr[k], sigma=sigma[k], top=float(s[k].max()))
+        return out
 
     @staticmethod
     def _project(zb: np.ndarray, t: _Template, i: int) -> tuple[float, float]:
@@ -457,8 +549,7 @@ class DefectDetector:
             n = 2 * half + 1
             rows = []
             for L in lengths:
-                bank.template(kind, L)                          # caches the band-passed shape
-                bp = bank._shapes[(kind, round(L, 6))]
+                bp = bank.shape(kind, L)
                 c = bank.pad + _shape(kind, L, self.dx).size // 2
                 rows.append(np.pad(bp, half + m)[c: c + 2 * half + 2 * m + 1])
             nfft = _fft_length(n + 3 * m)                      # the whitened rows' linear convolution
@@ -485,13 +576,13 @@ class DefectDetector:
         llr = (e_best - best_other) / (2 * max(var, 1e-300))
         return float(1.0 / (1.0 + np.exp(-np.clip(llr, -50, 50)))), other
 
-    def _detect(self, rail: str, x: np.ndarray, z: np.ndarray, lo: float, hi: float) -> list[dict]:
+    def _detect(self, rail: str, x: np.ndarray, z: np.ndarray, lo: float, hi: float,
+                pre: list[dict]) -> list[dict]:
+        """Matching pursuit on one rail's window z; ``pre``: each bank's ``_screen`` of z."""
         c = self.cfg
         sep = max(1, int(round(c.separation_m / self.dx)))
-        # every defect of the window away from its filter edges is fitted (so none biases
-        # another); those whose centre lies in [lo, hi) are this window's to report
-        # (up to half a margin past hi: a defect just beyond it must not pass for another inside)
-        judged = (x >= x[0] + c.margin_m) & (x < max(hi, x[-1] - 0.5 * c.margin_m))
+        judged = self._judged(x, hi)
+        self._memo = _Memo()                       # this window's filters, whiteners and templates
         taken: list[dict] = []                     # {bank, t, i, score, beta, ...} in this window
         # peaks resolved as misfits, per template (a shape too shallow there leaves the others)
         blocked = [np.zeros((len(bank.templates), x.size), bool) for bank in self.banks]
@@ -504,7 +595,13 @@ class DefectDetector:
             for _ in range(3 * c.max_per_window):
                 if sum(d["bank"] == b for d in taken) >= c.max_per_window:
                     break
-                if seen is not resid:               # the residual changed: correlate it again
+                if seen is None and resid is z and "zbp" in pre[b]:     # the window as it came: screened
+                    p = pre[b]
+                    zbp, zb, corr, shallow, seen = p["zbp"], p["zb"], p["corr"], p["shallow"], resid
+                    zw = None
+                    sigma = p["sigma"]
+                    var_w = None if long_band else _robust_var(zb)
+                elif seen is not resid:             # the residual changed: correlate it again
                     zbp = bank.filtfilt(resid)
                     zb = bank.whiten(zbp)
                     corr = bank.correlate(zb)
@@ -537,8 +634,9 @@ class DefectDetector:
                 if long_band:                       # shape, length, centre and kind by GLS
                     if zw is None:
                         if w_ar is None:            # the window's own background, as it came
-                            w_ar = self._whitener(zbp, self._whiten_half(max(t.length_m for t in bank.templates)))
-                        zw = bank.whiten(zbp, w_ar)
+                            w_ar = self._memo(self._whitener, zbp,
+                                              self._whiten_half(max(t.length_m for t in bank.templates)))
+                        zw = self._memo(bank.whiten, zbp, w_ar)
                         if var_w is None:
                             var_w = _robust_var(zw)
                     t, i, e, conf, alt = self._refine_ar(bank, zw, w_ar, w.start + int(di), var_w, ar_bank)
@@ -569,7 +667,11 @@ class DefectDetector:
                     blocked[b][j, max(0, i0 - sep // 2):i0 + sep // 2 + 1] = True
                     continue
                 resid = trial
-        out = [d for d in (self._record(rail, x, z, resid, d) for d in taken) if d is not None]
+        # only defects that can be reported ([lo, hi), a sub-sample shift of at most 1.5 dx) or can
+        # overlap one there (half the sum of two lengths: at most the longest shape) are recorded
+        reach = max(max(t.length_m for t in self.templates), *c.joint_lengths_m, *c.weld_lengths_m) + 2 * self.dx
+        out = [d for d in (self._record(rail, x, z, resid, d) for d in taken
+                           if lo - reach <= x[d["i"]] < hi + reach) if d is not None]
         # a shape no template fits, overlapping one that fits, is that defect's misfit
         typed = [d for d in out if d["kind"] != "other"]
         return [d for d in out if lo <= d["chainage_m"] < hi and (d["kind"] != "other" or not any(
@@ -602,24 +704,26 @@ class DefectDetector:
                 total = sum((e["contrib"] for e in taken), np.zeros(z.size))
             return z - total
         rest = z - (total - sum((d["contrib"] for d in grp), np.zeros(z.size)))
-        zb0 = bank.filtfilt(rest)
+        zb0 = self._memo(bank.filtfilt, rest)
         half = self._whiten_half(max(t.length_m for t in bank.templates))   # as the GLS search's whitener
         # the whitener of the background, not of the defects: fitted on the window less the
         # group's fit, after a first fit with that of the window as it is
         bg = zb0
         for k in range(2):
-            w_ar = self._whitener(bg, half)
-            zw = bank.whiten(zb0, w_ar)
-            cols = [self._placed(bank.template(d["t"].kind, d["t"].length_m, w_ar), d["i"], z.size) for d in grp]
+            w_ar = self._memo(self._whitener, bg, half)
+            cols = [self._placed(self._memo(bank.template, d["t"].kind, d["t"].length_m, w_ar), d["i"], z.size)
+                    for d in grp]
             nz = [np.flatnonzero(col) for col in cols]
             a0, a1 = min(n[0] for n in nz), max(n[-1] for n in nz) + 1
             G = np.column_stack([col[a0:a1] for col in cols])
+            zw = self._memo.get(bank.whiten, zb0, w_ar)          # the whole window's, if whitened already
+            zw = zw[a0:a1] if zw is not None else bank.whiten(zb0, w_ar, (a0, a1))
             # near-collinear shapes cannot trade huge depths: singular values below 5 % dropped
-            beta = np.linalg.lstsq(G, zw[a0:a1], rcond=0.05)[0]
+            beta = np.linalg.lstsq(G, zw, rcond=0.05)[0]
             if k == 0:                                 # the background for the second fit's whitener
                 fitted = sum((float(b) * self._raw(d["t"], d["i"], z.size) for d, b in zip(grp, beta)),
                              np.zeros(z.size))
-                bg = bank.filtfilt(rest - fitted)
+                bg = self._memo(bank.filtfilt, rest - fitted)
         for d, b in zip(grp, beta):
             d["beta"] = float(b)
             d["contrib"] = d["beta"] * self._raw(d["t"], d["i"], z.size)
@@ -728,10 +832,10 @@ class DefectDetector:
         if abs(a_mm) < c.min_amplitude_mm:
             return None
         w = d.get("w")                                      # the long band's whitener, else curvature
-        zb_own = bank.filtfilt(own_raw)
-        own = bank.whiten(zb_own, w)
+        zb_own = self._memo(bank.filtfilt, own_raw)
+        own = self._memo(bank.whiten, zb_own, w)
         if w is not None:
-            t = bank.template(t.kind, t.length_m, w)
+            t = self._memo(bank.template, t.kind, t.length_m, w)
         # sub-grid centre: a parabola through the explained-energy peak
         xi = x[i]
         if 0 < i < x.size - 1:
@@ -792,6 +896,46 @@ def _envelope_table(radius_m: float, step_m: float = 5e-4, half_m: float = 0.1
         for k, a in enumerate(depth):
             table[k, j] = grey_dilation(a * shape, structure=circle, mode="constant", cval=0.0)
     return depth, length, u, table
+
+
+class _Memo:
+    """A function's results on one window, reused when it is called again with arguments equal to
+    earlier ones (arrays: the same object or equal bit for bit; the rest: equal): the matching
+    pursuit filters and whitens the same profile several times (a window with one defect: its
+    refit's first whitener is that of the window as it came). Results are shared, never modified."""
+
+    def __init__(self):
+        self._items: list[tuple] = []
+
+    def __call__(self, fn, *args):
+        r = self.get(fn, *args)
+        if r is None:
+            r = fn(*args)
+            self._items.append((fn, args, r))
+        return r
+
+    def get(self, fn, *args):
+        """fn's result on these arguments if it was computed, else None."""
+        for f, a, r in self._items:
+            if f == fn and len(a) == len(args) and all(_same(u, v) for u, v in zip(a, args)):
+                return r
+        return None
+
+
+def _same(u, v) -> bool:
+    if isinstance(u, np.ndarray) or isinstance(v, np.ndarray):
+        return u is v or (isinstance(u, np.ndarray) and isinstance(v, np.ndarray) and u.shape == v.shape
+                          and u.dtype == v.dtype and bool(np.array_equal(u, v)))
+    return type(u) is type(v) and u == v
+
+
+def _fir_part(z: np.ndarray, w: np.ndarray, a0: int, a1: int) -> np.ndarray:
+    """``np.convolve(z, w, mode="same")[a0:a1]``, computing only those outputs where the FIR lies
+    inside z (the same dot product per output as the whole convolution: equal bit for bit)."""
+    k = w.size // 2
+    if w.size % 2 and z.size >= w.size and k <= a0 < a1 <= z.size - k:
+        return np.convolve(z[a0 - k:a1 + k], w, mode="valid")
+    return np.convolve(z, w, mode="same")[a0:a1]
 
 
 def _fft_length(n: int) -> int:
