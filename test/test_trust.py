@@ -84,11 +84,48 @@ def test_exact_odometry_passes_through_unchanged():
     assert abs(est.chain.scale_error()) < 2e-4 and not est.chain.summary()["warn"]
 
 
+def _band_sigma_of(blocks: list[int], r, w, p):
+    from train_track_monitor.estimation.uncertainty import BandSigma
+    bs = BandSigma(0.04, {"left": [0, 1, 2, 3]})
+    edges = np.cumsum([0] + blocks)
+    return np.concatenate([bs.sigma("left", r[a:b], w[a:b], p[a:b]) for a, b in zip(edges[:-1], edges[1:])])
+
+
+def test_band_sigma_is_the_same_however_the_points_come():
+    """σ's filters and means carry their state: node-sized blocks (short: the response products), the
+    whole stretch (long: scipy's kernel) and a mix give the same σ, to round-off."""
+    rng = np.random.default_rng(4)
+    n = 3000
+    x = 0.04 * np.arange(n)
+    truth = 1e-3 * np.sin(2 * np.pi * x / 55.0) + 3e-4 * np.sin(2 * np.pi * x / 9.0)
+    r = truth[:, None] + 2e-5 * rng.normal(size=(n, 4)) + 1e-2 * (x / x[-1])[:, None]   # noise, drift
+    w = np.ones((n, 4))
+    w[1200:1800, 2] = 0.0                                                              # a wheel leaves
+    p = truth - 1e-4 * np.cos(2 * np.pi * x / 55.0)                                     # a phase error
+    whole = _band_sigma_of([n], r, w, p)
+    small = _band_sigma_of([10] * (n // 10), r, w, p)
+    mixed = _band_sigma_of([7, 500, 64, 65, 1, 2000, 363], r, w, p)
+    assert np.all(np.isfinite(whole)) and np.all(whole > 0)
+    assert np.allclose(small, whole, rtol=1e-9, atol=0) and np.allclose(mixed, whole, rtol=1e-9, atol=0)
+
+
+def test_band_sigma_reads_a_waves_amplitude_at_every_point():
+    """The high-pass term is the envelope's power, ½(g² + (g′/k)²): for one wave of amplitude A left
+    in the band by the high-pass (four wheels agreeing), σ stays at the band-passed wave's RMS, A/√2
+    times the band-pass's gain at 50 m (0.96: 70 m is near), through its zero crossings."""
+    n, lam, amp = 6000, 50.0, 1e-4
+    x = 0.04 * np.arange(n)
+    u = amp * np.sin(2 * np.pi * x / lam)
+    r = np.repeat(u[:, None], 4, axis=1)
+    sig = _band_sigma_of([n], r, np.ones((n, 4)), np.zeros(n))[3000:]
+    assert sig.max() / sig.min() < 1.05 and 0.93 < np.mean(sig) / (amp / np.sqrt(2)) < 1.0, (sig.min(), sig.max())
+
+
 @pytest.mark.parametrize("name", ["S5", "F3", "T2"])
 def test_sigma_covers_the_band_error_per_rail(name):
     """σ covers |BP(estimate − truth)| at 90–99 % of the valid points of each rail (evaluation/coverage.py),
     on one scenario of each kind, 20 s: a shorter run holds too few waves of the band's long end (70 m) for
-    the figure to settle (bench/coverage.py: 0.92–0.99 over S0–S6, F1–F6, T1–T4 and seeds 1–3)."""
+    the figure to settle (bench/coverage.py: 0.92–0.98 over S0–S6, F1–F6, T1–T4 and seeds 1–3)."""
     from train_track_monitor.evaluation.coverage import TARGET, sigma_coverage
     res, _, prof, _ = _run(name, seed=3, duration_s=20.0)
     cv = sigma_coverage(prof, *truth_grid(res))

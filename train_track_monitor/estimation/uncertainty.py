@@ -11,7 +11,7 @@ input given its own model; the real error of the profile in the scored band
    every wave by ≈ √2 λ/λ_c (7 % at 50 m, 2.5 % at 18 m), which is 90 % of the
    band error's variance on every scenario (against the high-passed truth
    the error is 0.1–3 % of the band's RMS, against the truth 5–7 %). It is
-   known: u = r̄ − p is what the high-pass took away, and σ_hp² = MS(BP(u)²).
+   known: u = r̄ − p is what the high-pass took away, and σ_hp² its local power in the band.
    BP(u) is taken as b̄ − BP(p), b̄ = Σ ŵ_j BP(r_j) the wheels' consensus in the
    band (below): the same while the fusion weights stay, and where they change
    (a channel leaves or returns: the level is carried over, streaming.py, but
@@ -26,7 +26,17 @@ input given its own model; the real error of the profile in the scored band
    differencing keeps a change of the fusion weights (a channel leaving)
    from showing as a step.
 
-    σ² = MS_L(BP(u)²) + MS_W(s² Σ ŵ_j²) + ``floor_m``²
+    σ² = MS_E(½(g² + (g′/k)²)) + MS_W(s² Σ ŵ_j²) + ``floor_m``²,   g = BP(u),
+                                           k² = MS_L(g′²) / MS_L(g²)
+
+The first term is the local power of g = BP(u) taken from its envelope: for
+a wave A sin(kx), g² + (g′/k)² = A² at every point, where g² alone drops to
+zero twice a wave. k is g's RMS wavenumber over L = ``hp_window_m`` (40 m),
+g′ its backward difference. So the mean can be short, E = ``envelope_window_m``
+(15 m), and σ follows the error's envelope with less lag than a 40 m mean of
+g² (which, on T2 seed 1, read the high-pass's error 1.14–1.25× too high
+where the estimator's own long-wave error, a chainage registration of
+16–39 mm on 200–500 m there, cancels part of it: coverage 0.996).
 
 Common errors that neither term sees (the model's: a contact stiffness or a
 track off by 20–40 % reads 15–25 % off in the 1–3 m band, but that band holds
@@ -37,13 +47,11 @@ BP is a causal 4th-order Butterworth band-pass over the band, one pass: the
 scoring's band edges with the smallest delay a causal filter can have there
 (σ has to come out with the point; a second pass, the scoring's |B|², doubles
 the delay to ≈ 90 m at 40 m wavelengths and σ then arrives after the error
-it should cover: coverage 0.86–0.98 instead of 0.92–0.99). MS are means along
-the chainage, the high-pass term's over L = ``hp_window_m`` (40 m: about one
-wave of the band's long end, its envelope's correlation length; longer lags,
-shorter is noisy), the spread's over W = ``window_m`` (10 m, 250 points, 3
-degrees of freedom each: ≈ 750 for s²); after a (re)start each is the plain
-mean of what has come until the window is full (no start value to forget).
-Causal, so the node publishes σ with the profile, and the same as ``estimate``.
+it should cover). MS are means along the chainage (exponential, ``_Mean``),
+the spread's over W = ``window_m`` (10 m, 250 points, 3 degrees of freedom
+each: ≈ 750 for s²); after a (re)start each is the plain mean of what has
+come until the window is full (no start value to forget). Causal, so the
+node publishes σ with the profile, and the same as ``estimate``.
 
 Coverage (what σ is for, evaluation/coverage.py): |BP₀(estimate − truth)| ≤ 2σ,
 BP₀ the scoring's zero-phase 1–70 m band-pass, for 90–99 % of the points.
@@ -56,7 +64,43 @@ import numpy as np
 
 from ..detection import iir as signal   # scipy.signal's filters without importing it (start-up)
 
-from .fusion import SosStream
+_TINY = 1e-300
+
+
+class _Filter:
+    """scipy's sosfilt along the points of rows, in place: x signals × points, z signals × sections × 2
+    (C-contiguous float64). A block longer than ``max_n`` goes to scipy's compiled kernel itself
+    (iir.kernel: bit for bit ``sosfilt``, without its argument handling, ≈ 50 µs a call); a shorter one,
+    as the node emits (≈ 10 points), is one product [y, z'] = [z, x] Mₙ with Mₙ the kernel's responses
+    to each state and input impulse, made once per n (equal to the kernel to round-off)."""
+
+    def __init__(self, sos: np.ndarray, max_n: int = 64):
+        self.sos = np.ascontiguousarray(sos, dtype=float)
+        self.m = 2 * self.sos.shape[0]
+        self.max_n = max_n
+        self._M: dict[int, np.ndarray] = {}
+
+    def __call__(self, x: np.ndarray, z: np.ndarray) -> None:
+        n = x.shape[1]
+        if n > self.max_n:
+            signal.kernel()(self.sos, x, z)
+            return
+        M = self._M.get(n)
+        if M is None:
+            M = self._M[n] = self._responses(n)
+        out = np.concatenate([z.reshape(x.shape[0], self.m), x], axis=1) @ M
+        x[:] = out[:, :n]
+        z[:] = out[:, n:].reshape(z.shape)
+
+    def _responses(self, n: int) -> np.ndarray:
+        m = self.m
+        x = np.zeros((m + n, n))
+        x[m:] = np.eye(n)                                   # input impulses
+        z = np.zeros((m + n, m))
+        z[:m] = np.eye(m)                                   # state impulses
+        z = z.reshape(m + n, m // 2, 2)
+        signal.kernel()(self.sos, x, z)
+        return np.concatenate([x, z.reshape(m + n, m)], axis=1)
 
 
 @dataclass
@@ -65,7 +109,8 @@ class UncertaintyConfig:
     band_m: tuple[float, float] = (1.0, 70.0)   # the band σ claims (the scored bands' union)
     band_order: int = 4                        # Butterworth order of the band-pass (the scoring's)
     window_m: float = 10.0                     # averaging length of the wheels' spread
-    hp_window_m: float = 40.0                  # averaging length of the high-pass's error
+    hp_window_m: float = 40.0                  # averaging length of the high-pass error's wavenumber
+    envelope_window_m: float = 15.0            # averaging length of the high-pass error's envelope
     floor_m: float = 1e-7                      # below any real error
     # a 200 m segment's D1 standard deviation: the D1 gain (std ratio) is within ±3 % on
     # S0–S6, F1–F6, T1–T4 (bench/field.py, bench/trust.py); its ± is twice that
@@ -77,26 +122,34 @@ class UncertaintyConfig:
 
 
 class _Mean:
-    """A mean along the chainage over ``n`` points: the plain mean of what has come for the
-    first n points after a reset, an exponential mean (weight 1/n) after; state kept between blocks."""
+    """Means along the chainage over ``n`` points of one or more signals (rows): the plain mean of
+    what has come for the first n points after a reset, an exponential mean (weight 1/n) after;
+    state kept between blocks. The exponential mean is scipy's sosfilt kernel on one section
+    (lfilter([a], [1, a − 1]), ``_Filter``)."""
 
-    def __init__(self, n: float):
+    def __init__(self, n: float, rows: int = 1):
         self.a = min(1.0, 1.0 / n)
         self.n0 = int(np.ceil(1.0 / self.a))
-        self.k, self.m = 0, 0.0
-        self._ema = SosStream([[self.a, 0.0, 0.0, 1.0, -(1.0 - self.a), 0.0]], exact=False)  # lfilter([a], [1, a - 1])
+        self.k, self.m = 0, np.zeros(rows)
+        self._ema = _Filter(np.array([[self.a, 0.0, 0.0, 1.0, -(1.0 - self.a), 0.0]]))
+        self._z = np.zeros((rows, 1, 2))
 
     def __call__(self, v: np.ndarray) -> np.ndarray:
-        out = np.empty_like(v)
-        j = min(max(self.n0 - self.k, 0), v.size)          # points still in the growing window
+        """v (rows × points), C-contiguous, is overwritten with its means and returned."""
+        n = v.shape[1]
+        j = min(max(self.n0 - self.k, 0), n)               # points still in the growing window
         if j:
-            out[:j] = (self.m * self.k + np.cumsum(v[:j])) / (self.k + np.arange(1, j + 1))
-            self.m, self.k = float(out[j - 1]), self.k + j
-        if j < v.size:
-            a = self.a
-            out[j:], _ = self._ema(v[j:], np.array([[(1.0 - a) * self.m, 0.0]]))
-            self.m, self.k = float(out[-1]), self.k + v.size - j
-        return out
+            v[:, :j] = (self.m[:, None] * self.k + np.cumsum(v[:, :j], axis=1)) / (self.k + np.arange(1, j + 1))
+            self.m, self.k = v[:, j - 1].copy(), self.k + j
+        if j < n:
+            self._z[:, 0, 0] = (1.0 - self.a) * self.m
+            self._z[:, 0, 1] = 0.0
+            w = v if j == 0 else np.ascontiguousarray(v[:, j:])
+            self._ema(w, self._z)                           # in place
+            if j:
+                v[:, j:] = w
+            self.m, self.k = v[:, -1].copy(), self.k + n - j
+        return v
 
 
 class _History:
@@ -146,45 +199,62 @@ class BandSigma:
         self.cfg = config or UncertaintyConfig()
         c = self.cfg
         self.dx_m = dx_m
-        self.sos = SosStream(signal.butter(c.band_order, [1.0 / c.band_m[1], 1.0 / c.band_m[0]], btype="bandpass",
-                                           fs=1.0 / dx_m, output="sos"), exact=False)
+        self.band = _Filter(signal.butter(c.band_order, [1.0 / c.band_m[1], 1.0 / c.band_m[0]], btype="bandpass",
+                                          fs=1.0 / dx_m, output="sos"))
+        self._zi = signal.sosfilt_zi(self.band.sos)                                  # sections × 2, a unit step's
         self.rail_cols = rail_cols
         self.reset()
 
     def reset(self) -> None:
         """A new stretch: the filters and means start afresh (the history of σ stays)."""
-        self._zw: dict[str, np.ndarray] = {}
-        self._zp: dict[str, np.ndarray] = {}
-        self._ms: dict[str, tuple[_Mean, _Mean]] = {}
+        self._state: dict[str, dict] = {}
         self._spread = {rail: np.zeros(0) for rail in self.rail_cols}
         if not hasattr(self, "_hist"):
             self._hist = _History(list(self.rail_cols))
 
+    def _start(self, first: np.ndarray) -> dict:
+        """A rail's filters in steady state at its first values (wheels, then the published profile)."""
+        c, dx = self.cfg, self.dx_m
+        return {"z": np.ascontiguousarray(first[:, None, None] * self._zi[None]), "g": None,
+                "k": _Mean(c.hp_window_m / dx, rows=2), "env": _Mean(c.envelope_window_m / dx),
+                "spread": _Mean(c.window_m / dx)}
+
     def sigma(self, rail: str, r: np.ndarray, weights: np.ndarray, published: np.ndarray) -> np.ndarray:
         """σ (m) at each point of a rail's block: r (points × wheels of the rail), the fusion's
         weights (0 for a wheel left out), the published (fused, high-passed) profile."""
-        if not published.size:
+        n = published.size
+        if not n:
             return np.zeros(0)
         c = self.cfg
-        if rail not in self._zw:                             # start in steady state at the first values
-            zi = self.sos.zi()
-            self._zw[rail] = zi[:, :, None] * r[0][None, None, :]
-            self._zp[rail] = zi * published[0]
-            self._ms[rail] = (_Mean(c.hp_window_m / self.dx_m), _Mean(c.window_m / self.dx_m))
-        b, self._zw[rail] = self.sos(r, self._zw[rail])                                 # b_j = BP(r_j)
-        bp, self._zp[rail] = self.sos(published, self._zp[rail])                        # BP(p)
+        nw = r.shape[1]
+        work = np.empty((nw + 1, n))                     # signals × points: the kernel's layout, in place
+        work[:nw] = r.T
+        work[nw] = published
+        st = self._state.get(rail)
+        if st is None:
+            st = self._state[rail] = self._start(work[:, 0].copy())
+        self.band(work, st["z"])                                      # b_j = BP(r_j), BP(p)
+        b, bp = work[:nw].T, work[nw]
         wn = weights / weights.sum(axis=1, keepdims=True)
         bbar = (wn * b).sum(axis=1)                                                     # b̄ = Σ ŵ_j b_j
         g = bbar - bp                       # = BP(u) while the weights stay, and the switch's transient
+        q = np.empty((2, n))                                                            # g², g'²
+        q[0] = g ** 2
+        q[1, 0] = g[0] - (g[0] if st["g"] is None else st["g"])
+        q[1, 1:] = np.diff(g)
+        q[1] = (q[1] / self.dx_m) ** 2
+        st["g"] = float(g[-1])
+        k2 = q.copy()
+        st["k"](k2)                                                     # MS_K(g²), MS_K(g'²): k² their ratio
+        env = (0.5 * (q[0] + q[1] * (k2[0] / np.maximum(k2[1], _TINY))))[None, :]   # ½(g² + (g'/k)²)
         use = weights > 0
-        n = np.maximum(use.sum(axis=1), 1)
+        m = np.maximum(use.sum(axis=1), 1)
         dev = b - bbar[:, None]                                                         # b_j − b̄
-        s2 = (dev ** 2 * use).sum(axis=1) / np.maximum(n - 1, 1)                        # s²
-        ms_hp, ms_sp = self._ms[rail]
-        carried = s2 * (wn ** 2 * use).sum(axis=1)              # var(Σ ŵ_j e_j) = s² Σ ŵ_j² (s²/n, equal weights)
-        spread2 = ms_sp(carried) + c.floor_m ** 2
+        s2 = (dev ** 2 * use).sum(axis=1) / np.maximum(m - 1, 1)                        # s²
+        carried = (s2 * (wn ** 2 * use).sum(axis=1))[None, :]   # var(Σ ŵ_j e_j) = s² Σ ŵ_j² (s²/n, equal weights)
+        spread2 = st["spread"](carried)[0] + c.floor_m ** 2
         self._spread[rail] = np.sqrt(spread2)                    # the defects' depth σ (``bounds``)
-        return np.sqrt(ms_hp(g ** 2) + spread2)
+        return np.sqrt(st["env"](env)[0] + spread2)
 
     def bounds(self, x_m: np.ndarray, defects: list[dict], quality: list[dict], chainage_sigma_m
                ) -> tuple[list[dict], list[dict]]:
