@@ -16,6 +16,7 @@ import time
 
 import numpy as np
 
+from train_track_monitor.estimation.settings import config_from_values
 from train_track_monitor.estimation.setup import build_estimator
 from train_track_monitor.estimation.streaming import ProfileBlock
 from train_track_monitor.evaluation.coverage import sigma_coverage
@@ -27,13 +28,20 @@ from train_track_monitor.pipeline.recording import Recording, truth_grid
 from train_track_monitor.sim.scenarios import SCENARIOS, simulate_scenario
 
 
+def _estimator(scn, fs_Hz: float, values: dict | None = None):
+    """The estimator as ``estimate`` builds it for a scenario's bag: the model, track and sensor
+    filter the scenario gives (``estimator_given``: F2's anti-alias filter too), ``values`` on top."""
+    given = scn.estimator_given()
+    values = {**{k: given[k] for k in ("accel_lowpass_order", "accel_lowpass_Hz") if k in given}, **(values or {})}
+    modes = None if scn.estimator_model == "full" else default_modes(given["track"] or None)
+    return build_estimator(None, modes, fs_Hz, config_from_values(values), track=given["track"] or None)[1]
+
+
 def run(name: str, seed: int, duration_s: float | None = None):
     scn = SCENARIOS[name]
     res = simulate_scenario(scn, seed=seed, duration_s=duration_s)
     rec = Recording.from_run(res)
-    track = scn.estimator_track or None                  # what a field scenario gives the estimator
-    _, est, _ = build_estimator(None, None if scn.estimator_model == "full" else default_modes(track), res.fs_Hz,
-                                track=track)
+    est = _estimator(scn, res.fs_Hz)
     est.chain.released_log = released = []
     t0 = time.perf_counter()
     prof = ProfileBlock.concat(feed_recording(rec, est))
@@ -135,16 +143,13 @@ FAULTS = {"bias": (1, "biased", _bias), "dead": (3, "dead", _dead), "gain -8 %":
 def health_run(name: str, seed: int, fault: str | None = None, duration_s: float | None = 20.0) -> dict:
     """Sensor health's report of a scenario run as ``estimate`` makes it (the scenario's given model,
     track and sensor filter), with one of ``FAULTS`` injected into what the estimator receives."""
-    from train_track_monitor.estimation.settings import config_from_values
     scn = SCENARIOS[name]
     res = simulate_scenario(scn, seed=seed, duration_s=duration_s)
     rec = Recording.from_run(res)
-    given = scn.estimator_given()
-    values = {k: given[k] for k in ("accel_lowpass_order", "accel_lowpass_Hz") if k in given}
+    values: dict = {}
     if fault is not None:
         FAULTS[fault][2](rec.accel, FAULTS[fault][0], values)
-    modes = None if scn.estimator_model == "full" else default_modes(given["track"] or None)
-    _, est, _ = build_estimator(None, modes, res.fs_Hz, config_from_values(values), track=given["track"] or None)
+    est = _estimator(scn, res.fs_Hz, values)
     feed_recording(rec, est)
     return est.health.report()
 
