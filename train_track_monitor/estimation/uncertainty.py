@@ -34,9 +34,10 @@ a wave A sin(kx), g² + (g′/k)² = A² at every point, where g² alone drops t
 zero twice a wave. k is g's RMS wavenumber over L = ``hp_window_m`` (40 m),
 g′ its backward difference. So the mean can be short, E = ``envelope_window_m``
 (15 m), and σ follows the error's envelope with less lag than a 40 m mean of
-g² (which, on T2 seed 1, read the high-pass's error 1.14–1.25× too high
-where the estimator's own long-wave error, a chainage registration of
-16–39 mm on 200–500 m there, cancels part of it: coverage 0.996).
+g², the term before: on seed 1 that read 1.14–1.25× the high-pass's error
+(RMS), which the estimator's own long-wave error used up on S2 and T1 but
+not on T2, where it is a chainage registration of 16–39 mm (200–500 m) that
+cancels part of the high-pass's error: coverage 0.996, now 0.983.
 
 Common errors that neither term sees (the model's: a contact stiffness or a
 track off by 20–40 % reads 15–25 % off in the 1–3 m band, but that band holds
@@ -122,34 +123,59 @@ class UncertaintyConfig:
 
 
 class _Mean:
-    """Means along the chainage over ``n`` points of one or more signals (rows): the plain mean of
-    what has come for the first n points after a reset, an exponential mean (weight 1/n) after;
-    state kept between blocks. The exponential mean is scipy's sosfilt kernel on one section
-    (lfilter([a], [1, a − 1]), ``_Filter``)."""
+    """Means along the chainage of rows of signals, row i over ``n_points[i]`` points: the plain
+    mean of what has come for its first n points after a reset, an exponential mean (weight
+    a = 1/n) after, y_j = a x_j + (1 − a) y_{j−1}; state kept between blocks. A block longer than
+    ``max_n`` runs scipy's sosfilt kernel on that one section (lfilter([a], [1, a − 1])); a
+    shorter one, as the node emits, is one product with the block's impulse responses,
+    T_ij = a (1 − a)^(j−i) (j ≥ i) and (1 − a)^(j+1) for the last mean, made once per n."""
 
-    def __init__(self, n: float, rows: int = 1):
-        self.a = min(1.0, 1.0 / n)
-        self.n0 = int(np.ceil(1.0 / self.a))
-        self.k, self.m = 0, np.zeros(rows)
-        self._ema = _Filter(np.array([[self.a, 0.0, 0.0, 1.0, -(1.0 - self.a), 0.0]]))
-        self._z = np.zeros((rows, 1, 2))
+    def __init__(self, n_points: list[float], max_n: int = 64):
+        self.a = np.minimum(1.0, 1.0 / np.asarray(n_points, float))
+        self.n0 = np.ceil(1.0 / self.a).astype(int)
+        self._grown = int(self.n0.max())                   # points after which every row is exponential
+        self.k, self.m = 0, np.zeros(self.a.size)
+        self._sos = [np.array([[a, 0.0, 0.0, 1.0, -(1.0 - a), 0.0]]) for a in self.a]
+        self.max_n = max_n
+        self._T: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def __call__(self, v: np.ndarray) -> np.ndarray:
         """v (rows × points), C-contiguous, is overwritten with its means and returned."""
         n = v.shape[1]
-        j = min(max(self.n0 - self.k, 0), n)               # points still in the growing window
-        if j:
-            v[:, :j] = (self.m[:, None] * self.k + np.cumsum(v[:, :j], axis=1)) / (self.k + np.arange(1, j + 1))
-            self.m, self.k = v[:, j - 1].copy(), self.k + j
-        if j < n:
-            self._z[:, 0, 0] = (1.0 - self.a) * self.m
-            self._z[:, 0, 1] = 0.0
-            w = v if j == 0 else np.ascontiguousarray(v[:, j:])
-            self._ema(w, self._z)                           # in place
-            if j:
-                v[:, j:] = w
-            self.m, self.k = v[:, -1].copy(), self.k + n - j
+        if self.k < self._grown:                          # a row still in its growing window
+            for i in range(self.a.size):
+                self._row(i, v[i:i + 1])
+        elif n > self.max_n:
+            for i in range(self.a.size):
+                self._ema(i, v[i:i + 1])
+        else:
+            T, P = self._T.get(n) or self._responses(n)
+            v[:] = (v[:, None, :] @ T)[:, 0, :] + self.m[:, None] * P
+        self.m, self.k = v[:, -1].copy(), self.k + n
         return v
+
+    def _row(self, i: int, v: np.ndarray) -> None:
+        n, k = v.shape[1], self.k
+        j = min(max(int(self.n0[i]) - k, 0), n)            # points still in the growing window
+        if j:
+            v[0, :j] = (self.m[i] * k + np.cumsum(v[0, :j])) / (k + np.arange(1, j + 1))
+            self.m[i] = v[0, j - 1]
+        if j < n:
+            w = np.ascontiguousarray(v[:, j:])
+            self._ema(i, w)
+            v[0, j:] = w[0]
+
+    def _ema(self, i: int, v: np.ndarray) -> None:
+        z = np.array([[[(1.0 - self.a[i]) * self.m[i], 0.0]]])
+        signal.kernel()(self._sos[i], v, z)                # in place
+
+    def _responses(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        d = np.arange(n)[None, :] - np.arange(n)[:, None]  # j − i
+        c = (1.0 - self.a)[:, None, None]
+        T = np.where(d >= 0, self.a[:, None, None] * c ** np.maximum(d, 0), 0.0)
+        P = (1.0 - self.a)[:, None] ** np.arange(1, n + 1)[None, :]
+        self._T[n] = (T, P)
+        return T, P
 
 
 class _History:
@@ -216,8 +242,8 @@ class BandSigma:
         """A rail's filters in steady state at its first values (wheels, then the published profile)."""
         c, dx = self.cfg, self.dx_m
         return {"z": np.ascontiguousarray(first[:, None, None] * self._zi[None]), "g": None,
-                "k": _Mean(c.hp_window_m / dx, rows=2), "env": _Mean(c.envelope_window_m / dx),
-                "spread": _Mean(c.window_m / dx)}
+                "means": _Mean([c.hp_window_m / dx, c.hp_window_m / dx, c.window_m / dx]),
+                "env": _Mean([c.envelope_window_m / dx])}
 
     def sigma(self, rail: str, r: np.ndarray, weights: np.ndarray, published: np.ndarray) -> np.ndarray:
         """σ (m) at each point of a rail's block: r (points × wheels of the rail), the fusion's
@@ -225,7 +251,6 @@ class BandSigma:
         n = published.size
         if not n:
             return np.zeros(0)
-        c = self.cfg
         nw = r.shape[1]
         work = np.empty((nw + 1, n))                     # signals × points: the kernel's layout, in place
         work[:nw] = r.T
@@ -233,26 +258,28 @@ class BandSigma:
         st = self._state.get(rail)
         if st is None:
             st = self._state[rail] = self._start(work[:, 0].copy())
-        self.band(work, st["z"])                                      # b_j = BP(r_j), BP(p)
-        b, bp = work[:nw].T, work[nw]
-        wn = weights / weights.sum(axis=1, keepdims=True)
-        bbar = (wn * b).sum(axis=1)                                                     # b̄ = Σ ŵ_j b_j
+        self.band(work, st["z"])                                                # b_j = BP(r_j), BP(p)
+        b, bp = work[:nw], work[nw]
+        wn = weights.T / weights.sum(axis=1)
+        bbar = (wn * b).sum(axis=0)                                                     # b̄ = Σ ŵ_j b_j
         g = bbar - bp                       # = BP(u) while the weights stay, and the switch's transient
-        q = np.empty((2, n))                                                            # g², g'²
-        q[0] = g ** 2
+        q = np.empty((3, n))                                    # g², g′², s² Σ ŵ_j²
+        np.multiply(g, g, out=q[0])
         q[1, 0] = g[0] - (g[0] if st["g"] is None else st["g"])
-        q[1, 1:] = np.diff(g)
-        q[1] = (q[1] / self.dx_m) ** 2
+        np.subtract(g[1:], g[:-1], out=q[1, 1:])
+        q[1] *= q[1] / self.dx_m ** 2
         st["g"] = float(g[-1])
-        k2 = q.copy()
-        st["k"](k2)                                                     # MS_K(g²), MS_K(g'²): k² their ratio
-        env = (0.5 * (q[0] + q[1] * (k2[0] / np.maximum(k2[1], _TINY))))[None, :]   # ½(g² + (g'/k)²)
-        use = weights > 0
-        m = np.maximum(use.sum(axis=1), 1)
-        dev = b - bbar[:, None]                                                         # b_j − b̄
-        s2 = (dev ** 2 * use).sum(axis=1) / np.maximum(m - 1, 1)                        # s²
-        carried = (s2 * (wn ** 2 * use).sum(axis=1))[None, :]   # var(Σ ŵ_j e_j) = s² Σ ŵ_j² (s²/n, equal weights)
-        spread2 = st["spread"](carried)[0] + c.floor_m ** 2
+        d2 = (b - bbar) ** 2                                                            # (b_j − b̄)²
+        if weights.all():                                       # every wheel in (the same sums, fewer steps)
+            s2 = d2.sum(axis=0) / max(nw - 1, 1)                                        # s²
+            q[2] = s2 * (wn * wn).sum(axis=0)
+        else:
+            use = weights.T > 0
+            s2 = (d2 * use).sum(axis=0) / np.maximum(use.sum(axis=0) - 1, 1)
+            q[2] = s2 * (wn * wn * use).sum(axis=0)             # var(Σ ŵ_j e_j) = s² Σ ŵ_j² (s²/n, equal weights)
+        ms = st["means"](q.copy())                              # MS_L(g²), MS_L(g′²): k² their ratio; MS_W
+        env = (0.5 * (q[0] + q[1] * (ms[0] / np.maximum(ms[1], _TINY))))[None, :]     # ½(g² + (g′/k)²)
+        spread2 = ms[2] + self.cfg.floor_m ** 2
         self._spread[rail] = np.sqrt(spread2)                    # the defects' depth σ (``bounds``)
         return np.sqrt(st["env"](env)[0] + spread2)
 
