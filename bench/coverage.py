@@ -4,7 +4,8 @@ target 0.90–0.99 in every cell. Also the median σ and the band-passed error's
 says how σ compares with the error it claims (a Gaussian error at σ: RMS/σ = 1). Where the run has
 defects: the fraction of matched ones whose depth and location errors are within their ± (≈ 95 %).
 
-run: python bench/coverage.py [--seed N] [--duration S] [--only S2,F1,...]
+run: python bench/coverage.py [--seed N[,N...]] [--duration S] [--only S2,F1,...]
+(issue 13's table: --seed 1,2,3, the 102 cells of S0–S6, F1–F6, T1–T4 × 3 seeds × 2 rails)
 """
 from __future__ import annotations
 
@@ -61,26 +62,28 @@ def _defect_cells(dc: dict | None) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seed", type=int, default=2)
+    ap.add_argument("--seed", default="2", help="seed, or comma-separated seeds (default 2)")
     ap.add_argument("--duration", type=float, default=20.0, help="seconds per run (default 20)")
     ap.add_argument("--only", default="", help="comma-separated scenarios (default: S0-S6, F1-F6, T1-T4)")
     a = ap.parse_args()
     names = a.only.split(",") if a.only else [n for n in SCENARIOS if n[0] in "SFT"]
-    print(f"== sigma coverage, seed {a.seed}, {a.duration:g} s runs: |BP(est - truth)| <= 2 sigma "
-          f"(target {TARGET[0]:.2f}-{TARGET[1]:.2f}) ==")
-    print("scen   left   right  pooled   points l/r    median sigma l/r (um)   rms err l/r (um)   ok   s")
-    bad = 0
-    for name in names:
-        t0 = time.perf_counter()
-        cv, _ = scenario_coverage(name, a.seed, a.duration)
-        ok = all(TARGET[0] <= cv[r]["coverage"] <= TARGET[1] for r in ("left", "right"))
-        bad += not ok
-        L, R = cv["left"], cv["right"]
-        print(f"{name:5s}  {L['coverage']:.3f}  {R['coverage']:.3f}  {cv['pooled']:.3f}    "
-              f"{L['points']:5d}/{R['points']:5d}   {1e6 * L['median_sigma_m']:7.1f} / {1e6 * R['median_sigma_m']:7.1f}"
-              f"      {1e6 * L['rms_error_m']:6.1f} / {1e6 * R['rms_error_m']:6.1f}    {'yes' if ok else 'NO '}"
-              f"  {time.perf_counter() - t0:4.0f}" + _defect_cells(cv["defects"]), flush=True)
-    print(f"cells outside the target: {bad} scenario(s)")
+    bad = cells = 0
+    for seed in [int(v) for v in a.seed.split(",")]:
+        print(f"== sigma coverage, seed {seed}, {a.duration:g} s runs: |BP(est - truth)| <= 2 sigma "
+              f"(target {TARGET[0]:.2f}-{TARGET[1]:.2f}) ==")
+        print("scen   left   right  pooled   points l/r    median sigma l/r (um)   rms err l/r (um)   ok   s")
+        for name in names:
+            t0 = time.perf_counter()
+            cv, _ = scenario_coverage(name, seed, a.duration)
+            out = [not TARGET[0] <= cv[r]["coverage"] <= TARGET[1] for r in ("left", "right")]
+            bad, cells = bad + sum(out), cells + 2
+            L, R = cv["left"], cv["right"]
+            print(f"{name:5s}  {L['coverage']:.3f}  {R['coverage']:.3f}  {cv['pooled']:.3f}    "
+                  f"{L['points']:5d}/{R['points']:5d}   {1e6 * L['median_sigma_m']:7.1f} / "
+                  f"{1e6 * R['median_sigma_m']:7.1f}      {1e6 * L['rms_error_m']:6.1f} / {1e6 * R['rms_error_m']:6.1f}"
+                  f"    {'NO ' if any(out) else 'yes'}  {time.perf_counter() - t0:4.0f}" + _defect_cells(cv["defects"]),
+                  flush=True)
+    print(f"cells outside the target: {bad} of {cells} (scenario x rail x seed)")
 
 
 if __name__ == "__main__":
