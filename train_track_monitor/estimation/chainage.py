@@ -95,16 +95,21 @@ class ChainageFusion:
             for a in range(len(cols)):
                 for b in range(a + 1, len(cols)):
                     self.pairs.append((cols[a], cols[b], float(self.delay[cols[b]] - self.delay[cols[a]])))
+        # the pairs as arrays (front wheel, rear wheel, baseline m): every pair is searched in one pass
+        self._pi = np.array([p[0] for p in self.pairs], np.int64)
+        self._pj = np.array([p[1] for p in self.pairs], np.int64)
+        self._pd = np.array([p[2] for p in self.pairs], float)
         self.n_wheels = self.delay.size
         self.n_win = int(round(c.window_s * self.fs))
         self.n_maxlag = int(round(c.max_delay_s * self.fs))
         self.lag_cells = int(np.ceil((c.window_s + c.max_delay_s) / c.cell_s)) + 1
         self.t0: int | None = None        # stamp of cell 0's start: the first odometry message
-        # raw odometry
-        self._ot: list[int] = []
-        self._oq: list[float] = []        # ξ: odometry distance, continuous across fixes
+        # raw odometry: stamps and ξ, the odometry distance, continuous across fixes
+        self._ot = np.zeros(0, np.int64)
+        self._oq = np.zeros(0)
         self._last_sv = (0.0, 0.0)
-        self._queue: list[tuple[int, float, float, bool]] = []   # (t, s, v, fix) not yet released
+        # messages not yet released: stamp, chainage, speed, whether a fix
+        self._qt, self._qs, self._qv, self._qf = np.zeros(0, np.int64), np.zeros(0), np.zeros(0), np.zeros(0, bool)
         self._anchor: tuple[float, int] | None = None            # (s_fix, t_fix)
         # cells and normal equations of the open ones (information form)
         # the final cells, compact (8 bytes a cell and figure: an hour is 36 000 cells): the fused
@@ -118,6 +123,11 @@ class ChainageFusion:
         self._cnt = np.zeros(64, np.int64)
         self._top = -1
         self._next_point: int | None = None
+        self._smooth: dict[tuple[int, int], tuple] = {}   # the smoothness prior's matrices per (open, prev) cells
+        self._wpts = np.arange(WINDOW_POINTS) + 0.5
+        self._steps = np.arange(self.n_win + self.n_maxlag + 1)
+        self._steps_f, self._steps_nw = self._steps.astype(float), self._steps * self.n_wheels
+        self._csum = (np.zeros(0), np.zeros(0))          # running sums of the signals and their squares
         self.measurements = 0
         self.rejected = 0
         self.fixes = 0
@@ -133,32 +143,63 @@ class ChainageFusion:
         self._st = np.zeros(0, np.int64)
         self._sr = np.zeros((0, self.n_wheels))
         self._sv = np.zeros((0, self.n_wheels), bool)
-        self._track: dict[tuple[int, int], float] = {}
+        # each pair's track: whether its last search found the peak, that lag (samples) and its drift rate
+        self._trk_has = np.zeros(len(self.pairs), bool)
+        self._trk_lag = np.zeros(len(self.pairs))
+        self._trk_rate = np.zeros(len(self.pairs))
 
     def add_odometry(self, stamp_ns: int, chainage_m: float, speed_mps: float, variance_m2: float = 0.0
                      ) -> list[tuple[int, float, float]]:
         """One raw odometry message; returns the corrected messages now final (stamp, s, v)."""
-        if self._ot and stamp_ns <= self._ot[-1]:
+        return self.add_odometry_many(np.array([stamp_ns], np.int64), np.array([chainage_m], float),
+                                      np.array([speed_mps], float), np.array([variance_m2], float))
+
+    def add_odometry_many(self, stamps_ns: np.ndarray, chainage_m: np.ndarray, speed_mps: np.ndarray,
+                          variance_m2: np.ndarray | None = None) -> list[tuple[int, float, float]]:
+        """Raw odometry messages in arrival order, as ``add_odometry`` one after the other would
+        take them (the same corrected messages, in one vectorised pass where no measurement
+        point falls between them); returns the corrected messages now final (stamp, s, v)."""
+        st = np.asarray(stamps_ns, np.int64)
+        s, v = np.asarray(chainage_m, float), np.asarray(speed_mps, float)
+        var = np.zeros(st.size) if variance_m2 is None else np.asarray(variance_m2, float)
+        if not st.size:
             return []
-        fix = 0.0 <= variance_m2 < self.cfg.fix_variance_m2
-        if not self._ot:
-            q, fix = 0.0, True                              # the start gives the chainage
+        prev = self._ot[-1] if self._ot.size else np.iinfo(np.int64).min
+        keep = st > np.maximum.accumulate(np.r_[prev, st[:-1]])    # not after the last one kept: ignored
+        if not keep.all():
+            st, s, v, var = st[keep], s[keep], v[keep], var[keep]
+            if not st.size:
+                return []
+        fix = (0.0 <= var) & (var < self.cfg.fix_variance_m2)
+        first = not self._ot.size
+        if first:
+            fix[0] = True                                   # the start gives the chainage
             if self.t0 is None:
-                self.t0 = int(stamp_ns)
-        else:
-            ps, pv = self._last_sv
-            if fix:                                         # a fix resets the odometer: bridge with the speeds
-                q = self._oq[-1] + 0.5 * (pv + speed_mps) * (stamp_ns - self._ot[-1]) * 1e-9
-            else:
-                q = self._oq[-1] + (chainage_m - ps)
-        self._last_sv = (float(chainage_m), float(speed_mps))
-        self._ot.append(int(stamp_ns))
-        self._oq.append(float(q))
-        self._queue.append((int(stamp_ns), float(chainage_m), float(speed_mps), fix))
-        if fix and (not self.fix_log or variance_m2 > 0 or self.fix_log[-1][1] > 0):
-            self.fix_log.append((float(chainage_m), max(float(variance_m2), 0.0)))
-        self._advance()
-        return self._release(final=False)
+                self.t0 = int(st[0])
+        ps, pv = self._last_sv
+        pt = st[0] if first else self._ot[-1]
+        # ξ: a fix resets the odometer (bridged with the speeds), else the odometer's step
+        step = np.where(fix, 0.5 * (np.r_[pv, v[:-1]] + v) * (st - np.r_[pt, st[:-1]]) * 1e-9, s - np.r_[ps, s[:-1]])
+        if first:
+            step[0] = 0.0
+        q = np.cumsum(np.r_[0.0 if first else self._oq[-1], step])[1:]
+        self._last_sv = (float(s[-1]), float(v[-1]))
+        self._log_fixes(s[fix], var[fix])
+        out: list[tuple[int, float, float]] = []
+        i = 0
+        while i < st.size:
+            k = self._next_trigger(st, i)               # the message whose arrival runs a measurement point
+            if k > i:                                   # the ones before it: nothing to measure
+                self._append(st[i:k], q[i:k], s[i:k], v[i:k], fix[i:k])
+                out += self._release(final=False)
+            if k < st.size:
+                self._append(st[k:k + 1], q[k:k + 1], s[k:k + 1], v[k:k + 1], fix[k:k + 1])
+                self._advance()
+                out += self._release(final=False)
+            i = k + 1
+        if self._head_ns() is not None:
+            self._trim()
+        return out
 
     def add_signals(self, stamps_ns: np.ndarray, r_m: np.ndarray, valid: np.ndarray
                     ) -> list[tuple[int, float, float]]:
@@ -227,16 +268,45 @@ class ChainageFusion:
     # ---------------------------------------------------------- internals
     def _head_ns(self) -> int | None:
         """Data time both streams have reached."""
-        if not self._ot or not self._st.size:
+        if not self._ot.size or not self._st.size:
             return None
-        return min(self._ot[-1], int(self._st[-1]))
+        return min(int(self._ot[-1]), int(self._st[-1]))
 
     def _cell_start(self, c: int) -> int:
         return self.t0 + int(round(c * self.cfg.cell_s * 1e9))
 
+    def _cell_starts(self, c: np.ndarray) -> np.ndarray:
+        """``_cell_start`` of many cells (the same rounding)."""
+        return self.t0 + np.rint(c * self.cfg.cell_s * 1e9).astype(np.int64)
+
     def _xi(self, t_ns) -> np.ndarray:
-        ot = np.asarray(self._ot, np.int64)
+        ot = self._ot
         return np.interp((np.asarray(t_ns, np.int64) - ot[0]).astype(float), (ot - ot[0]).astype(float), self._oq)
+
+    def _append(self, st: np.ndarray, q: np.ndarray, s: np.ndarray, v: np.ndarray, fix: np.ndarray) -> None:
+        """Messages kept: the raw odometry and the queue of those to release."""
+        self._ot, self._oq = np.concatenate([self._ot, st]), np.concatenate([self._oq, q])
+        self._qt, self._qs = np.concatenate([self._qt, st]), np.concatenate([self._qs, s])
+        self._qv, self._qf = np.concatenate([self._qv, v]), np.concatenate([self._qf, fix])
+
+    def _log_fixes(self, s: np.ndarray, var: np.ndarray) -> None:
+        """The fixes' chainage and variance (``chainage_sigma_m``): every one with a variance, and
+        of a run of exact ones (variance 0) only the first."""
+        if not s.size:
+            return
+        prev_var = np.r_[self.fix_log[-1][1] > 0 if self.fix_log else True, var[:-1] > 0]
+        take = prev_var | (var > 0)
+        self.fix_log += list(zip(s[take].tolist(), np.maximum(var[take], 0.0).tolist()))
+
+    def _next_trigger(self, st: np.ndarray, i: int) -> int:
+        """The first of the messages st[i:] whose arrival lets the data reach the next
+        measurement point (st.size if none does)."""
+        if not self._st.size:
+            return st.size
+        nxt = self._cell_start(self._next_point if self._next_point is not None else 1)
+        if int(self._st[-1]) < nxt:
+            return st.size
+        return i + int(np.searchsorted(st[i:], nxt))
 
     def _advance(self) -> None:
         """Run every measurement point (cell end) the data reach."""
@@ -245,136 +315,175 @@ class ChainageFusion:
             return
         if self._next_point is None:
             self._next_point = 1
-        sig = None
-        while self._cell_start(self._next_point) <= head:
-            m = self._next_point
-            if sig is None:                                    # the samples do not change in this loop
-                h = self.cfg.diff_samples
-                sig = self._sr[h:] - self._sr[:-h]             # r(t) − r(t − h); sig[k] belongs to sample k + h
-                ok = self._sv[h:] & self._sv[:-h]
-                bad = None if ok.all() else np.vstack([np.zeros((1, ok.shape[1]), np.int64),
-                                                       np.cumsum(~ok, axis=0)])
-            self._measure(m, sig, ok, bad)
-            self._next_point += 1
-            if m % SOLVE_EVERY == 0:
-                self._solve(final_upto=m - self.lag_cells)
+        if self._cell_start(self._next_point) <= head:
+            self._measure_points(*self._points_upto(self._next_point, head))
         self._trim()
 
-    def _measure(self, m: int, sig: np.ndarray, ok: np.ndarray, bad: np.ndarray | None) -> None:
-        """Correlate every pair over the rear window ending at the start of cell m (``sig``: the
-        differenced signals, ``ok`` where they are valid, ``bad`` its running count of invalid
-        samples per wheel, None when all are valid)."""
+    def _points_upto(self, m0: int, head: int) -> tuple[np.ndarray, np.ndarray]:
+        """The measurement points m0, m0 + 1, … whose cell starts are at or before head, and those starts."""
+        k = max(int((head - self.t0) * 1e-9 / self.cfg.cell_s) - m0 + 3, 1)
+        while True:
+            ms = np.arange(m0, m0 + k)
+            starts = self._cell_starts(ms)
+            n = int(np.searchsorted(starts, head, side="right"))
+            if n < k:
+                return ms[:n], starts[:n]
+            k *= 2
+
+    def _measure_points(self, ms: np.ndarray, t_end: np.ndarray) -> None:
+        """Measure at the points ms (cell starts t_end) in turn, fitting every SOLVE_EVERY: what does
+        not depend on the pairs' tracks (the windows, the odometry's speed) for all of them at once."""
         c = self.cfg
-        t_end = self._cell_start(m)
+        h = c.diff_samples
         st = self._st
-        end = int(np.searchsorted(st, t_end, side="right")) - 1
+        sig = self._sr[h:] - self._sr[:-h]                 # r(t) − r(t − h); sig[k] belongs to sample k + h
+        ok = self._sv[h:] & self._sv[:-h]
+        bad = None if ok.all() else np.vstack([np.zeros((1, ok.shape[1]), np.int64), np.cumsum(~ok, axis=0)])
+        csum = np.zeros((2, sig.shape[0] + 1, sig.shape[1]))
+        np.cumsum(sig, axis=0, out=csum[0, 1:])
+        np.cumsum(sig * sig, axis=0, out=csum[1, 1:])
+        self._csum = (csum[0].reshape(-1), csum[1].reshape(-1))
+        end = np.searchsorted(st, t_end, side="right") - 1
         a = end - self.n_win + 1
-        if a < 0 or end <= a or end >= st.size:              # no full window (a slow rate, the start)
-            return
-        dt = (st[end] - st[a]) * 1e-9 / (end - a)
-        if abs(dt * self.fs - 1.0) > 0.01:                   # a hole inside the window
-            return
-        xa, xb = self._xi(np.array([st[a], st[end]]))
-        v_odo = (xb - xa) / ((end - a) * dt)
+        full = (a >= 0) & (end > a) & (end < st.size)       # no full window: a slow rate, the start
+        ai, ei = np.clip(a, 0, st.size - 1), np.clip(end, 0, st.size - 1)
+        dt = (st[ei] - st[ai]) * 1e-9 / (end - a)
+        full &= ~(np.abs(dt * self.fs - 1.0) > 0.01)       # a hole inside the window
+        xi = self._xi(np.r_[st[ai], st[ei]])
+        v_odo = (xi[ms.size:] - xi[:ms.size]) / ((end - a) * dt)
+        if bad is None:
+            rear_ok = np.ones((ms.size, self.n_wheels), bool)
+        else:
+            rear_ok = bad[np.clip(end + 1 - h, 0, None)] - bad[np.where(full, a - h, 0)] == 0
+        for p, m in enumerate(ms.tolist()):
+            if full[p]:
+                self._measure(int(a[p]), int(end[p]), float(dt[p]), v_odo[p], rear_ok[p], sig, bad)
+            self._next_point = m + 1
+            if m % SOLVE_EVERY == 0:
+                self._solve(final_upto=m - self.lag_cells)
+
+    def _measure(self, a: int, end: int, dt: float, v_odo: float, rear_ok: np.ndarray, sig: np.ndarray,
+                 bad: np.ndarray | None) -> None:
+        """Correlate every pair over the rear window a…end (sample indices; ``sig``: the differenced
+        signals, ``bad`` the running count of their invalid samples per wheel, None when all are
+        valid; ``rear_ok`` whether each wheel is valid over the window), all pairs in one pass."""
+        c = self.cfg
         h = c.diff_samples
         p_c = 0.5 * (a + end)                                  # window centre (sample index)
-        if bad is None:
-            rear_ok = np.ones(self.n_wheels, bool)
-        else:
-            rear_ok = bad[end + 1 - h] - bad[a - h] == 0
+        has, lag0 = self._trk_has, self._trk_lag
+        rate = np.where(has, self._trk_rate, 0.0)
+        self._trk_has = np.zeros(has.size, bool)               # every track is taken: kept where found again
 
-        # each pair's search: lags lo…hi, and the rear window on the warped time u = p − rate·(p − p_c)
-        # (the delay drifts across the window when the speed changes, braking: the rear sample p meets
-        # the front at p − L − rate·(p − p_c); resampled once on u, the lags L are whole samples again)
-        jobs = []
-        for q, (i, j, d) in enumerate(self.pairs):
-            last = self._track.pop((i, j), None)
-            if last is None:
-                if v_odo < c.min_speed_mps:
-                    continue
-                lo_lag = int(np.floor(d / (v_odo * (1 + c.search)) / dt))
-                hi_lag = int(np.ceil(d / (v_odo * max(1 - c.search, 0.1)) / dt))
-                rate = 0.0
-            else:
-                lag0, rate = last
-                lo_lag, hi_lag = int(round(lag0)) - c.track_samples, int(round(lag0)) + c.track_samples
-            lo_lag = max(lo_lag, 1)
-            hi_lag = min(hi_lag, self.n_maxlag)
-            if hi_lag <= lo_lag:                             # no window (standstill, a gap): nothing to measure
-                continue
-            u0, u1 = a - rate * (a - p_c), end - rate * (end - p_c)
-            k0, k1 = int(np.ceil(u0)), int(np.floor(u1))
-            if k1 - k0 + 1 < 2:
-                continue
-            f0, f1 = k0 - hi_lag, k1 - lo_lag + 1
-            if hi_lag - lo_lag < 2 or f0 - h < 0 or st[f0 - h] < self.t0:
-                continue
-            if not (rear_ok[j] and (bad is None or bad[f1 - h, i] - bad[f0 - h, i] == 0)):
-                continue
-            jobs.append((q, i, j, d, last, rate, lo_lag, hi_lag, k0, k1))
-        found: dict[int, tuple[float, float, float]] = {}
-        groups: dict[tuple[int, int, int], list] = {}
-        for job in jobs:                                     # same window and number of lags: one batch
-            groups.setdefault((job[8], job[9], job[7] - job[6]), []).append(job)
-        for (k0, k1, span), grp in groups.items():
-            self._correlate(grp, sig, a, end, p_c, k0, k1, span, dt, found)
-        rows = [found[q] for q in sorted(found)]
-        if rows:
-            self._add_measurements((st[a] - self.t0) * 1e-9, (st[end] - self.t0) * 1e-9, np.array(rows))
+        # each pair's search: lags lo…hi (d / v_odo ± search the first time, then ± track_samples around
+        # its last lag), and the rear window on the warped time u = p − rate·(p − p_c) (the delay drifts
+        # across the window when the speed changes, braking: the rear sample p meets the front at
+        # p − L − rate·(p − p_c); resampled once on u, the lags L are whole samples again)
+        r0 = np.rint(lag0)
+        lo, hi = r0 - c.track_samples, r0 + c.track_samples
+        live = has.copy()
+        if not has.all() and not v_odo < c.min_speed_mps:
+            d = self._pd
+            live[:] = True
+            lo = np.where(has, lo, np.floor(d / (v_odo * (1 + c.search)) / dt))
+            hi = np.where(has, hi, np.ceil(d / (v_odo * max(1 - c.search, 0.1)) / dt))
+        lo, hi = np.maximum(lo, 1), np.minimum(hi, self.n_maxlag)
+        k0, k1 = np.ceil(a - rate * (a - p_c)), np.floor(end - rate * (end - p_c))
+        f0, f1 = k0 - hi, k1 - lo + 1
+        job = live & (hi > lo) & (k1 - k0 + 1 >= 2) & (hi - lo >= 2) & (f0 - h >= 0) & (f1 - h <= sig.shape[0])
+        if not job.any():
+            return
+        q = np.flatnonzero(job)
+        k0, k1, f0, f1 = (x[q].astype(np.int64) for x in (k0, k1, f0, f1))
+        i, j = self._pi[q], self._pj[q]
+        keep = (self._st[f0 - h] >= self.t0) & rear_ok[j]        # not before the odometry; the rear valid
+        if bad is not None:
+            keep &= bad[f1 - h, i] - bad[f0 - h, i] == 0          # the front valid
+        if not keep.all():
+            q, k0, k1, f0, i, j = q[keep], k0[keep], k1[keep], f0[keep], i[keep], j[keep]
+        span = (hi[q] - lo[q]).astype(np.int64)
+        rows = []
+        for s_ in np.unique(span).tolist():                   # as many lags: one batch
+            g = span == s_
+            rows.append(self._correlate(q[g], i[g], j[g], k0[g], k1[g], f0[g], s_, rate[q[g]], hi[q[g]], has[q[g]],
+                                        lag0[q[g]], sig, a, end, p_c, dt))
+        rows = np.concatenate(rows) if len(rows) > 1 else rows[0]
+        if rows.size:
+            rows = rows[np.argsort(rows[:, 0], kind="stable"), 1:]
+            self._add_measurements((self._st[a] - self.t0) * 1e-9, (self._st[end] - self.t0) * 1e-9, rows)
 
-    def _correlate(self, grp: list, sig: np.ndarray, a: int, end: int, p_c: float, k0: int, k1: int, span: int,
-                   dt: float, found: dict) -> None:
-        """Pearson correlation of a batch of pairs over lags hi…lo (same rear window, as many lags):
-        the peak, refined by a parabola, tracked and kept where it is clear (module docstring)."""
+    def _correlate(self, q, i, j, k0, k1, f0, span: int, rate, hi, had, lag0, sig: np.ndarray, a: int, end: int,
+                   p_c: float, dt: float) -> np.ndarray:
+        """Pearson correlation of a batch of pairs q (front wheel i, rear j) over lags hi…hi − span,
+        the rear sampled at k0…k1 (warped by ``rate``), the front from sample f0 on: the peak,
+        refined by a parabola, tracked and kept where it is clear (module docstring). Rows
+        (pair, τ s, rate, baseline m) of the peaks kept."""
         c = self.cfg
         h = c.diff_samples
+        nw = self.n_wheels
         n = k1 - k0 + 1
-        uk = np.arange(k0, k1 + 1, dtype=float)
-        rate = np.array([g[5] for g in grp])
-        js = np.array([g[2] for g in grp])
-        # the rear at uk: sample position p = p_c + (uk − p_c) / (1 − rate), linear between samples
-        pos = p_c + (uk[None, :] - p_c) / (1.0 - rate[:, None]) - a
-        i0 = np.clip(np.floor(pos).astype(np.int64), 0, self.n_win - 2)
+        n_max = int(n.max())
+        # the rear at uk = k0…k1: sample position p = p_c + (uk − p_c) / (1 − rate), linear between samples
+        pos = p_c + ((k0 - p_c)[:, None] + self._steps_f[:n_max]) / (1.0 - rate[:, None]) - a
+        i0 = pos.astype(np.int64)                              # floor where it matters (clipped at 0)
+        np.maximum(i0, 0, out=i0)
+        np.minimum(i0, self.n_win - 2, out=i0)
         w = pos - i0
-        win = sig[a - h:end + 1 - h]
-        x0 = win[i0, js[:, None]]
-        rear = x0 + w * (win[i0 + 1, js[:, None]] - x0)
-        rear = rear - rear.mean(axis=1, keepdims=True)
-        f0 = np.array([k0 - g[7] for g in grp])
-        idx = f0[:, None] - h + np.arange(n + span)[None, :]
-        front = sig[idx, np.array([g[1] for g in grp])[:, None]]             # (pairs, n + span)
-        view = np.lib.stride_tricks.sliding_window_view(front, n, axis=1)      # (pairs, span + 1, n)
-        num = np.matmul(view, rear[:, :, None])[:, :, 0]                       # index k ↔ lag hi − k
-        e1 = np.concatenate([np.zeros((len(grp), 1)), np.cumsum(front, axis=1)], axis=1)
-        e2 = np.concatenate([np.zeros((len(grp), 1)), np.cumsum(front * front, axis=1)], axis=1)
-        var_f = (e2[:, n:] - e2[:, :-n]) - (e1[:, n:] - e1[:, :-n]) ** 2 / n
-        rho = num / np.sqrt(np.maximum(var_f * (rear * rear).sum(axis=1)[:, None], 1e-300))
+        i0 *= nw
+        i0 += j[:, None]
+        win = sig[a - h:end + 1 - h].reshape(-1)
+        x0 = win.take(i0)
+        i0 += nw
+        rear = win.take(i0)
+        rear -= x0
+        rear *= w
+        rear += x0
+        rear -= (rear.sum(axis=1) if (n == n_max).all() else
+                 np.einsum("pn,pn->p", rear, self._steps_f[:n_max] < n[:, None]))[:, None] / n[:, None]
+        if not (n == n_max).all():
+            rear *= self._steps_f[:n_max] < n[:, None]
+        # the front from f0 on, and its sums and sums of squares over each lag's window (running sums)
+        s0 = f0 - h
+        at = s0[:, None] * nw + i[:, None] + self._steps_nw[:n_max + span]
+        np.minimum(at, sig.size - 1, out=at)
+        front = sig.reshape(-1).take(at)
+        view = np.ndarray((q.size, span + 1, n_max), float, front, 0, (front.strides[0], 8, 8))
+        num = np.einsum("pkn,pn->pk", view, rear)                                  # index k ↔ lag hi − k
+        lo_at = (s0[:, None] + self._steps[:span + 1]) * nw + i[:, None]
+        hi_at = lo_at + (n * nw)[:, None]
+        c1, c2 = self._csum
+        f1 = c1.take(hi_at) - c1.take(lo_at)
+        var_f = (c2.take(hi_at) - c2.take(lo_at)) - f1 ** 2 / n[:, None]
+        rho = num / np.sqrt(np.maximum(var_f * np.einsum("pn,pn->p", rear, rear)[:, None], 1e-300))
         ks = np.argmax(rho, axis=1)
-        for g, r, k in zip(grp, rho, ks.tolist()):
-            q, i, j, d, last, rate_g, lo_lag, hi_lag = g[:8]
-            if r[k] < c.min_corr or k == 0 or k == r.size - 1:
-                self.rejected += 1
-                continue
-            y0, y1, y2 = r[k - 1], r[k], r[k + 1]
-            den = y0 - 2 * y1 + y2
-            frac = 0.5 * (y0 - y2) / den if den < 0 else 0.0
-            lag = hi_lag - k - frac
-            new_rate = float(np.clip((lag - last[0]) / (c.cell_s * self.fs), -0.1, 0.1)) if last is not None else 0.0
-            self._track[(i, j)] = (lag, new_rate)
-            found[q] = (lag * dt, rate_g, d)
+        r = np.arange(q.size)
+        y1 = rho[r, ks]
+        found = ~(y1 < c.min_corr) & (ks != 0) & (ks != span)
+        self.rejected += int(q.size - found.sum())
+        if not found.any():
+            return np.zeros((0, 4))
+        r, ks, y1 = r[found], ks[found], y1[found]
+        y0, y2 = rho[r, ks - 1], rho[r, ks + 1]
+        den = y0 - 2 * y1 + y2
+        with np.errstate(divide="ignore", invalid="ignore"):
+            frac = np.where(den < 0, 0.5 * (y0 - y2) / den, 0.0)
+        lag = (hi[r] - ks) - frac
+        new_rate = np.where(had[r], np.clip((lag - lag0[r]) / (c.cell_s * self.fs), -0.1, 0.1), 0.0)
+        qf = q[r]
+        self._trk_has[qf], self._trk_lag[qf], self._trk_rate[qf] = True, lag, new_rate
+        return np.column_stack([qf, lag * dt, rate[r], self._pd[qf]])
 
     def _add_measurements(self, t_a: float, t_b: float, rows: np.ndarray) -> None:
         """Add the rows Σ_c a_c v_c = d of one rear window [t_a, t_b] (per row: the delay τ at the
         window's centre, its drift rate s/s, the baseline d) to the normal equations."""
         c = self.cfg
-        ts = t_a + (np.arange(WINDOW_POINTS) + 0.5) * ((t_b - t_a) / WINDOW_POINTS)
+        ts = t_a + self._wpts * ((t_b - t_a) / WINDOW_POINTS)
         tau, rate, d = rows[:, 0:1], rows[:, 1:2], rows[:, 2]
         lo_t = ts[None, :] - (tau + rate * (ts[None, :] - 0.5 * (t_a + t_b)))       # (rows, points)
         c0 = int(np.floor(lo_t.min() / c.cell_s))
         c1 = int(np.floor(ts.max() / c.cell_s))
         edges = np.arange(c0, c1 + 2) * c.cell_s
         ov = np.minimum(ts[None, :, None], edges[None, None, 1:]) - np.maximum(lo_t[:, :, None], edges[None, None, :-1])
-        A = np.clip(ov, 0, None).mean(axis=1)                                          # (rows, cells)
+        A = np.maximum(ov, 0.0).mean(axis=1)                                           # (rows, cells)
         first = len(self.cell_v_mps)
         if c0 < first:                                    # final cells are known: to the right-hand side
             k = min(first - c0, A.shape[1])
@@ -401,20 +510,33 @@ class ChainageFusion:
 
     def _odom_speed(self, c0: int, n: int) -> np.ndarray:
         """The odometry's mean speed over cells c0 … c0 + n − 1 (m/s)."""
-        edges = np.array([self._cell_start(c0 + k) for k in range(n + 1)], np.int64)
+        edges = self._cell_starts(np.arange(c0, c0 + n + 1))
         q = self._xi(edges)
         v = np.diff(q) / (np.diff(edges) * 1e-9)
         return np.where((edges[1:] <= self._ot[-1]) & (edges[:-1] >= self._ot[0]), v, np.nan)
+
+    def _smoothness(self, n: int, n_prev: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The speed's second differences over n_prev final cells and n open ones: their
+        information matrix on the open cells, and the maps from the final cells' speeds to the
+        right-hand side (the same for every fit of that size: kept)."""
+        key = (n, n_prev)
+        if key not in self._smooth:
+            rows = n + n_prev
+            D = (np.eye(rows, k=0) - 2 * np.eye(rows, k=1) + np.eye(rows, k=2))[:max(rows - 2, 0)]
+            D_open = D[:, n_prev:]
+            ws = np.full(D.shape[0], self.cfg.smooth_mps ** -2)
+            self._smooth[key] = (D_open.T @ (D_open * ws[:, None]), D[:, :n_prev], D_open.T, ws)
+        return self._smooth[key]
 
     def _solve(self, final_upto: int | None) -> None:
         """Fit the open cells; freeze cells up to ``final_upto`` (None: every cell the data reached)."""
         c = self.cfg
         first = len(self.cell_v_mps)
         if final_upto is None:
-            head = self._head_ns() if self._head_ns() is not None else (self._ot[-1] if self._ot else None)
+            head = self._head_ns() if self._head_ns() is not None else (int(self._ot[-1]) if self._ot.size else None)
             if head is None or self.t0 is None:
                 return
-            top = max(self._top, int(np.floor((max(head, self._ot[-1]) - self.t0) * 1e-9 / c.cell_s)))
+            top = max(self._top, int(np.floor((max(head, int(self._ot[-1])) - self.t0) * 1e-9 / c.cell_s)))
         else:
             if final_upto < first:
                 return
@@ -433,86 +555,95 @@ class ChainageFusion:
         prior, sp = np.where(known, prior, fill), np.where(known, sp, 1e-6)
         # smoothness: second differences, the first ones against the last final cells
         prev = self.cell_v_mps[-2:].tolist()
-        rows = n + len(prev)
-        D = (np.eye(rows, k=0) - 2 * np.eye(rows, k=1) + np.eye(rows, k=2))[:max(rows - 2, 0)]
-        D_open = D[:, len(prev):]
-        dz = -D[:, :len(prev)] @ np.array(prev) if prev else np.zeros(D.shape[0])
-        ws = np.full(D.shape[0], c.smooth_mps ** -2)
-        lam, eta = self._lam[:n, :n], self._eta[:n]
-        S = D_open.T @ (D_open * ws[:, None])
-        s_rhs = D_open.T @ (ws * dz)
+        S, D_prev, D_open_T, ws = self._smoothness(n, len(prev))
+        dz = -D_prev @ np.array(prev) if prev else np.zeros(D_prev.shape[0])
+        lam_S = self._lam[:n, :n] + S
+        rhs = self._eta[:n] + D_open_T @ (ws * dz)
         hub = np.ones(n)
+        diag = np.arange(n) * (n + 1)
         for _ in range(8):                                     # IRLS: Huber on the odometry residuals
             wp = sp * hub
-            v = np.linalg.solve(lam + S + np.diag(wp), eta + s_rhs + wp * prior)
+            M = lam_S.copy()
+            M.flat[diag] += wp
+            v = np.linalg.solve(M, rhs + wp * prior)
             res = np.abs(v - prior) * np.sqrt(sp)
             new = np.where(res > c.huber, c.huber / np.maximum(res, 1e-12), 1.0)
-            if np.allclose(new, hub, rtol=1e-3, atol=1e-6):
+            if np.all(np.abs(new - hub) <= 1e-6 + 1e-3 * np.abs(hub)):     # np.allclose(new, hub, 1e-3, 1e-6)
                 break
             hub = new
         k = n if final_upto is None else final_upto - first + 1
-        for i in range(k):
-            vi, vo, nm = float(v[i]), float(v_odo[i]), int(self._cnt[i])
+        cum = self._cum[-1]
+        for vi, vo, nm in zip(v[:k].tolist(), v_odo[:k].tolist(), self._cnt[:k].tolist()):
             self.cell_v_mps.append(vi)
             self.cell_v_odo_mps.append(vo)
             if nm > 0 and vi > c.min_speed_mps and np.isfinite(vo):
                 self._ratios.append(vo / vi)                   # scale(): kept as the cells freeze
-            self._cum.append(self._cum[-1] + vi * c.cell_s)
+            cum = cum + vi * c.cell_s
+            self._cum.append(cum)
         # the frozen cells leave the normal equations: their coupling goes to the right-hand side
         self._eta[k:] -= self._lam[k:, :k] @ v[:k]
         size = self._lam.shape[0]
-        self._lam = np.pad(self._lam[k:, k:], ((0, k), (0, k)))
-        self._eta = np.pad(self._eta[k:], (0, k))
-        self._cnt = np.pad(self._cnt[k:], (0, k))
-        assert self._lam.shape[0] == size
+        self._lam[:size - k, :size - k] = self._lam[k:, k:]
+        self._lam[size - k:], self._lam[:, size - k:] = 0.0, 0.0
+        self._eta[:size - k], self._eta[size - k:] = self._eta[k:].copy(), 0.0
+        self._cnt[:size - k], self._cnt[size - k:] = self._cnt[k:].copy(), 0
 
-    def _distance(self, t_ns: int) -> float:
+    def _distance(self, t_ns: np.ndarray) -> np.ndarray:
         """∫ v dt from cell 0's start to t over the final cells (the last one's speed beyond)."""
-        x = (t_ns - self.t0) * 1e-9
-        ci = int(np.floor(x / self.cfg.cell_s))
-        v = self.cell_v_mps
-        nc = len(v)
-        if nc == 0:
-            return float("nan")
-        if ci < 0:
-            return x * v[0]
-        if ci < nc:
-            return float(self._cum[ci] + v[ci] * (x - ci * self.cfg.cell_s))
-        return float(self._cum[nc] + v[-1] * (x - nc * self.cfg.cell_s))
+        x = (np.asarray(t_ns, np.int64) - self.t0) * 1e-9
+        ci = np.floor(x / self.cfg.cell_s).astype(np.int64)
+        v, cum = np.frombuffer(self.cell_v_mps), np.frombuffer(self._cum)
+        nc = v.size
+        cc = np.clip(ci, 0, nc - 1)
+        inside = cum[cc] + v[cc] * (x - ci * self.cfg.cell_s)
+        beyond = cum[nc] + v[-1] * (x - nc * self.cfg.cell_s)
+        return np.where(ci < 0, x * v[0], np.where(ci < nc, inside, beyond))
 
-    def _speed(self, t_ns: int) -> float:
-        ci = int(np.floor((t_ns - self.t0) * 1e-9 / self.cfg.cell_s))
-        return self.cell_v_mps[min(max(ci, 0), len(self.cell_v_mps) - 1)]
+    def _speed(self, t_ns: np.ndarray) -> np.ndarray:
+        ci = np.floor((np.asarray(t_ns, np.int64) - self.t0) * 1e-9 / self.cfg.cell_s).astype(np.int64)
+        return np.frombuffer(self.cell_v_mps)[np.clip(ci, 0, len(self.cell_v_mps) - 1)]
 
     def _release(self, final: bool) -> list[tuple[int, float, float]]:
-        out = []
+        """The queue's messages now final, in order: a fix as it came (it anchors the chainage), the
+        others at the anchor plus the fused distance since; the first one not final stops it."""
+        if not self._qt.size:
+            return []
         nc = len(self.cell_v_mps)
-        while self._queue:
-            t, s, v, fix = self._queue[0]
-            in_final = nc > 0 and self._cell_start(nc) > t
-            if fix:
-                if self._anchor is not None and in_final:
-                    r = abs(s - self._corrected(t))
-                    self.fix_residual_max_m = r if self.fix_residual_max_m is None else max(self.fix_residual_max_m, r)
-                self._anchor = (s, t)
-                self.fixes += 1
-                out.append((t, s, v))
-            elif in_final or (final and nc > 0):
-                sc = self._corrected(t)
-                self.max_correction_m = max(self.max_correction_m, abs(sc - s))
-                out.append((t, sc, self._speed(t)))
-            elif final:                                        # nothing measured at all: as it came
-                out.append((t, s, v))
-            else:
-                break
-            self._queue.pop(0)
+        t, s, v, fix = self._qt, self._qs, self._qv, self._qf
+        in_final = (t < self._cell_start(nc)) if nc > 0 else np.zeros(t.size, bool)
+        stop = np.flatnonzero(~fix & ~in_final) if not final else np.zeros(0, np.int64)
+        L = int(stop[0]) if stop.size else t.size
+        if L == 0:
+            return []
+        t, s, v, fix, in_final = t[:L], s[:L], v[:L], fix[:L], in_final[:L]
+        # each message's anchor: the last fix before it (the one before the queue for the first ones)
+        before = np.r_[-1, np.maximum.accumulate(np.where(fix, np.arange(L), -1))[:-1]]
+        s_out, v_out = s.copy(), v.copy()
+        corrected = ~fix & (nc > 0)
+        check = fix & in_final & ((before >= 0) | (self._anchor is not None))
+        use = corrected | check
+        if use.any():
+            a_s0, a_t0 = self._anchor if self._anchor is not None else (0.0, 0)
+            a_s = np.where(before >= 0, s[np.maximum(before, 0)], a_s0)[use]
+            a_t = np.where(before >= 0, t[np.maximum(before, 0)], a_t0)[use]
+            sc = np.full(L, np.nan)
+            sc[use] = a_s + self._distance(t[use]) - self._distance(a_t)
+            if check.any():
+                r = float(np.max(np.abs(s[check] - sc[check])))
+                self.fix_residual_max_m = r if self.fix_residual_max_m is None else max(self.fix_residual_max_m, r)
+            if corrected.any():
+                self.max_correction_m = max(self.max_correction_m, float(np.max(np.abs(sc[corrected] - s[corrected]))))
+                s_out[corrected] = sc[corrected]
+                v_out[corrected] = self._speed(t[corrected])
+        last_fix = np.flatnonzero(fix)
+        if last_fix.size:
+            self._anchor = (float(s[last_fix[-1]]), int(t[last_fix[-1]]))
+            self.fixes += last_fix.size
+        self._qt, self._qs, self._qv, self._qf = self._qt[L:], self._qs[L:], self._qv[L:], self._qf[L:]
+        out = list(zip(t.tolist(), s_out.tolist(), v_out.tolist()))
         if self.released_log is not None:
             self.released_log += out
         return out
-
-    def _corrected(self, t_ns: int) -> float:
-        s_fix, t_fix = self._anchor
-        return s_fix + self._distance(t_ns) - self._distance(t_fix)
 
     def _trim(self) -> None:
         """Keep the samples the next measurement points need and the odometry the open cells need."""
@@ -530,10 +661,10 @@ class ChainageFusion:
         drop = min(first, self._st.size)
         if drop > 0:
             self._st, self._sr, self._sv = self._st[drop:], self._sr[drop:], self._sv[drop:]
-        if len(self._ot) > 4 and self.t0 is not None:
-            t_need = min(self._cell_start(len(self.cell_v_mps)), self._queue[0][0] if self._queue else self._ot[-1],
-                         int(self._st[0]) if self._st.size else self._ot[-1])
+        if self._ot.size > 4 and self.t0 is not None:
+            last = int(self._ot[-1])
+            t_need = min(self._cell_start(len(self.cell_v_mps)), int(self._qt[0]) if self._qt.size else last,
+                         int(self._st[0]) if self._st.size else last)
             i = max(0, int(np.searchsorted(self._ot, t_need)) - 2)
             if i > 0:
-                del self._ot[:i]
-                del self._oq[:i]
+                self._ot, self._oq = self._ot[i:], self._oq[i:]

@@ -636,6 +636,55 @@ class OdometryGate:
         c.jumps -= min(c.jumps, len(run))                  # confirmed: they were not outliers
         return self._adopt(run)
 
+    def check_many(self, stamps_ns: np.ndarray, chainage_m: np.ndarray, speed_mps: np.ndarray
+                   ) -> list[tuple[str, int, int, list[tuple[int, float, float]]]]:
+        """``check`` of each message in turn, in one vectorised pass over every run of messages that
+        are accepted as they are (each finite, plausible after the one before): the verdicts as
+        (``accept``, i, j, []) for messages i…j − 1 accepted, (``adopt``, k, k + 1, run) where
+        message k confirmed a run; rejected messages are left out."""
+        lim, c = self.limits, self.count
+        t, s, v = np.asarray(stamps_ns, np.int64), np.asarray(chainage_m, float), np.asarray(speed_mps, float)
+        out: list[tuple[str, int, int, list[tuple[int, float, float]]]] = []
+        i, n = 0, t.size
+        while i < n:
+            # each message plausible after the one before it (the first after the last believed one),
+            # looking ahead a bounded stretch (many faults cost one pass each)
+            e = min(n, i + 256)
+            ts, ss, vs = t[i:e], s[i:e], v[i:e]
+            ok = np.isfinite(ss) & np.isfinite(vs) & ~(np.abs(vs) > lim.max_speed_mps)
+            if self.last is not None or e - i > 1:
+                a0 = np.r_[self.last[0] if self.last is not None else ts[0], ts[:-1]]
+                a1 = np.r_[self.last[1] if self.last is not None else ss[0], ss[:-1]]
+                a2 = np.r_[self.last[2] if self.last is not None else vs[0], vs[:-1]]
+                dt = (ts - a0) * 1e-9
+                ds = ss - (a1 + 0.5 * (a2 + vs) * dt)
+                tol = lim.chainage_tolerance_m + 0.1 * np.abs(a2) * dt + 1.0 * dt * dt
+                fine = (dt > 0) & ~(dt > lim.max_odom_gap_s) & (np.abs(ds) <= tol)
+                if self.last is None:
+                    fine[0] = True
+                ok &= fine
+            j = i + (int(np.argmin(ok)) if not ok.all() else ok.size)
+            if j > i:                                        # i … j − 1: accepted
+                c.received += j - i
+                c.accepted += j - i
+                self.last = (int(t[j - 1]), float(s[j - 1]), float(v[j - 1]))
+                self._run.clear()
+                self._behind.clear()
+                k0 = max(i, j - RECENT_ODOM)
+                self._remember(list(zip(t[k0:j].tolist(), s[k0:j].tolist(), v[k0:j].tolist())))
+                out.append((ODOM_ACCEPT, i, j, []))
+            if j == e:
+                i = j
+                continue
+            if j < n:                                        # the one that is not: as ``check`` says
+                verdict, msgs = self.check(int(t[j]), float(s[j]), float(v[j]))
+                if verdict == ODOM_ACCEPT:
+                    out.append((ODOM_ACCEPT, j, j + 1, []))
+                elif verdict == ODOM_ADOPT:
+                    out.append((ODOM_ADOPT, j, j + 1, msgs))
+            i = j + 1
+        return out
+
     def _adopt(self, run: list[tuple[int, float, float]]) -> tuple[str, list[tuple[int, float, float]]]:
         self.count.accepted += len(run)
         self.count.relocalisations += 1

@@ -370,14 +370,15 @@ class StreamingEstimator:
     def add_odometry_many(self, stamps_ns: np.ndarray, chainage_m: np.ndarray, speed_mps: np.ndarray,
                           variance_m2: np.ndarray | None = None) -> list[ProfileBlock]:
         """Several odometry messages at once, for an offline driver that gives the samples
-        right after: the next ``add_samples`` (or ``finish``) maps what they cover."""
-        var = np.zeros(len(stamps_ns)) if variance_m2 is None else np.asarray(variance_m2, float)
-        for st, s_, v, c in zip(stamps_ns.tolist(), chainage_m.tolist(), speed_mps.tolist(), var.tolist()):
-            if self.chain is None:
-                self._append_odom(st, s_, v)
-            else:
-                for o in self.chain.add_odometry(st, s_, v, c):
-                    self._append_odom(*o)
+        right after: the next ``add_samples`` (or ``finish``) maps what they cover. The same
+        as ``add_odometry`` one after the other, in one vectorised pass."""
+        st, s_, v = np.asarray(stamps_ns, np.int64), np.asarray(chainage_m, float), np.asarray(speed_mps, float)
+        if self.chain is None:
+            self._append_odom_many(st, s_, v)
+        else:
+            released = self.chain.add_odometry_many(st, s_, v, variance_m2)
+            if released:
+                self._append_odom_many(*(np.array(col) for col in zip(*released)))
         return []
 
     def _append_odom(self, stamp_ns: int, chainage_m: float, speed_mps: float) -> bool:
@@ -390,6 +391,24 @@ class StreamingEstimator:
             self._resume_ns = int(stamp_ns)          # the filter saw only noise while stopped
         self._moving = moving
         return True
+
+    def _append_odom_many(self, st: np.ndarray, s_: np.ndarray, v: np.ndarray) -> None:
+        """``_append_odom`` of each message in turn, vectorised."""
+        if not st.size:
+            return
+        last = self._odom[-1][0] if self._odom else np.iinfo(np.int64).min
+        keep = st.astype(np.int64) > np.maximum.accumulate(np.r_[last, st[:-1]].astype(np.int64))
+        if not keep.all():
+            st, s_, v = st[keep], s_[keep], v[keep]
+            if not st.size:
+                return
+        n_before = len(self._odom)
+        self._odom += zip(st.astype(np.int64).tolist(), s_.astype(float).tolist(), v.astype(float).tolist())
+        moving = np.abs(v) >= self.cfg.limits.min_speed_mps
+        resume = moving & ~np.r_[self._moving, moving[:-1]] & (n_before + np.arange(1, st.size + 1) > 1)
+        if resume.any():
+            self._resume_ns = int(st[np.flatnonzero(resume)[-1]])   # the filter saw only noise while stopped
+        self._moving = bool(moving[-1])
 
     def add_samples(self, stamps_ns: np.ndarray, accel: np.ndarray, saturated: np.ndarray | None = None
                     ) -> list[ProfileBlock]:

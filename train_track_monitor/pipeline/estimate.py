@@ -78,15 +78,15 @@ def _gated(est: StreamingEstimator, gate: OdometryGate, ot: np.ndarray, os_: np.
            var: np.ndarray | None) -> list[ProfileBlock]:
     """Odometry messages through the gate into the estimator: the accepted ones together,
     with their pose.covariance[0] (a fix: chainage.py); a confirmed jump re-localises."""
-    got, accepted = [], []
-    for k, msg in enumerate(zip(ot.tolist(), os_.tolist(), ov.tolist())):
-        verdict, msgs = gate.check(*msg)
+    var = np.zeros(ot.size) if var is None else np.asarray(var, float)
+    got, accepted = [], []                       # runs of accepted messages: (first, end) indices
+    for verdict, i, j, msgs in gate.check_many(ot, os_, ov):
         if verdict == ODOM_ACCEPT:
-            accepted += [(*mm, 0.0 if var is None else float(var[k])) for mm in msgs]
+            accepted.append((i, j))
         elif verdict == ODOM_ADOPT:
-            got += _add_odometry(est, accepted) + est.relocalise(msgs)
+            got += _add_odometry(est, ot, os_, ov, var, accepted) + est.relocalise(msgs)
             accepted = []
-    return got + _add_odometry(est, accepted)
+    return got + _add_odometry(est, ot, os_, ov, var, accepted)
 
 
 class Inexact(Exception):
@@ -218,11 +218,14 @@ def _steps_back(stamps_ns: np.ndarray, min_s: float = 0.5) -> np.ndarray:
     return np.flatnonzero(np.diff(stamps_ns) < -min_s * 1e9) + 1
 
 
-def _add_odometry(est: StreamingEstimator, msgs: list[tuple[int, float, float]]) -> list[ProfileBlock]:
-    if not msgs:
+def _add_odometry(est: StreamingEstimator, ot: np.ndarray, os_: np.ndarray, ov: np.ndarray, var: np.ndarray,
+                  runs: list[tuple[int, int]]) -> list[ProfileBlock]:
+    """The messages of the runs (index ranges of ot, os_, ov, var) to the estimator, in one call."""
+    if not runs:
         return []
-    cols = [np.array(col) for col in zip(*msgs)]               # stamp, chainage, speed[, variance]
-    return est.add_odometry_many(cols[0].astype(np.int64), cols[1], cols[2], cols[3] if len(cols) > 3 else None)
+    sel = np.concatenate([np.arange(i, j) for i, j in runs]) if len(runs) > 1 else slice(*runs[0])
+    return est.add_odometry_many(np.asarray(ot[sel], np.int64), np.asarray(os_[sel], float),
+                                 np.asarray(ov[sel], float), var[sel])
 
 
 def csv_rows(row_fmt: str, arr: np.ndarray) -> str:
