@@ -49,6 +49,8 @@ samples and the odometry, and uses only data up to that time, so the node and
 """
 from __future__ import annotations
 
+import bisect
+import math
 from array import array
 from dataclasses import dataclass
 
@@ -80,6 +82,55 @@ class ChainageConfig:
     speed_sigma_rel: float = 2e-4   # relative error of the fused distance between fixes (T1, T2: < 1.5e-4)
 
 
+def _after(first, x: np.ndarray) -> np.ndarray:
+    """x shifted one on: each element's predecessor, ``first`` for the first."""
+    return np.concatenate([np.array([first], x.dtype), x[:-1]])
+
+
+class _Columns:
+    """Parallel 1-D arrays appended at the end and dropped from the front, amortised O(1) a
+    message (the odometry and the queue of messages to release)."""
+
+    def __init__(self, **dtypes):
+        self._names = list(dtypes)
+        self._a = {k: np.zeros(64, dt) for k, dt in dtypes.items()}
+        self._lo = self._hi = 0
+
+    def __getattr__(self, name: str) -> np.ndarray:
+        try:
+            return self.__dict__["_a"][name][self._lo:self._hi]
+        except KeyError:
+            raise AttributeError(name) from None
+
+    def __len__(self) -> int:
+        return self._hi - self._lo
+
+    def _room(self, n: int) -> None:
+        if self._hi + n > self._a[self._names[0]].size:
+            live = self._hi - self._lo
+            for k, a in self._a.items():
+                new = np.zeros(max(64, 2 * (live + n)), a.dtype)
+                new[:live] = a[self._lo:self._hi]
+                self._a[k] = new
+            self._lo, self._hi = 0, live
+
+    def extend(self, *cols) -> None:
+        n = len(cols[0])
+        self._room(n)
+        for k, col in zip(self._names, cols):
+            self._a[k][self._hi:self._hi + n] = col
+        self._hi += n
+
+    def append(self, *vals) -> None:
+        self._room(1)
+        for k, x in zip(self._names, vals):
+            self._a[k][self._hi] = x
+        self._hi += 1
+
+    def drop(self, k: int) -> None:
+        self._lo += k
+
+
 class ChainageFusion:
     """Raw odometry and the wheels' roughness estimates in; corrected odometry out, in stamp order."""
 
@@ -105,11 +156,10 @@ class ChainageFusion:
         self.lag_cells = int(np.ceil((c.window_s + c.max_delay_s) / c.cell_s)) + 1
         self.t0: int | None = None        # stamp of cell 0's start: the first odometry message
         # raw odometry: stamps and ξ, the odometry distance, continuous across fixes
-        self._ot = np.zeros(0, np.int64)
-        self._oq = np.zeros(0)
+        self._odo = _Columns(t=np.int64, q=float)
         self._last_sv = (0.0, 0.0)
         # messages not yet released: stamp, chainage, speed, whether a fix
-        self._qt, self._qs, self._qv, self._qf = np.zeros(0, np.int64), np.zeros(0), np.zeros(0), np.zeros(0, bool)
+        self._queue = _Columns(t=np.int64, s=float, v=float, fix=bool)
         self._anchor: tuple[float, int] | None = None            # (s_fix, t_fix)
         # cells and normal equations of the open ones (information form)
         # the final cells, compact (8 bytes a cell and figure: an hour is 36 000 cells): the fused
@@ -117,6 +167,7 @@ class ChainageFusion:
         self.cell_v_mps = array("d")
         self.cell_v_odo_mps = array("d")
         self._ratios = array("d")         # v_odo / v of the measured final cells (scale)
+        self._recent: list[float] = []    # the last scale_cells of them, sorted (the fits' running median)
         self._cum = array("d", [0.0])     # ∫ v dt at the cells' starts
         self._lam = np.zeros((64, 64))
         self._eta = np.zeros(64)
@@ -151,8 +202,27 @@ class ChainageFusion:
     def add_odometry(self, stamp_ns: int, chainage_m: float, speed_mps: float, variance_m2: float = 0.0
                      ) -> list[tuple[int, float, float]]:
         """One raw odometry message; returns the corrected messages now final (stamp, s, v)."""
-        return self.add_odometry_many(np.array([stamp_ns], np.int64), np.array([chainage_m], float),
-                                      np.array([speed_mps], float), np.array([variance_m2], float))
+        odo = self._odo
+        if len(odo) and stamp_ns <= odo.t[-1]:
+            return []
+        fix = 0.0 <= variance_m2 < self.cfg.fix_variance_m2
+        if not len(odo):
+            q, fix = 0.0, True                              # the start gives the chainage
+            if self.t0 is None:
+                self.t0 = int(stamp_ns)
+        else:
+            ps, pv = self._last_sv
+            if fix:                                         # a fix resets the odometer: bridge with the speeds
+                q = float(odo.q[-1]) + 0.5 * (pv + speed_mps) * (int(stamp_ns) - int(odo.t[-1])) * 1e-9
+            else:
+                q = float(odo.q[-1]) + (chainage_m - ps)
+        self._last_sv = (float(chainage_m), float(speed_mps))
+        if fix and (not self.fix_log or variance_m2 > 0 or self.fix_log[-1][1] > 0):
+            self.fix_log.append((float(chainage_m), max(float(variance_m2), 0.0)))
+        odo.append(int(stamp_ns), q)
+        self._queue.append(int(stamp_ns), float(chainage_m), float(speed_mps), fix)
+        self._advance()
+        return self._release(final=False)
 
     def add_odometry_many(self, stamps_ns: np.ndarray, chainage_m: np.ndarray, speed_mps: np.ndarray,
                           variance_m2: np.ndarray | None = None) -> list[tuple[int, float, float]]:
@@ -164,25 +234,25 @@ class ChainageFusion:
         var = np.zeros(st.size) if variance_m2 is None else np.asarray(variance_m2, float)
         if not st.size:
             return []
-        prev = self._ot[-1] if self._ot.size else np.iinfo(np.int64).min
-        keep = st > np.maximum.accumulate(np.r_[prev, st[:-1]])    # not after the last one kept: ignored
+        prev = self._odo.t[-1] if self._odo.t.size else np.iinfo(np.int64).min
+        keep = st > np.maximum.accumulate(_after(prev, st))         # not after the last one kept: ignored
         if not keep.all():
             st, s, v, var = st[keep], s[keep], v[keep], var[keep]
             if not st.size:
                 return []
         fix = (0.0 <= var) & (var < self.cfg.fix_variance_m2)
-        first = not self._ot.size
+        first = not self._odo.t.size
         if first:
             fix[0] = True                                   # the start gives the chainage
             if self.t0 is None:
                 self.t0 = int(st[0])
         ps, pv = self._last_sv
-        pt = st[0] if first else self._ot[-1]
+        pt = st[0] if first else self._odo.t[-1]
         # ξ: a fix resets the odometer (bridged with the speeds), else the odometer's step
-        step = np.where(fix, 0.5 * (np.r_[pv, v[:-1]] + v) * (st - np.r_[pt, st[:-1]]) * 1e-9, s - np.r_[ps, s[:-1]])
+        step = np.where(fix, 0.5 * (_after(pv, v) + v) * (st - _after(pt, st)) * 1e-9, s - _after(ps, s))
         if first:
             step[0] = 0.0
-        q = np.cumsum(np.r_[0.0 if first else self._oq[-1], step])[1:]
+        q = np.cumsum(np.concatenate([[0.0 if first else self._odo.q[-1]], step]))[1:]
         self._last_sv = (float(s[-1]), float(v[-1]))
         self._log_fixes(s[fix], var[fix])
         out: list[tuple[int, float, float]] = []
@@ -268,9 +338,9 @@ class ChainageFusion:
     # ---------------------------------------------------------- internals
     def _head_ns(self) -> int | None:
         """Data time both streams have reached."""
-        if not self._ot.size or not self._st.size:
+        if not self._odo.t.size or not self._st.size:
             return None
-        return min(int(self._ot[-1]), int(self._st[-1]))
+        return min(int(self._odo.t[-1]), int(self._st[-1]))
 
     def _cell_start(self, c: int) -> int:
         return self.t0 + int(round(c * self.cfg.cell_s * 1e9))
@@ -280,21 +350,20 @@ class ChainageFusion:
         return self.t0 + np.rint(c * self.cfg.cell_s * 1e9).astype(np.int64)
 
     def _xi(self, t_ns) -> np.ndarray:
-        ot = self._ot
-        return np.interp((np.asarray(t_ns, np.int64) - ot[0]).astype(float), (ot - ot[0]).astype(float), self._oq)
+        ot = self._odo.t
+        return np.interp((np.asarray(t_ns, np.int64) - ot[0]).astype(float), (ot - ot[0]).astype(float), self._odo.q)
 
     def _append(self, st: np.ndarray, q: np.ndarray, s: np.ndarray, v: np.ndarray, fix: np.ndarray) -> None:
         """Messages kept: the raw odometry and the queue of those to release."""
-        self._ot, self._oq = np.concatenate([self._ot, st]), np.concatenate([self._oq, q])
-        self._qt, self._qs = np.concatenate([self._qt, st]), np.concatenate([self._qs, s])
-        self._qv, self._qf = np.concatenate([self._qv, v]), np.concatenate([self._qf, fix])
+        self._odo.extend(st, q)
+        self._queue.extend(st, s, v, fix)
 
     def _log_fixes(self, s: np.ndarray, var: np.ndarray) -> None:
         """The fixes' chainage and variance (``chainage_sigma_m``): every one with a variance, and
         of a run of exact ones (variance 0) only the first."""
         if not s.size:
             return
-        prev_var = np.r_[self.fix_log[-1][1] > 0 if self.fix_log else True, var[:-1] > 0]
+        prev_var = np.concatenate([[self.fix_log[-1][1] > 0 if self.fix_log else True], var[:-1] > 0])
         take = prev_var | (var > 0)
         self.fix_log += list(zip(s[take].tolist(), np.maximum(var[take], 0.0).tolist()))
 
@@ -349,74 +418,89 @@ class ChainageFusion:
         ai, ei = np.clip(a, 0, st.size - 1), np.clip(end, 0, st.size - 1)
         dt = (st[ei] - st[ai]) * 1e-9 / (end - a)
         full &= ~(np.abs(dt * self.fs - 1.0) > 0.01)       # a hole inside the window
-        xi = self._xi(np.r_[st[ai], st[ei]])
+        xi = self._xi(np.concatenate([st[ai], st[ei]]))
         v_odo = (xi[ms.size:] - xi[:ms.size]) / ((end - a) * dt)
         if bad is None:
             rear_ok = np.ones((ms.size, self.n_wheels), bool)
         else:
             rear_ok = bad[np.clip(end + 1 - h, 0, None)] - bad[np.where(full, a - h, 0)] == 0
+        found = []                                         # measurements not yet in the normal equations
         for p, m in enumerate(ms.tolist()):
             if full[p]:
-                self._measure(int(a[p]), int(end[p]), float(dt[p]), v_odo[p], rear_ok[p], sig, bad)
+                rows = self._measure(int(a[p]), int(end[p]), float(dt[p]), v_odo[p], rear_ok[p], sig, bad)
+                if rows is not None:
+                    found.append(rows)
             self._next_point = m + 1
             if m % SOLVE_EVERY == 0:
+                if found:
+                    self._add_measurements(np.concatenate(found) if len(found) > 1 else found[0])
+                    found = []
                 self._solve(final_upto=m - self.lag_cells)
+        if found:
+            self._add_measurements(np.concatenate(found) if len(found) > 1 else found[0])
 
     def _measure(self, a: int, end: int, dt: float, v_odo: float, rear_ok: np.ndarray, sig: np.ndarray,
-                 bad: np.ndarray | None) -> None:
+                 bad: np.ndarray | None) -> np.ndarray | None:
         """Correlate every pair over the rear window a…end (sample indices; ``sig``: the differenced
         signals, ``bad`` the running count of their invalid samples per wheel, None when all are
-        valid; ``rear_ok`` whether each wheel is valid over the window), all pairs in one pass."""
+        valid; ``rear_ok`` whether each wheel is valid over the window), all pairs in one pass; the
+        measurements found (``_add_measurements``' rows), None if none."""
         c = self.cfg
         h = c.diff_samples
         p_c = 0.5 * (a + end)                                  # window centre (sample index)
-        has, lag0 = self._trk_has, self._trk_lag
-        rate = np.where(has, self._trk_rate, 0.0)
-        self._trk_has = np.zeros(has.size, bool)               # every track is taken: kept where found again
-
+        has, lag0, rate0 = self._trk_has.tolist(), self._trk_lag.tolist(), self._trk_rate.tolist()
+        self._trk_has[:] = False                               # every track is taken: kept where found again
+        slow = bool(v_odo < c.min_speed_mps)
+        v_odo, st, t0, n_sig, ok_rear = float(v_odo), self._st, self.t0, sig.shape[0], rear_ok.tolist()
         # each pair's search: lags lo…hi (d / v_odo ± search the first time, then ± track_samples around
         # its last lag), and the rear window on the warped time u = p − rate·(p − p_c) (the delay drifts
         # across the window when the speed changes, braking: the rear sample p meets the front at
         # p − L − rate·(p − p_c); resampled once on u, the lags L are whole samples again)
-        r0 = np.rint(lag0)
-        lo, hi = r0 - c.track_samples, r0 + c.track_samples
-        live = has.copy()
-        if not has.all() and not v_odo < c.min_speed_mps:
-            d = self._pd
-            live[:] = True
-            lo = np.where(has, lo, np.floor(d / (v_odo * (1 + c.search)) / dt))
-            hi = np.where(has, hi, np.ceil(d / (v_odo * max(1 - c.search, 0.1)) / dt))
-        lo, hi = np.maximum(lo, 1), np.minimum(hi, self.n_maxlag)
-        k0, k1 = np.ceil(a - rate * (a - p_c)), np.floor(end - rate * (end - p_c))
-        f0, f1 = k0 - hi, k1 - lo + 1
-        job = live & (hi > lo) & (k1 - k0 + 1 >= 2) & (hi - lo >= 2) & (f0 - h >= 0) & (f1 - h <= sig.shape[0])
-        if not job.any():
-            return
-        q = np.flatnonzero(job)
-        k0, k1, f0, f1 = (x[q].astype(np.int64) for x in (k0, k1, f0, f1))
-        i, j = self._pi[q], self._pj[q]
-        keep = (self._st[f0 - h] >= self.t0) & rear_ok[j]        # not before the odometry; the rear valid
-        if bad is not None:
-            keep &= bad[f1 - h, i] - bad[f0 - h, i] == 0          # the front valid
-        if not keep.all():
-            q, k0, k1, f0, i, j = q[keep], k0[keep], k1[keep], f0[keep], i[keep], j[keep]
-        span = (hi[q] - lo[q]).astype(np.int64)
+        jobs = []
+        for q, (i, j, d) in enumerate(self.pairs):
+            if has[q]:
+                r0 = round(lag0[q])
+                lo_lag, hi_lag, rate = r0 - c.track_samples, r0 + c.track_samples, rate0[q]
+            elif slow:
+                continue
+            else:
+                lo_lag = math.floor(d / (v_odo * (1 + c.search)) / dt)
+                hi_lag = math.ceil(d / (v_odo * max(1 - c.search, 0.1)) / dt)
+                rate = 0.0
+            lo_lag, hi_lag = max(lo_lag, 1), min(hi_lag, self.n_maxlag)
+            if hi_lag <= lo_lag:                               # no window (standstill, a gap): nothing to measure
+                continue
+            k0, k1 = math.ceil(a - rate * (a - p_c)), math.floor(end - rate * (end - p_c))
+            if k1 - k0 + 1 < 2:
+                continue
+            f0, f1 = k0 - hi_lag, k1 - lo_lag + 1
+            if hi_lag - lo_lag < 2 or f0 - h < 0 or f1 - h > n_sig or st[f0 - h] < t0:
+                continue
+            if not (ok_rear[j] and (bad is None or bad[f1 - h, i] - bad[f0 - h, i] == 0)):
+                continue
+            jobs.append((q, i, j, k0, k1, f0, hi_lag, hi_lag - lo_lag, rate, has[q], lag0[q]))
+        if not jobs:
+            return None
+        spans = [jb[7] for jb in jobs]
+        groups = [jobs] if min(spans) == max(spans) else \
+            [[jb for jb in jobs if jb[7] == s_] for s_ in sorted(set(spans))]
         rows = []
-        for s_ in np.unique(span).tolist():                   # as many lags: one batch
-            g = span == s_
-            rows.append(self._correlate(q[g], i[g], j[g], k0[g], k1[g], f0[g], s_, rate[q[g]], hi[q[g]], has[q[g]],
-                                        lag0[q[g]], sig, a, end, p_c, dt))
-        rows = np.concatenate(rows) if len(rows) > 1 else rows[0]
-        if rows.size:
-            rows = rows[np.argsort(rows[:, 0], kind="stable"), 1:]
-            self._add_measurements((self._st[a] - self.t0) * 1e-9, (self._st[end] - self.t0) * 1e-9, rows)
+        for grp in groups:                                     # as many lags: one batch (the tracked pairs)
+            rows += self._correlate(grp, sig, a, end, p_c, dt)
+        if not rows:
+            return None
+        if len(groups) > 1:
+            rows.sort(key=lambda r: r[0])
+        t_a, t_b = (self._st[a] - self.t0) * 1e-9, (self._st[end] - self.t0) * 1e-9
+        return np.array([(t_a, t_b, tau, rate, d) for _, tau, rate, d in rows])
 
-    def _correlate(self, q, i, j, k0, k1, f0, span: int, rate, hi, had, lag0, sig: np.ndarray, a: int, end: int,
-                   p_c: float, dt: float) -> np.ndarray:
-        """Pearson correlation of a batch of pairs q (front wheel i, rear j) over lags hi…hi − span,
-        the rear sampled at k0…k1 (warped by ``rate``), the front from sample f0 on: the peak,
-        refined by a parabola, tracked and kept where it is clear (module docstring). Rows
-        (pair, τ s, rate, baseline m) of the peaks kept."""
+    def _correlate(self, grp: list, sig: np.ndarray, a: int, end: int, p_c: float, dt: float) -> list:
+        """Pearson correlation of a batch of pairs (``_measure``'s jobs: pair q, front wheel i, rear j,
+        the rear sampled at k0…k1 warped by ``rate``, the front from sample f0 on, lags hi…hi − span)
+        over as many lags: the peak, refined by a parabola, tracked and kept where it is clear
+        (module docstring). The peaks kept as (pair, τ s, rate, baseline m)."""
+        q, i, j, k0, k1, f0, hi, _, rate = (np.array(col) for col in list(zip(*grp))[:9])
+        span = grp[0][7]
         c = self.cfg
         h = c.diff_samples
         nw = self.n_wheels
@@ -437,10 +521,12 @@ class ChainageFusion:
         rear -= x0
         rear *= w
         rear += x0
-        rear -= (rear.sum(axis=1) if (n == n_max).all() else
-                 np.einsum("pn,pn->p", rear, self._steps_f[:n_max] < n[:, None]))[:, None] / n[:, None]
-        if not (n == n_max).all():
-            rear *= self._steps_f[:n_max] < n[:, None]
+        if (n == n_max).all():
+            rear -= (rear.sum(axis=1) / n)[:, None]
+        else:                                                  # shorter windows: zero beyond their end
+            inside = self._steps[:n_max] < n[:, None]
+            rear = np.where(inside, rear, 0.0)
+            rear = np.where(inside, rear - (rear.sum(axis=1) / n)[:, None], 0.0)
         # the front from f0 on, and its sums and sums of squares over each lag's window (running sums)
         s0 = f0 - h
         at = s0[:, None] * nw + i[:, None] + self._steps_nw[:n_max + span]
@@ -454,35 +540,34 @@ class ChainageFusion:
         f1 = c1.take(hi_at) - c1.take(lo_at)
         var_f = (c2.take(hi_at) - c2.take(lo_at)) - f1 ** 2 / n[:, None]
         rho = num / np.sqrt(np.maximum(var_f * np.einsum("pn,pn->p", rear, rear)[:, None], 1e-300))
-        ks = np.argmax(rho, axis=1)
-        r = np.arange(q.size)
-        y1 = rho[r, ks]
-        found = ~(y1 < c.min_corr) & (ks != 0) & (ks != span)
-        self.rejected += int(q.size - found.sum())
-        if not found.any():
-            return np.zeros((0, 4))
-        r, ks, y1 = r[found], ks[found], y1[found]
-        y0, y2 = rho[r, ks - 1], rho[r, ks + 1]
-        den = y0 - 2 * y1 + y2
-        with np.errstate(divide="ignore", invalid="ignore"):
-            frac = np.where(den < 0, 0.5 * (y0 - y2) / den, 0.0)
-        lag = (hi[r] - ks) - frac
-        new_rate = np.where(had[r], np.clip((lag - lag0[r]) / (c.cell_s * self.fs), -0.1, 0.1), 0.0)
-        qf = q[r]
-        self._trk_has[qf], self._trk_lag[qf], self._trk_rate[qf] = True, lag, new_rate
-        return np.column_stack([qf, lag * dt, rate[r], self._pd[qf]])
+        out = []
+        c_rate = c.cell_s * self.fs
+        for (q_, _, _, _, _, _, hi_, _, rate_, had, lag0), rr, k in zip(grp, rho.tolist(), rho.argmax(axis=1).tolist()):
+            y1 = rr[k]
+            if y1 < c.min_corr or k == 0 or k == span:
+                self.rejected += 1
+                continue
+            y0, y2 = rr[k - 1], rr[k + 1]
+            den = y0 - 2 * y1 + y2
+            frac = 0.5 * (y0 - y2) / den if den < 0 else 0.0
+            lag = hi_ - k - frac
+            self._trk_has[q_], self._trk_lag[q_] = True, lag
+            self._trk_rate[q_] = min(max((lag - lag0) / c_rate, -0.1), 0.1) if had else 0.0
+            out.append((q_, lag * dt, rate_, self.pairs[q_][2]))
+        return out
 
-    def _add_measurements(self, t_a: float, t_b: float, rows: np.ndarray) -> None:
-        """Add the rows Σ_c a_c v_c = d of one rear window [t_a, t_b] (per row: the delay τ at the
+    def _add_measurements(self, rows: np.ndarray) -> None:
+        """Add the rows Σ_c a_c v_c = d (per row: its rear window [t_a, t_b], the delay τ at the
         window's centre, its drift rate s/s, the baseline d) to the normal equations."""
         c = self.cfg
-        ts = t_a + self._wpts * ((t_b - t_a) / WINDOW_POINTS)
-        tau, rate, d = rows[:, 0:1], rows[:, 1:2], rows[:, 2]
-        lo_t = ts[None, :] - (tau + rate * (ts[None, :] - 0.5 * (t_a + t_b)))       # (rows, points)
+        t_a, t_b = rows[:, 0:1], rows[:, 1:2]
+        ts = t_a + self._wpts * ((t_b - t_a) / WINDOW_POINTS)                          # (rows, points)
+        tau, rate, d = rows[:, 2:3], rows[:, 3:4], rows[:, 4]
+        lo_t = ts - (tau + rate * (ts - 0.5 * (t_a + t_b)))
         c0 = int(np.floor(lo_t.min() / c.cell_s))
         c1 = int(np.floor(ts.max() / c.cell_s))
         edges = np.arange(c0, c1 + 2) * c.cell_s
-        ov = np.minimum(ts[None, :, None], edges[None, None, 1:]) - np.maximum(lo_t[:, :, None], edges[None, None, :-1])
+        ov = np.minimum(ts[:, :, None], edges[None, None, 1:]) - np.maximum(lo_t[:, :, None], edges[None, None, :-1])
         A = np.maximum(ov, 0.0).mean(axis=1)                                           # (rows, cells)
         first = len(self.cell_v_mps)
         if c0 < first:                                    # final cells are known: to the right-hand side
@@ -513,7 +598,7 @@ class ChainageFusion:
         edges = self._cell_starts(np.arange(c0, c0 + n + 1))
         q = self._xi(edges)
         v = np.diff(q) / (np.diff(edges) * 1e-9)
-        return np.where((edges[1:] <= self._ot[-1]) & (edges[:-1] >= self._ot[0]), v, np.nan)
+        return np.where((edges[1:] <= self._odo.t[-1]) & (edges[:-1] >= self._odo.t[0]), v, np.nan)
 
     def _smoothness(self, n: int, n_prev: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The speed's second differences over n_prev final cells and n open ones: their
@@ -533,10 +618,12 @@ class ChainageFusion:
         c = self.cfg
         first = len(self.cell_v_mps)
         if final_upto is None:
-            head = self._head_ns() if self._head_ns() is not None else (int(self._ot[-1]) if self._ot.size else None)
+            head = self._head_ns()
+            if head is None:
+                head = int(self._odo.t[-1]) if len(self._odo) else None
             if head is None or self.t0 is None:
                 return
-            top = max(self._top, int(np.floor((max(head, int(self._ot[-1])) - self.t0) * 1e-9 / c.cell_s)))
+            top = max(self._top, int(np.floor((max(head, int(self._odo.t[-1])) - self.t0) * 1e-9 / c.cell_s)))
         else:
             if final_upto < first:
                 return
@@ -546,8 +633,7 @@ class ChainageFusion:
             return
         self._grow(n)
         v_odo = self._odom_speed(first, n)
-        k_hat = self.scale(c.scale_cells)
-        k_hat = 1.0 if not np.isfinite(k_hat) else k_hat
+        k_hat = self._recent_scale()
         prior = v_odo / k_hat                                  # the odometry, scaled
         sp = np.maximum(c.odom_sigma_rel * np.abs(prior), 0.05) ** -2
         known = np.isfinite(prior)                             # beyond the odometry: a faint pull to the last speed
@@ -578,6 +664,7 @@ class ChainageFusion:
             self.cell_v_odo_mps.append(vo)
             if nm > 0 and vi > c.min_speed_mps and np.isfinite(vo):
                 self._ratios.append(vo / vi)                   # scale(): kept as the cells freeze
+                self._keep_recent(vo / vi)
             cum = cum + vi * c.cell_s
             self._cum.append(cum)
         # the frozen cells leave the normal equations: their coupling goes to the right-hand side
@@ -587,6 +674,26 @@ class ChainageFusion:
         self._lam[size - k:], self._lam[:, size - k:] = 0.0, 0.0
         self._eta[:size - k], self._eta[size - k:] = self._eta[k:].copy(), 0.0
         self._cnt[:size - k], self._cnt[size - k:] = self._cnt[k:].copy(), 0
+
+    def _keep_recent(self, ratio: float) -> None:
+        """A new ratio into the sorted last ``scale_cells`` (the oldest leaves)."""
+        n = self.cfg.scale_cells
+        if n <= 0:
+            return
+        if len(self._recent) >= n:
+            old = self._ratios[-n - 1]
+            del self._recent[bisect.bisect_left(self._recent, old)]
+        bisect.insort(self._recent, ratio)
+
+    def _recent_scale(self) -> float:
+        """``scale(scale_cells)`` from the running sorted window (the same median), 1 before any."""
+        r, n = self._recent, len(self._recent)
+        if self.cfg.scale_cells <= 0:
+            k = self.scale(self.cfg.scale_cells)
+            return 1.0 if not np.isfinite(k) else k
+        if not n:
+            return 1.0
+        return r[n // 2] if n % 2 else (r[n // 2 - 1] + r[n // 2]) / 2.0
 
     def _distance(self, t_ns: np.ndarray) -> np.ndarray:
         """∫ v dt from cell 0's start to t over the final cells (the last one's speed beyond)."""
@@ -606,10 +713,14 @@ class ChainageFusion:
     def _release(self, final: bool) -> list[tuple[int, float, float]]:
         """The queue's messages now final, in order: a fix as it came (it anchors the chainage), the
         others at the anchor plus the fused distance since; the first one not final stops it."""
-        if not self._qt.size:
+        if not len(self._queue):
             return []
         nc = len(self.cell_v_mps)
-        t, s, v, fix = self._qt, self._qs, self._qv, self._qf
+        if not final and not self._queue.fix[0] and not (nc > 0 and self._queue.t[0] < self._cell_start(nc)):
+            return []                                  # the first one waits: all do
+        if len(self._queue) <= 4:
+            return self._release_few(final, nc)
+        t, s, v, fix = self._queue.t, self._queue.s, self._queue.v, self._queue.fix
         in_final = (t < self._cell_start(nc)) if nc > 0 else np.zeros(t.size, bool)
         stop = np.flatnonzero(~fix & ~in_final) if not final else np.zeros(0, np.int64)
         L = int(stop[0]) if stop.size else t.size
@@ -617,7 +728,7 @@ class ChainageFusion:
             return []
         t, s, v, fix, in_final = t[:L], s[:L], v[:L], fix[:L], in_final[:L]
         # each message's anchor: the last fix before it (the one before the queue for the first ones)
-        before = np.r_[-1, np.maximum.accumulate(np.where(fix, np.arange(L), -1))[:-1]]
+        before = _after(-1, np.maximum.accumulate(np.where(fix, np.arange(L), -1)))
         s_out, v_out = s.copy(), v.copy()
         corrected = ~fix & (nc > 0)
         check = fix & in_final & ((before >= 0) | (self._anchor is not None))
@@ -639,11 +750,44 @@ class ChainageFusion:
         if last_fix.size:
             self._anchor = (float(s[last_fix[-1]]), int(t[last_fix[-1]]))
             self.fixes += last_fix.size
-        self._qt, self._qs, self._qv, self._qf = self._qt[L:], self._qs[L:], self._qv[L:], self._qf[L:]
+        self._queue.drop(L)
         out = list(zip(t.tolist(), s_out.tolist(), v_out.tolist()))
         if self.released_log is not None:
             self.released_log += out
         return out
+
+    def _release_few(self, final: bool, nc: int) -> list[tuple[int, float, float]]:
+        """``_release`` message by message (a short queue: the node's)."""
+        out = []
+        qu = self._queue
+        t_final = self._cell_start(nc) if nc > 0 else None
+        for t, s, v, fix in zip(qu.t.tolist(), qu.s.tolist(), qu.v.tolist(), qu.fix.tolist()):
+            in_final = t_final is not None and t < t_final
+            if fix:
+                if self._anchor is not None and in_final:
+                    r = abs(s - self._corrected1(t))
+                    self.fix_residual_max_m = r if self.fix_residual_max_m is None else max(self.fix_residual_max_m, r)
+                self._anchor = (s, t)
+                self.fixes += 1
+                out.append((t, s, v))
+            elif in_final or (final and nc > 0):
+                sc = self._corrected1(t)
+                self.max_correction_m = max(self.max_correction_m, abs(sc - s))
+                out.append((t, sc, float(self._speed(np.array([t]))[0])))
+            elif final:                                        # nothing measured at all: as it came
+                out.append((t, s, v))
+            else:
+                break
+        qu.drop(len(out))
+        if self.released_log is not None:
+            self.released_log += out
+        return out
+
+    def _corrected1(self, t_ns: int) -> float:
+        """The corrected chainage at one stamp (``_release``'s, for one message)."""
+        s_fix, t_fix = self._anchor
+        d = self._distance(np.array([t_ns, t_fix], np.int64))
+        return float(s_fix + d[0] - d[1])
 
     def _trim(self) -> None:
         """Keep the samples the next measurement points need and the odometry the open cells need."""
@@ -657,14 +801,15 @@ class ChainageFusion:
         # samples older than the next measurement point's window and longest delay are not needed
         # (counted back from that point, not from the newest sample: samples may run ahead of the odometry)
         need = self.n_win + self.n_maxlag + self.cfg.diff_samples + 8
-        first = int(np.searchsorted(self._st, self._cell_start(self._next_point), side="right")) - need
+        first = int(self._st.searchsorted(self._cell_start(self._next_point), side="right")) - need
         drop = min(first, self._st.size)
         if drop > 0:
             self._st, self._sr, self._sv = self._st[drop:], self._sr[drop:], self._sv[drop:]
-        if self._ot.size > 4 and self.t0 is not None:
-            last = int(self._ot[-1])
-            t_need = min(self._cell_start(len(self.cell_v_mps)), int(self._qt[0]) if self._qt.size else last,
+        ot = self._odo.t
+        if ot.size > 4:
+            last = int(ot[-1])
+            t_need = min(self._cell_start(len(self.cell_v_mps)), int(self._queue.t[0]) if len(self._queue) else last,
                          int(self._st[0]) if self._st.size else last)
-            i = max(0, int(np.searchsorted(self._ot, t_need)) - 2)
+            i = int(ot.searchsorted(t_need)) - 2
             if i > 0:
-                self._ot, self._oq = self._ot[i:], self._oq[i:]
+                self._odo.drop(i)
