@@ -499,7 +499,9 @@ class ChainageFusion:
         the rear sampled at k0…k1 warped by ``rate``, the front from sample f0 on, lags hi…hi − span)
         over as many lags: the peak, refined by a parabola, tracked and kept where it is clear
         (module docstring). The peaks kept as (pair, τ s, rate, baseline m)."""
-        q, i, j, k0, k1, f0, hi, _, rate = (np.array(col) for col in list(zip(*grp))[:9])
+        cols = np.array([g[:9] for g in grp])
+        q, i, j, k0, k1, f0, hi = cols[:, :7].T.astype(np.int64)
+        rate = cols[:, 8]
         span = grp[0][7]
         c = self.cfg
         h = c.diff_samples
@@ -507,7 +509,10 @@ class ChainageFusion:
         n = k1 - k0 + 1
         n_max = int(n.max())
         # the rear at uk = k0…k1: sample position p = p_c + (uk − p_c) / (1 − rate), linear between samples
-        pos = p_c + ((k0 - p_c)[:, None] + self._steps_f[:n_max]) / (1.0 - rate[:, None]) - a
+        pos = np.add.outer(k0 - p_c, self._steps_f[:n_max])
+        pos /= (1.0 - rate)[:, None]
+        pos += p_c
+        pos -= a
         i0 = pos.astype(np.int64)                              # floor where it matters (clipped at 0)
         np.maximum(i0, 0, out=i0)
         np.minimum(i0, self.n_win - 2, out=i0)
@@ -524,9 +529,10 @@ class ChainageFusion:
         if (n == n_max).all():
             rear -= (rear.sum(axis=1) / n)[:, None]
         else:                                                  # shorter windows: zero beyond their end
-            inside = self._steps[:n_max] < n[:, None]
-            rear = np.where(inside, rear, 0.0)
-            rear = np.where(inside, rear - (rear.sum(axis=1) / n)[:, None], 0.0)
+            beyond = self._steps[:n_max] >= n[:, None]
+            np.copyto(rear, 0.0, where=beyond)
+            rear -= (rear.sum(axis=1) / n)[:, None]
+            np.copyto(rear, 0.0, where=beyond)
         # the front from f0 on, and its sums and sums of squares over each lag's window (running sums)
         s0 = f0 - h
         at = s0[:, None] * nw + i[:, None] + self._steps_nw[:n_max + span]
@@ -567,8 +573,9 @@ class ChainageFusion:
         c0 = int(np.floor(lo_t.min() / c.cell_s))
         c1 = int(np.floor(ts.max() / c.cell_s))
         edges = np.arange(c0, c1 + 2) * c.cell_s
-        ov = np.minimum(ts[:, :, None], edges[None, None, 1:]) - np.maximum(lo_t[:, :, None], edges[None, None, :-1])
-        A = np.maximum(ov, 0.0).mean(axis=1)                                           # (rows, cells)
+        ov = np.minimum(ts.T[:, :, None], edges[1:]) - np.maximum(lo_t.T[:, :, None], edges[:-1])  # points, rows, cells
+        np.maximum(ov, 0.0, out=ov)
+        A = ov.sum(axis=0) / WINDOW_POINTS                                             # (rows, cells)
         first = len(self.cell_v_mps)
         if c0 < first:                                    # final cells are known: to the right-hand side
             k = min(first - c0, A.shape[1])
