@@ -89,18 +89,17 @@ def _after(first, x: np.ndarray) -> np.ndarray:
 
 class _Columns:
     """Parallel 1-D arrays appended at the end and dropped from the front, amortised O(1) a
-    message (the odometry and the queue of messages to release)."""
+    message (the odometry and the queue of messages to release); each column is an attribute."""
 
     def __init__(self, **dtypes):
         self._names = list(dtypes)
         self._a = {k: np.zeros(64, dt) for k, dt in dtypes.items()}
         self._lo = self._hi = 0
+        self._views()
 
-    def __getattr__(self, name: str) -> np.ndarray:
-        try:
-            return self.__dict__["_a"][name][self._lo:self._hi]
-        except KeyError:
-            raise AttributeError(name) from None
+    def _views(self) -> None:
+        for k, a in self._a.items():
+            setattr(self, k, a[self._lo:self._hi])
 
     def __len__(self) -> int:
         return self._hi - self._lo
@@ -120,15 +119,18 @@ class _Columns:
         for k, col in zip(self._names, cols):
             self._a[k][self._hi:self._hi + n] = col
         self._hi += n
+        self._views()
 
     def append(self, *vals) -> None:
         self._room(1)
         for k, x in zip(self._names, vals):
             self._a[k][self._hi] = x
         self._hi += 1
+        self._views()
 
     def drop(self, k: int) -> None:
         self._lo += k
+        self._views()
 
 
 class ChainageFusion:
