@@ -1,0 +1,100 @@
+"""Benchmark: the cost of chainage from the data (estimation/chainage.py) per second of data (issue 15).
+
+    python bench/chainage_speed.py [--scenario T2] [--duration 60] [--seed 2] [--repeat 3]
+
+Runs the scenario through ``estimate``'s driver once, recording what the ChainageFusion gets
+(the odometry in the batches the offline driver gives, the wheels' roughness estimates as the
+filter releases them), then replays that into fresh ChainageFusions:
+
+- offline: the batches as recorded (``add_odometry_many``, ``add_signals`` of 500 samples);
+- node: one odometry message at a time and 50 samples at a time, as ``estimator_node`` feeds it.
+
+Prints the CPU time of each (best of ``--repeat``) in ms per second of data and as a real-time
+factor, the measurement points, and the largest difference between the two replays' corrected
+chainage (the node must equal ``estimate`` to 1e-9 m) and scale error.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from train_track_monitor.estimation.chainage import ChainageFusion
+from train_track_monitor.estimation.setup import build_estimator
+from train_track_monitor.model.modal import default_modes
+from train_track_monitor.pipeline.estimate import feed_recording
+from train_track_monitor.pipeline.recording import Recording
+from train_track_monitor.sim.scenarios import SCENARIOS, simulate_scenario
+
+
+def record(name: str, seed: int, duration_s: float) -> tuple[tuple, list, float]:
+    """The fusion's constructor arguments and every call it got in one offline run."""
+    scn = SCENARIOS[name]
+    res = simulate_scenario(scn, seed=seed, duration_s=duration_s)
+    track = scn.estimator_track or None
+    _, est, _ = build_estimator(None, None if scn.estimator_model == "full" else default_modes(track), res.fs_Hz,
+                                track=track)
+    chain = est.chain
+    calls: list = []
+    many, signals = chain.add_odometry_many, chain.add_signals
+
+    def add_odometry_many(st, s, v, var=None):
+        calls.append(("odometry", np.array(st), np.array(s), np.array(v),
+                      np.zeros(len(st)) if var is None else np.array(var)))
+        return many(st, s, v, var)
+
+    def add_signals(t, r, valid):
+        calls.append(("signals", np.array(t), np.array(r), np.array(valid)))
+        return signals(t, r, valid)
+
+    chain.add_odometry_many, chain.add_signals = add_odometry_many, add_signals
+    feed_recording(Recording.from_run(res), est)
+    args = (est.delay, ["left" if j in est.left else "right" for j in range(len(est.delay))], 1.0 / est.model.dt,
+            est.cfg.chainage)
+    return args, calls, float(res.t_s[-1] - res.t_s[0])
+
+
+def replay(args: tuple, calls: list, node: bool) -> tuple[float, ChainageFusion]:
+    chain = ChainageFusion(*args)
+    chain.released_log = []
+    t0 = time.process_time()
+    for kind, *x in calls:
+        if kind == "odometry" and node:
+            for msg in zip(*(col.tolist() for col in x)):
+                chain.add_odometry(*msg)
+        elif kind == "odometry":
+            chain.add_odometry_many(*x)
+        elif node:
+            for i in range(0, x[0].size, 50):
+                chain.add_signals(*(col[i:i + 50] for col in x))
+        else:
+            chain.add_signals(*x)
+    chain.flush()
+    return time.process_time() - t0, chain
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="T2", choices=sorted(SCENARIOS))
+    ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--seed", type=int, default=2)
+    ap.add_argument("--repeat", type=int, default=3)
+    a = ap.parse_args()
+    args, calls, dur = record(a.scenario, a.seed, a.duration)
+    out = {}
+    for mode in ("offline", "node"):
+        runs = [replay(args, calls, mode == "node") for _ in range(a.repeat)]
+        best = min(r[0] for r in runs)
+        out[mode] = runs[0][1]
+        print(f"{a.scenario} {dur:.0f} s, {mode:7s}: {1e3 * best / dur:6.2f} ms CPU per s of data "
+              f"(RTF {dur / best:6.0f}), {out[mode].measurements} measurements, {out[mode].rejected} rejected")
+    ro, rn = (np.array(c.released_log, float) for c in (out["offline"], out["node"]))
+    same = ro.shape == rn.shape and np.array_equal(ro[:, 0], rn[:, 0])
+    diff = float(np.max(np.abs(ro[:, 1] - rn[:, 1]))) if same else float("nan")
+    print(f"node vs offline: same stamps {same}, max |corrected chainage difference| {diff:.2e} m, "
+          f"scale error {out['offline'].scale_error():+.6%} / {out['node'].scale_error():+.6%}")
+
+
+if __name__ == "__main__":
+    main()
