@@ -421,7 +421,8 @@ class ChainageFusion:
         dt = (st[ei] - st[ai]) * 1e-9 / (end - a)
         full &= ~(np.abs(dt * self.fs - 1.0) > 0.01)       # a hole inside the window
         xi = self._xi(np.concatenate([st[ai], st[ei]]))
-        v_odo = (xi[ms.size:] - xi[:ms.size]) / ((end - a) * dt)
+        with np.errstate(divide="ignore", invalid="ignore"):     # the points without a full window: unused
+            v_odo = (xi[ms.size:] - xi[:ms.size]) / ((end - a) * dt)
         if bad is None:
             rear_ok = np.ones((ms.size, self.n_wheels), bool)
         else:
