@@ -22,6 +22,7 @@ uncompressed is damaged, not decompressed.
 """
 from __future__ import annotations
 
+import os
 import struct
 import zlib
 from dataclasses import dataclass, field
@@ -443,19 +444,32 @@ def chunk_crc_offset(chunk_index_record: bytes) -> int:
 
 def finish_crcs(path) -> None:
     """Write the data-section CRC (DataEnd) and the summary CRC (Footer) of a complete
-    MCAP file in place (rosbags writes both as 0)."""
+    MCAP file in place (rosbags writes both as 0). The data section is read
+    ``CRC_STEP`` bytes at a time: memory does not grow with the file (an hour's
+    estimate bag is ~120 MB)."""
     with open(path, "r+b") as fh:
-        buf = fh.read()
-        n = len(buf)
+        n = fh.seek(0, os.SEEK_END)
         fpos = n - 8 - FOOTER_BYTES
-        if n < 8 + FOOTER_BYTES + 8 or buf[fpos] != OP_FOOTER:
+        if n < 8 + FOOTER_BYTES + 8 or _read_at(fh, fpos, 1)[0] != OP_FOOTER:
             raise FormatError(f"{path}: no footer to complete")
-        summary_start = struct.unpack_from("<Q", buf, fpos + 9)[0]
+        summary_start = struct.unpack("<Q", _read_at(fh, fpos + 9, 8))[0]
         de = summary_start - 13                            # DataEnd: opcode, length 4, crc
-        if buf[de] != OP_DATA_END or struct.unpack_from("<Q", buf, de + 1)[0] != 4:
+        head = _read_at(fh, de, 9) if 0 <= de <= n - 9 else b""
+        if len(head) < 9 or head[0] != OP_DATA_END or struct.unpack_from("<Q", head, 1)[0] != 4:
             raise FormatError(f"{path}: no data-end record before the summary")
+        crc, pos = 0, 0
+        fh.seek(0)
+        while pos < de:
+            block = fh.read(min(CRC_STEP, de - pos))
+            crc = zlib.crc32(block, crc)
+            pos += len(block)
         fh.seek(de + 9)
-        fh.write(struct.pack("<I", zlib.crc32(buf[:de])))
-        summary = bytearray(buf[summary_start:fpos + 1 + 8 + 16])
+        fh.write(struct.pack("<I", crc))
+        summary = _read_at(fh, summary_start, fpos + 1 + 8 + 16 - summary_start)
         fh.seek(fpos + 1 + 8 + 16)
         fh.write(struct.pack("<I", zlib.crc32(summary)))
+
+
+def _read_at(fh, offset: int, size: int) -> bytes:
+    fh.seek(offset)
+    return fh.read(size)
