@@ -200,3 +200,40 @@ def test_imu_fixed_layout_reader():
     d = m.encode_imu(1_700_000_000_987_654_321, "w3_right", -3.25, 0.01)
     assert lay.read(d) == (1_700_000_000_987_654_321, -3.25)
     assert lay.read(m.encode_imu(5, "w3_left", 1.0)) is None          # another frame: not this layout
+
+
+def test_padded_accel_blocks_take_the_batch_path_and_equal_the_deserialiser():
+    """The middleware may end a message with 0-3 bytes of padding: the batch reader finds the
+    data as the node's ``AccelBlockLayout`` does (``AccelLayout``, one rule), not one by one."""
+    rng = np.random.default_rng(5)
+    for pad in range(4):
+        datas = [m.encode_accel_block(1_700_000_000_000_000_000 + k * 50_000_000, np.arange(50) * 1e-3,
+                                      rng.normal(size=(50, 8))) + b"\0" * pad for k in range(5)]
+        groups = cdr.decode_accel_batch(datas)
+        assert len(groups) == 1 and groups[0].index.tolist() == list(range(5))     # one strided read
+        lay = cdr.AccelBlockLayout()
+        lay.learn(datas[0], m.deserialize(datas[0], m.POINTCLOUD2))
+        for k, d in enumerate(datas):
+            ref = m.decode_accel_block(m.deserialize(d, m.POINTCLOUD2))
+            node = lay.read(d)
+            assert groups[0].stamp_ns[k] == ref.stamp_ns == node.stamp_ns
+            assert np.array_equal(groups[0].t_s[k], ref.t_s) and np.array_equal(groups[0].accel[k], ref.accel)
+            assert np.array_equal(node.t_s, ref.t_s) and np.array_equal(node.accel, ref.accel)
+
+
+def test_accel_blocks_of_another_dtype_are_refused_by_both_readers():
+    cols = {"t": np.arange(4) * 1e-3, **{c: np.zeros(4) for c in m.CHANNELS}}
+    msg = m.deserialize(m.encode_cloud(1, "base_link", cols), m.POINTCLOUD2)
+    msg.fields[3].datatype = 7                                      # float32: not interfaces.md
+    data = m.serialize(msg)
+    assert cdr.AccelLayout.of(data, msg) is None
+    with pytest.raises(m.MessageError):
+        cdr.decode_accel_batch([data, data])
+
+
+def test_one_odometry_layout_for_the_node_and_the_bag_reader():
+    datas = [m.encode_odometry(1_700_000_000_000_000_000 + k * 10_000_000, 100.0 + k, 40.0 - k, 0.01 * k)
+             for k in range(4)]
+    st, s, v, var = cdr.decode_odometry_batch(datas, variance=True)
+    for k, d in enumerate(datas):
+        assert cdr.read_odometry(d) == (st[k], s[k], v[k], var[k])

@@ -9,6 +9,7 @@ aligned to their size; a string is a uint32 length (with its NUL) and bytes.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
@@ -70,6 +71,40 @@ class ImuLayout:
         return sec * 1_000_000_000 + nsec, self._f64.unpack_from(data, self.az_offset)[0]
 
 
+class AccelLayout:
+    """Where the samples of a float64 ``axle_box/accel`` PointCloud2 lie in its CDR bytes:
+    ``of`` a message's bytes and its deserialised form gives the data's offset (after
+    the uint32 data length; the data are followed by is_dense and the middleware's
+    0-3 bytes of padding), the sample count and the record dtype of t and the channels;
+    None for big-endian bytes or a field that is not one float64. The one layout rule
+    of ``AccelBlockLayout`` (the node) and ``decode_accel_batch`` (bags)."""
+
+    __slots__ = ("offset", "n_bytes", "count", "dtype")
+
+    def __init__(self, offset: int, n_bytes: int, count: int, dtype: np.dtype):
+        self.offset, self.n_bytes, self.count, self.dtype = offset, n_bytes, count, dtype
+
+    @classmethod
+    def of(cls, data, msg, channels: Sequence[str] = CHANNELS) -> "AccelLayout | None":
+        by_name = {f.name: f for f in msg.fields}
+        names = ["t", *channels]
+        step = int(msg.point_step)
+        f64 = all(k in by_name and by_name[k].datatype == 8 and by_name[k].count == 1
+                  and by_name[k].offset + 8 <= step for k in names)
+        if bytes(data[:2]) != b"\x00\x01" or not f64 or msg.is_bigendian:
+            return None
+        n_bytes = int(msg.width) * int(msg.height) * step
+        for pad in range(4):                   # data, is_dense (one byte), then 0-3 bytes of padding
+            off = len(data) - 1 - n_bytes - pad
+            if off > 16 and int.from_bytes(data[off - 4:off], "little") == n_bytes:
+                break
+        else:
+            return None
+        dtype = np.dtype({"names": names, "formats": ["<f8"] * len(names),
+                          "offsets": [by_name[k].offset for k in names], "itemsize": step})
+        return cls(off, n_bytes, n_bytes // step if step else 0, dtype)
+
+
 class AccelBlockLayout:
     """The CDR layout of one source's ``axle_box/accel`` blocks, learnt from a decoded one
     (``learn``): a later block of the same length whose bytes between the stamp and the data
@@ -81,34 +116,23 @@ class AccelBlockLayout:
         self.channels = list(channels)
         self._length = -1
         self._head = b""
-        self._off = 0
-        self._dtype = None
+        self._lay: AccelLayout | None = None
         self._frame = ""
 
     def learn(self, data: bytes, msg) -> None:
         """Take the layout of ``data``, deserialised as ``msg`` (float64 fields only; else none)."""
         self._length = -1
-        by_name = {f.name: f for f in msg.fields}
-        names = ["t", *self.channels]
-        f64 = all(k in by_name and by_name[k].datatype == 8 and by_name[k].count == 1 for k in names)
-        if data[:2] != b"\x00\x01" or not f64:
+        lay = AccelLayout.of(data, msg, self.channels)
+        if lay is None:
             return
-        n_bytes = int(msg.width) * int(msg.height) * int(msg.point_step)
-        for pad in range(4):                   # data, is_dense (one byte), then the middleware's 0-3 bytes of padding
-            off = len(data) - 1 - n_bytes - pad
-            if off > 16 and int.from_bytes(data[off - 4:off], "little") == n_bytes:
-                break
-        else:
-            return
-        self._dtype = np.dtype({"names": names, "formats": ["<f8"] * len(names),
-                                "offsets": [by_name[k].offset for k in names], "itemsize": int(msg.point_step)})
-        self._count = n_bytes // int(msg.point_step)
-        self._length, self._head, self._off, self._frame = len(data), bytes(data[12:off]), off, msg.header.frame_id
+        self._lay = lay
+        self._length, self._head, self._frame = len(data), bytes(data[12:lay.offset]), msg.header.frame_id
 
     def read(self, data: bytes) -> AccelBlock | None:
-        if len(data) != self._length or data[12:self._off] != self._head or data[:2] != b"\x00\x01":
+        lay = self._lay
+        if len(data) != self._length or data[12:lay.offset] != self._head or data[:2] != b"\x00\x01":
             return None
-        rec = np.frombuffer(data, self._dtype, offset=self._off, count=self._count)
+        rec = np.frombuffer(data, lay.dtype, offset=lay.offset, count=lay.count)
         sec, nsec = int.from_bytes(data[4:8], "little", signed=True), int.from_bytes(data[8:12], "little")
         return AccelBlock(sec * 1_000_000_000 + nsec, self._frame, rec["t"].copy(),
                           np.stack([rec[c] for c in self.channels], axis=-1))
@@ -150,56 +174,87 @@ def decode_imu_batch(datas: list[bytes | memoryview]) -> tuple[np.ndarray, np.nd
     return stamps, az, frames
 
 
-def decode_accel_blocks(datas: list[bytes | memoryview], channels: Sequence[str] = CHANNELS) -> list[AccelBlock]:
-    """Many ``axle_box/accel`` blocks at once: those laid out like the first one of
-    their length (same fields, width, frame; only the stamp differs) are read as one
-    2-D byte array; any other goes through ``decode_accel_block``. Raises
-    MessageError as that does."""
-    out: list[AccelBlock | None] = [None] * len(datas)
+@dataclass
+class AccelBatch:
+    """Blocks of one layout decoded together: message ``index`` (in the list given), stamp
+    (ns) and frame per block, sample times t (s from the stamp, blocks × L) and
+    accelerations (blocks × L × channels)."""
+
+    index: np.ndarray
+    stamp_ns: np.ndarray
+    frame_id: str
+    t_s: np.ndarray
+    accel: np.ndarray
+
+
+def decode_accel_batch(datas: list[bytes | memoryview], channels: Sequence[str] = CHANNELS) -> list[AccelBatch]:
+    """Many ``axle_box/accel`` blocks at once: those laid out like the first one of their
+    length (``AccelLayout``; the same bytes from the frame id to the data: only the stamp
+    and the samples differ) are read as one strided view of their joined bytes; any other
+    goes through ``decode_accel_block``, one batch each. Raises MessageError as that does."""
+    out: list[AccelBatch] = []
     for idx, raw in _by_length(datas):
         length = raw.shape[1]
         first = deserialize(datas[idx[0]], POINTCLOUD2)
-        blk0 = decode_accel_block(first, channels)
-        n_bytes = int(first.width) * int(first.height) * int(first.point_step)
-        off = length - 1 - n_bytes                         # data, then is_dense (one byte)
-        same = (off > 16 and raw[0, 1] == 1 and int(raw[0, off - 4:off].view("<u4")[0]) == n_bytes
-                and bool(np.all(raw[:, 12:off] == raw[0, 12:off])))
-        if not same or len(idx) == 1:
-            for i in idx:
-                out[i] = decode_accel_block(deserialize(datas[i], POINTCLOUD2), channels)
+        blk0 = decode_accel_block(first, channels)         # raises for a message not of interfaces.md
+        lay = AccelLayout.of(bytes(datas[idx[0]]), first, channels) if len(idx) > 1 else None
+        if lay is None or not bool(np.all(raw[:, 12:lay.offset] == raw[0, 12:lay.offset])):
+            for k, i in enumerate(idx):
+                b = blk0 if k == 0 else decode_accel_block(deserialize(datas[i], POINTCLOUD2), channels)
+                out.append(AccelBatch(np.array([i]), np.array([b.stamp_ns], np.int64), b.frame_id, b.t_s[None],
+                                      b.accel[None]))
             continue
-        by_name = {f.name: f for f in first.fields}
-        dtype = np.dtype({"names": ["t", *channels], "formats": ["<f8"] * (1 + len(channels)),
-                          "offsets": [by_name[k].offset for k in ("t", *channels)], "itemsize": int(first.point_step)})
-        rec = np.frombuffer(raw[:, off:off + n_bytes].tobytes(), dtype=dtype).reshape(len(idx), -1)
-        stamps = _stamps(raw)
-        acc = np.stack([rec[c] for c in channels], axis=-1)
-        for k, i in enumerate(idx):
-            out[i] = AccelBlock(int(stamps[k]), blk0.frame_id, rec["t"][k].copy(), acc[k])
+        rec = np.ndarray((len(idx), lay.count), lay.dtype, buffer=raw, offset=lay.offset,
+                         strides=(length, lay.dtype.itemsize))
+        out.append(AccelBatch(np.asarray(idx), _stamps(raw), blk0.frame_id, rec["t"].copy(),
+                              np.stack([rec[c] for c in channels], axis=-1)))
+    return out
+
+
+def decode_accel_blocks(datas: list[bytes | memoryview], channels: Sequence[str] = CHANNELS) -> list[AccelBlock]:
+    """``decode_accel_batch`` as one ``AccelBlock`` per message, in the order given."""
+    out: list[AccelBlock | None] = [None] * len(datas)
+    for g in decode_accel_batch(datas, channels):
+        for k, i in enumerate(g.index.tolist()):
+            out[i] = AccelBlock(int(g.stamp_ns[k]), g.frame_id, g.t_s[k], g.accel[k])
     return out  # type: ignore[return-value]
+
+
+def _odometry_offsets(f1: int, f2: int) -> tuple[int, int, int, int]:
+    """(pose.position.x, pose.covariance[0], twist.linear.x, the message's length) of a plain
+    little-endian Odometry whose header.frame_id and child_frame_id are f1 and f2 bytes long
+    (their NULs included): the one layout of ``read_odometry`` and ``decode_odometry_batch``."""
+    c0 = _child_frame_at(f1)
+    pos = 4 + ((c0 - 4 + 4 + f2 + 7) // 8) * 8          # pose.position.x, 8-aligned
+    cov = pos + 8 * (3 + 4)                               # pose.covariance[0], after position and orientation
+    twist = pos + 8 * (3 + 4 + 36)                        # twist.linear.x, after the pose's covariance
+    return pos, cov, twist, twist + 8 * (6 + 36)
+
+
+def _child_frame_at(f1: int) -> int:
+    """Offset of child_frame_id's uint32 length after a header.frame_id of f1 bytes (4-aligned)."""
+    return 4 + ((12 + f1 + 3) // 4) * 4
 
 
 def read_odometry(data: bytes, frame_id: bytes = b"track") -> tuple[int, float, float, float] | None:
     """(stamp ns, pose.position.x, twist.linear.x, pose.covariance[0]) of one plain
     little-endian Odometry whose header.frame_id is ``frame_id``, with ``struct`` at the
-    offsets of ``decode_odometry_batch``; None for any other message (then deserialise)."""
+    offsets of ``_odometry_offsets``; None for any other message (then deserialise)."""
     import struct
     n = len(data)
     f1 = len(frame_id) + 1
     if n < 40 or data[:4] != b"\x00\x01\x00\x00" or struct.unpack_from("<I", data, 12)[0] != f1 \
             or data[16:16 + f1] != frame_id + b"\0":
         return None
-    c0 = 4 + ((12 + f1 + 3) // 4) * 4
+    c0 = _child_frame_at(f1)
     if c0 + 4 > n:
         return None
-    f2 = struct.unpack_from("<I", data, c0)[0]
-    pos = 4 + ((c0 - 4 + 4 + f2 + 7) // 8) * 8
-    twist = pos + 8 * (3 + 4 + 36)
-    if twist + 8 * (6 + 36) != n:
+    pos, cov, twist, length = _odometry_offsets(f1, struct.unpack_from("<I", data, c0)[0])
+    if length != n:
         return None
     sec, nsec = struct.unpack_from("<iI", data, 4)
     f64 = struct.Struct("<d").unpack_from
-    return sec * 1_000_000_000 + nsec, f64(data, pos)[0], f64(data, twist)[0], f64(data, pos + 8 * 7)[0]
+    return sec * 1_000_000_000 + nsec, f64(data, pos)[0], f64(data, twist)[0], f64(data, cov)[0]
 
 
 def decode_odometry_batch(datas: list[bytes | memoryview], variance: bool = False) -> tuple[np.ndarray, ...]:
@@ -208,7 +263,7 @@ def decode_odometry_batch(datas: list[bytes | memoryview], variance: bool = Fals
 
     As ``decode_imu_batch``: messages whose two frame ids have the lengths of
     the first are decoded as one 2-D byte array (pose.position.x, its covariance
-    and twist.linear.x at fixed offsets); any other goes through the deserialiser.
+    and twist.linear.x at ``_odometry_offsets``); any other goes through the deserialiser.
     """
     n = len(datas)
     st, s, v, var = np.zeros(n, np.int64), np.zeros(n), np.zeros(n), np.zeros(n)
@@ -217,13 +272,12 @@ def decode_odometry_batch(datas: list[bytes | memoryview], variance: bool = Fals
         ok = length > 40 and raw[0, 1] == 1
         if ok:
             f1 = int(raw[0, 12:16].view("<u4")[0])
-            c0 = 4 + ((12 + f1 + 3) // 4) * 4                 # child_frame_id length, 4-aligned
+            c0 = _child_frame_at(f1)
             ok = c0 + 4 <= length
         if ok:
             f2 = int(raw[0, c0:c0 + 4].view("<u4")[0])
-            pos = 4 + ((c0 - 4 + 4 + f2 + 7) // 8) * 8          # pose.position.x, 8-aligned
-            twist = pos + 8 * (3 + 4 + 36)                    # after position, orientation, covariance
-            ok = (twist + 8 * (6 + 36) == length and np.all(raw[:, 12:16].view("<u4")[:, 0] == f1)
+            pos, cov, twist, full = _odometry_offsets(f1, f2)
+            ok = (full == length and np.all(raw[:, 12:16].view("<u4")[:, 0] == f1)
                   and np.all(raw[:, c0:c0 + 4].copy().view("<u4")[:, 0] == f2))
         if not ok:
             for i in idx:
@@ -235,6 +289,5 @@ def decode_odometry_batch(datas: list[bytes | memoryview], variance: bool = Fals
         st[sel] = _stamps(raw)
         s[sel] = raw[:, pos:pos + 8].copy().view("<f8")[:, 0]
         v[sel] = raw[:, twist:twist + 8].copy().view("<f8")[:, 0]
-        cov = pos + 8 * (3 + 4)                               # pose.covariance[0], after position and orientation
         var[sel] = raw[:, cov:cov + 8].copy().view("<f8")[:, 0]
     return (st, s, v, var) if variance else (st, s, v)

@@ -238,26 +238,53 @@ def _block_samples(raw: BagContents, notes: list[str]) -> tuple[np.ndarray, np.n
     msgs = raw.of(m.ACCEL_TOPIC)
     if not msgs:
         return np.zeros(0, np.int64), np.zeros((0, 8))
-    try:
-        blocks = cdr.decode_accel_blocks([r.data for r in msgs])
-    except Exception:  # noqa: BLE001 - one bad message: decode them one by one
-        blocks, first = [], None
-        for r in msgs:
-            try:
-                blocks += cdr.decode_accel_blocks([r.data])
-            except Exception as exc:  # noqa: BLE001 - damaged or foreign: dropped below
-                first = first or exc
-        if not blocks:
-            raise BagError(f"{raw.path}: {m.ACCEL_TOPIC}: {first} (8 channels {', '.join(m.CHANNELS)} needed)") \
-                from first
-    good = [b for b in blocks if np.all(np.isfinite(b.t_s)) and np.all(np.diff(b.t_s) > 0)]
-    if len(good) < len(msgs):
-        notes.append(f"{len(msgs) - len(good)} of {len(msgs)} {m.ACCEL_TOPIC} messages undecodable or with bad "
+    groups, first = accel_groups([r.data for r in msgs])
+    if not groups:
+        raise BagError(f"{raw.path}: {m.ACCEL_TOPIC}: {first} (8 channels {', '.join(m.CHANNELS)} needed)") \
+            from first
+    stamps, accel, good = good_samples(groups)
+    if good < len(msgs):
+        notes.append(f"{len(msgs) - good} of {len(msgs)} {m.ACCEL_TOPIC} messages undecodable or with bad "
                      f"sample times (damaged?): dropped")
-    if not good:
-        return np.zeros(0, np.int64), np.zeros((0, 8))
-    st = [b.stamp_ns + np.round(b.t_s * 1e9).astype(np.int64) for b in good]
-    return np.concatenate(st), np.vstack([b.accel for b in good])
+    return stamps, accel
+
+
+def accel_groups(datas: list[bytes]) -> tuple[list[cdr.AccelBatch], Exception | None]:
+    """``cdr.decode_accel_batch`` of block messages; if one does not decode, one by one (the
+    others kept): the batches and the first message's error."""
+    try:
+        return cdr.decode_accel_batch(datas), None
+    except Exception:  # noqa: BLE001 - one bad message: decode them one by one
+        groups, first = [], None
+        for i, d in enumerate(datas):
+            try:
+                got = cdr.decode_accel_batch([d])
+            except Exception as exc:  # noqa: BLE001 - damaged or foreign: dropped
+                first = first or exc
+                continue
+            for g in got:
+                g.index = g.index + i
+            groups += got
+        return groups, first
+
+
+def good_samples(groups: list[cdr.AccelBatch]) -> tuple[np.ndarray, np.ndarray, int]:
+    """(stamps ns, samples × channels, blocks kept) of decoded blocks in message order; a block
+    whose sample times are not finite and increasing is dropped (as the node rejects it)."""
+    n_ch = len(m.CHANNELS)
+    parts = []
+    for g in groups:
+        t = g.t_s
+        ok = np.isfinite(t).all(axis=1) & (np.diff(t, axis=1) > 0).all(axis=1)
+        st = g.stamp_ns[:, None] + np.round(t * 1e9).astype(np.int64)
+        parts.append((g.index[ok], st[ok], g.accel[ok]))
+    if len(parts) == 1:
+        _, st, acc = parts[0]
+        return st.reshape(-1), acc.reshape(-1, acc.shape[-1]), st.shape[0]
+    rows = sorted((int(i), s, a) for idx, st, acc in parts for i, s, a in zip(idx, st, acc))
+    if not rows:
+        return np.zeros(0, np.int64), np.zeros((0, n_ch)), 0
+    return np.concatenate([r[1] for r in rows]), np.vstack([r[2] for r in rows]), len(rows)
 
 
 def _odometry(raw: BagContents, notes: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -524,21 +551,13 @@ class BagStream:
         if not datas:
             return np.zeros(0, np.int64), np.zeros((0, len(m.CHANNELS)))
         self.block_messages += len(datas)
-        try:
-            blocks = cdr.decode_accel_blocks(datas)
-        except Exception:  # noqa: BLE001 - one bad message: decode them one by one
-            blocks = []
-            for d in datas:
-                try:
-                    blocks += cdr.decode_accel_blocks([d])
-                except Exception as exc:  # noqa: BLE001 - damaged or foreign: dropped
-                    self._block_error = self._block_error or exc
-        good = [b for b in blocks if np.all(np.isfinite(b.t_s)) and np.all(np.diff(b.t_s) > 0)]
-        self.block_good += len(good)
-        if not good:
+        groups, first = accel_groups(datas)
+        self._block_error = self._block_error or first
+        if not groups:
             return np.zeros(0, np.int64), np.zeros((0, len(m.CHANNELS)))
-        st = [b.stamp_ns + np.round(b.t_s * 1e9).astype(np.int64) for b in good]
-        return np.concatenate(st), np.vstack([b.accel for b in good])
+        stamps, accel, good = good_samples(groups)
+        self.block_good += good
+        return stamps, accel
 
     def _imu_rows(self, msgs: dict[str, list[bytes]], final: bool) -> tuple[np.ndarray, np.ndarray]:
         """``_imu_samples`` of the instants every channel has passed (all at the end)."""
