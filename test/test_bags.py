@@ -237,3 +237,20 @@ def test_one_odometry_layout_for_the_node_and_the_bag_reader():
     st, s, v, var = cdr.decode_odometry_batch(datas, variance=True)
     for k, d in enumerate(datas):
         assert cdr.read_odometry(d) == (st[k], s[k], v[k], var[k])
+
+
+def test_the_small_type_store_is_rosbags_jazzy_for_our_messages():
+    """``rostypes`` (no import of every distribution's store) holds rosbags' Jazzy definitions:
+    the same CDR bytes and the same message definitions (and hashes) in a bag."""
+    from train_track_monitor.io import rostypes
+    full = rostypes.from_rosbags()
+    assert set(rostypes.FIELDDEFS) == set(full)
+    for name, (consts, fields) in full.items():
+        assert list(rostypes.FIELDDEFS[name][0]) == list(consts) and list(rostypes.FIELDDEFS[name][1]) == list(fields)
+    small, jazzy = m.typestore(), m.jazzy_typestore()
+    for name in rostypes.ROOTS:
+        assert small.generate_msgdef(name) == jazzy.generate_msgdef(name)
+        assert small.hash_rihs01(name) == jazzy.hash_rihs01(name)
+    d = m.encode_odometry(1_700_000_000_000_000_001, 12.5, 40.0, 0.25)
+    assert bytes(jazzy.serialize_cdr(jazzy.deserialize_cdr(d, m.ODOMETRY), m.ODOMETRY)) == d
+    assert m.typestore_for("std_msgs/msg/String") is jazzy and m.typestore_for(m.IMU) is small

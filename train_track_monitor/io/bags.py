@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Iterator
 
 from . import mcap_scan
-from .messages import is_latched, typestore
+from .messages import is_latched, typestore_for
 
 
 class BagError(ValueError):
@@ -96,7 +96,7 @@ class BagWriter:
 
     def add_topic(self, topic: str, msgtype: str, offered_qos=None) -> None:
         self._conns[topic] = self._writer.add_connection(
-            topic, msgtype, typestore=typestore(), offered_qos_profiles=[offered_qos or qos()])
+            topic, msgtype, typestore=typestore_for(msgtype), offered_qos_profiles=[offered_qos or qos()])
 
     def write(self, topic: str, stamp_ns: int, data: bytes) -> None:
         self._writer.write(self._conns[topic], int(stamp_ns), data)

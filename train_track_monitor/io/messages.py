@@ -56,8 +56,26 @@ def imu_frame(channel: str) -> str:
 
 @lru_cache(maxsize=1)
 def typestore():
+    """A rosbags type store of the messages of interfaces.md (``rostypes``: their Jazzy
+    definitions, without importing every distribution's)."""
+    from rosbags.typesys.store import Typestore
+    from .rostypes import FIELDDEFS
+    store = Typestore()
+    store.register(FIELDDEFS)
+    return store
+
+
+@lru_cache(maxsize=1)
+def jazzy_typestore():
+    """rosbags' whole ROS 2 Jazzy store (a bag's topic of any other type)."""
     from rosbags.typesys import Stores, get_typestore
     return get_typestore(Stores.ROS2_JAZZY)
+
+
+def typestore_for(msgtype: str):
+    """``typestore`` where it knows ``msgtype``, else ``jazzy_typestore``."""
+    store = typestore()
+    return store if msgtype in store.fielddefs else jazzy_typestore()
 
 
 def T(name: str):
