@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from ..io import messages as m
+from ..io import csvfmt, messages as m
 from ..io.bags import BagWriter, qos
 from .outputs import output_folder
 from ..estimation.intake import ODOM_ACCEPT, ODOM_ADOPT, InputConditioner, OdometryGate, drive
@@ -229,8 +229,8 @@ def _add_odometry(est: StreamingEstimator, ot: np.ndarray, os_: np.ndarray, ov: 
 
 
 def csv_rows(row_fmt: str, arr: np.ndarray) -> str:
-    """Rows of a numeric CSV in one formatting pass (what np.savetxt does row by row)."""
-    return ((row_fmt + "\n") * arr.shape[0]) % tuple(arr.ravel().tolist()) if arr.size else ""   # floats: 1.5x
+    """Rows of a numeric CSV: the bytes of ``row_fmt % row`` per row (``io/csvfmt``, vectorised)."""
+    return csvfmt.rows(row_fmt, arr)
 
 
 def write_csv(path: Path, header: str, row_fmt: str, arr: np.ndarray) -> None:
