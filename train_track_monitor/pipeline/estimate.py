@@ -424,7 +424,8 @@ def _clear(out_dir: Path) -> None:
 
 def _run_stream(out_dir: Path, bag, modes, vehicle, params, method, track, progress=None) -> dict:
     """``run_estimate`` over a ``BagStream``; raises (``Inexact`` or the bag's error) where it
-    cannot give the whole run's result."""
+    cannot give the whole run's result: as soon as a batch shows it (the first reason found
+    in file order), else at the end (the sample rate, the steps back, the bag's own errors)."""
     t0 = time.perf_counter()
     stream = BagStream(bag)
     batches = stream.batches()
@@ -447,6 +448,8 @@ def _run_stream(out_dir: Path, bag, modes, vehicle, params, method, track, progr
         for b in itertools.chain(head, batches):
             outs.add_truth(b.truth_x_m, b.truth_left_m, b.truth_right_m)
             feed.add(b.stamps_ns, b.accel, b.odom_stamps_ns, b.odom_chainage_m, b.odom_speed_mps, b.odom_cov_m2)
+            if stream.inexact or outs.inexact:           # a fact no later batch undoes: stop reading now
+                raise Inexact((stream.inexact + outs.inexact)[0])
             if progress is not None:
                 progress(stream.raw.bytes_done, max(stream.raw.file_size, 1))
         feed.finish()
