@@ -15,7 +15,8 @@
    ``--scenario F1..F6``: instead, that field scenario made by ``simulate --scenario``
    (the field simulator, not the estimator's model) and estimated with the track the
    scenario gives the estimator (issue 12: ``estimate`` >= 100x real time on 60 s of F3).
-3. ``--startup``: the whole process on a 1 s bag (median of 5, the model cached).
+3. ``--startup``: the whole process on a 1 s bag (median of 5, the model cached), and the
+   floor under it: the interpreter alone, with numpy, and with the command's imports.
 4. ``--dkf-check``: the time-varying DKF (the reference) against the
    steady-state DKF over 4 s: largest difference after 2 s and the speed-up.
 
@@ -155,6 +156,16 @@ def startup(folder: Path, runs: int = 5) -> None:
     cpu = float(np.median([r["cpu_s"] for r in runs_]))
     print(f"estimate on a 1 s bag, whole process, median of {runs}: wall {wall:.2f} s, CPU {cpu:.2f} s, "
           f"peak RSS {max(r['rss_MB'] for r in runs_):.0f} MB")
+    # the floor of any whole process: the interpreter, numpy, and the command's own imports
+    for what, code in (("python alone", "pass"), ("python + numpy", "import numpy"),
+                       ("the estimate command's imports", "import train_track_monitor.cli.main, "
+                                                          "train_track_monitor.pipeline.estimate")):
+        walls = []
+        for _ in range(runs):
+            t0 = time.perf_counter()
+            subprocess.run([sys.executable, "-c", code], check=True)
+            walls.append(time.perf_counter() - t0)
+        print(f"  floor, {what}: wall {float(np.median(walls)):.2f} s (median of {runs})")
 
 
 def dkf_check() -> None:

@@ -237,6 +237,38 @@ def write_csv(path: Path, header: str, row_fmt: str, arr: np.ndarray) -> None:
     path.write_text(header + "\n" + csv_rows(row_fmt, arr))
 
 
+class CsvOut:
+    """A numeric CSV written as its rows come, formatted ``CSV_BATCH_ROWS`` at a time
+    (``csvfmt`` costs per call as much as per row below a few thousand rows)."""
+
+    def __init__(self, path: Path, header: str, row_fmt: str):
+        self._f = open(path, "w")
+        self._f.write(header + "\n")
+        self.row_fmt = row_fmt
+        self._rows: list[np.ndarray] = []
+        self._n = 0
+
+    def add(self, rows: np.ndarray) -> None:
+        self._rows.append(rows)
+        self._n += rows.shape[0]
+        if self._n >= CSV_BATCH_ROWS:
+            self.flush()
+
+    def flush(self) -> None:
+        if self._rows:
+            self._f.write(csv_rows(self.row_fmt, np.concatenate(self._rows) if len(self._rows) > 1
+                                   else self._rows[0]))
+            self._rows, self._n = [], 0
+
+    def close(self) -> None:
+        self.flush()
+        self._f.close()
+
+    def abort(self) -> None:
+        self._f.close()
+
+
+CSV_BATCH_ROWS = 8192            # ~330 m of profile at 0.04 m
 PROFILE_CSV = ("chainage_m,left_m,right_m,left_sigma_m,right_sigma_m,valid", "%.6f,%.9e,%.9e,%.3e,%.3e,%d")
 TRUTH_CSV = ("chainage_m,left_m,right_m", "%.6f,%.9e,%.9e")
 
@@ -554,8 +586,7 @@ class EstimateOutputs:
         from ..evaluation.streaming_scores import RailScore
         self.dir, self.cfg = out_dir, cfg
         out_dir.mkdir(parents=True, exist_ok=True)
-        self._profile = open(out_dir / "profile.csv", "w")
-        self._profile.write(PROFILE_CSV[0] + "\n")
+        self._profile = CsvOut(out_dir / "profile.csv", *PROFILE_CSV)
         self._bag = _BagOut(out_dir / "estimate_bag", half_gauge_m)
         self.defects: list[dict] = []
         self.quality: list[dict] = []
@@ -579,7 +610,7 @@ class EstimateOutputs:
         for b in blocks:
             self._bag.add(b)
             if b.x_m.size:
-                self._profile.write(csv_rows(PROFILE_CSV[1], profile_rows(b)))
+                self._profile.add(profile_rows(b))
                 self.points += b.x_m.size
                 self.invalid += int((~b.valid_mask).sum())
                 if self._monotone and (self.ends is not None and not b.x_m[0] > self.ends[1]
@@ -620,9 +651,8 @@ class EstimateOutputs:
             tl = np.interp(b.x_m, self._truth_x, self._truth_l)
             tr = np.interp(b.x_m, self._truth_x, self._truth_r)
             if self._truth_csv is None:
-                self._truth_csv = open(self.dir / "truth.csv", "w")
-                self._truth_csv.write(TRUTH_CSV[0] + "\n")
-            self._truth_csv.write(csv_rows(TRUTH_CSV[1], np.column_stack([b.x_m, tl, tr])))
+                self._truth_csv = CsvOut(self.dir / "truth.csv", *TRUTH_CSV)
+            self._truth_csv.add(np.column_stack([b.x_m, tl, tr]))
             self._to_score.append((b.x_m, b.left_m, b.right_m, b.valid_mask, tl, tr))
             self._to_score_n += b.x_m.size
         if self._to_score and (final or self._to_score_n >= SCORE_BATCH_POINTS):
@@ -670,9 +700,9 @@ class EstimateOutputs:
         return facts, out
 
     def abort(self) -> None:
-        self._profile.close()
+        self._profile.abort()
         if self._truth_csv is not None:
-            self._truth_csv.close()
+            self._truth_csv.abort()
         self._bag.bw.abort()
 
 
