@@ -75,7 +75,7 @@ def rows(row_fmt: str, arr: np.ndarray) -> str:
     return "".join(out)
 
 
-_LUT4 = np.array([list(f"{i:04d}".encode()) for i in range(10_000)], np.uint8)   # 4 digits of 0..9999
+_LUT4 = (np.arange(10_000)[:, None] // np.array([1000, 100, 10, 1]) % 10 + _ZERO).astype(np.uint8)   # 0000..9999
 
 
 def _digits(d: np.ndarray, width: int) -> np.ndarray:
