@@ -200,3 +200,57 @@ def test_imu_fixed_layout_reader():
     d = m.encode_imu(1_700_000_000_987_654_321, "w3_right", -3.25, 0.01)
     assert lay.read(d) == (1_700_000_000_987_654_321, -3.25)
     assert lay.read(m.encode_imu(5, "w3_left", 1.0)) is None          # another frame: not this layout
+
+
+def test_padded_accel_blocks_take_the_batch_path_and_equal_the_deserialiser():
+    """The middleware may end a message with 0-3 bytes of padding: the batch reader finds the
+    data as the node's ``AccelBlockLayout`` does (``AccelLayout``, one rule), not one by one."""
+    rng = np.random.default_rng(5)
+    for pad in range(4):
+        datas = [m.encode_accel_block(1_700_000_000_000_000_000 + k * 50_000_000, np.arange(50) * 1e-3,
+                                      rng.normal(size=(50, 8))) + b"\0" * pad for k in range(5)]
+        groups = cdr.decode_accel_batch(datas)
+        assert len(groups) == 1 and groups[0].index.tolist() == list(range(5))     # one strided read
+        lay = cdr.AccelBlockLayout()
+        lay.learn(datas[0], m.deserialize(datas[0], m.POINTCLOUD2))
+        for k, d in enumerate(datas):
+            ref = m.decode_accel_block(m.deserialize(d, m.POINTCLOUD2))
+            node = lay.read(d)
+            assert groups[0].stamp_ns[k] == ref.stamp_ns == node.stamp_ns
+            assert np.array_equal(groups[0].t_s[k], ref.t_s) and np.array_equal(groups[0].accel[k], ref.accel)
+            assert np.array_equal(node.t_s, ref.t_s) and np.array_equal(node.accel, ref.accel)
+
+
+def test_accel_blocks_of_another_dtype_are_refused_by_both_readers():
+    cols = {"t": np.arange(4) * 1e-3, **{c: np.zeros(4) for c in m.CHANNELS}}
+    msg = m.deserialize(m.encode_cloud(1, "base_link", cols), m.POINTCLOUD2)
+    msg.fields[3].datatype = 7                                      # float32: not interfaces.md
+    data = m.serialize(msg)
+    assert cdr.AccelLayout.of(data, msg) is None
+    with pytest.raises(m.MessageError):
+        cdr.decode_accel_batch([data, data])
+
+
+def test_one_odometry_layout_for_the_node_and_the_bag_reader():
+    datas = [m.encode_odometry(1_700_000_000_000_000_000 + k * 10_000_000, 100.0 + k, 40.0 - k, 0.01 * k)
+             for k in range(4)]
+    st, s, v, var = cdr.decode_odometry_batch(datas, variance=True)
+    for k, d in enumerate(datas):
+        assert cdr.read_odometry(d) == (st[k], s[k], v[k], var[k])
+
+
+def test_the_small_type_store_is_rosbags_jazzy_for_our_messages():
+    """``rostypes`` (no import of every distribution's store) holds rosbags' Jazzy definitions:
+    the same CDR bytes and the same message definitions (and hashes) in a bag."""
+    from train_track_monitor.io import rostypes
+    full = rostypes.from_rosbags()
+    assert set(rostypes.FIELDDEFS) == set(full)
+    for name, (consts, fields) in full.items():
+        assert list(rostypes.FIELDDEFS[name][0]) == list(consts) and list(rostypes.FIELDDEFS[name][1]) == list(fields)
+    small, jazzy = m.typestore(), m.jazzy_typestore()
+    for name in rostypes.ROOTS:
+        assert small.generate_msgdef(name) == jazzy.generate_msgdef(name)
+        assert small.hash_rihs01(name) == jazzy.hash_rihs01(name)
+    d = m.encode_odometry(1_700_000_000_000_000_001, 12.5, 40.0, 0.25)
+    assert bytes(jazzy.serialize_cdr(jazzy.deserialize_cdr(d, m.ODOMETRY), m.ODOMETRY)) == d
+    assert m.typestore_for("std_msgs/msg/String") is jazzy and m.typestore_for(m.IMU) is small
