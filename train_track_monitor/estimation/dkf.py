@@ -222,8 +222,14 @@ class SteadyStateDKF:
         of the same stream gives bit-identical results; up to block−1
         samples wait for the next call (or ``flush``).
         """
-        buf = np.vstack([self._pending, np.asarray(Y, dtype=float)])
-        miss = ~np.isfinite(buf)
+        Y = np.asarray(Y, dtype=float)
+        buf = np.vstack([self._pending, Y]) if self._pending.shape[0] else Y
+        finite = np.isfinite(buf)
+        if finite.all():                            # one run, nothing missing (the usual block)
+            n_full = buf.shape[0] // self.block * self.block
+            self._pending = buf[n_full:].copy()
+            return self._segment(buf[:n_full]) if n_full else np.zeros((0, self.nu))
+        miss = ~finite
         # runs of one missing-channel pattern (most often: none missing)
         change = np.flatnonzero(np.any(miss[1:] != miss[:-1], axis=1)) + 1
         bounds = np.r_[0, change, buf.shape[0]]

@@ -27,15 +27,22 @@ def fusion_weights(sigma_r_m: np.ndarray) -> np.ndarray:
     return 1.0 / sigma_r_m ** 2 if np.all(np.isfinite(sigma_r_m)) else np.ones(sigma_r_m.size)
 
 
-def fuse_rail(r_m: np.ndarray, measured: np.ndarray, sigma_r_m: np.ndarray, weights: np.ndarray
-              ) -> tuple[np.ndarray, np.ndarray]:
+def vote_weights(measured: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Each point's weights (n×k) of the wheels that vote there (``fuse_rail``)."""
+    vw = measured * weights[None, :]                          # w_j = m_j / σ_j²
+    vw[vw.sum(axis=1) == 0] = weights                         # no wheel measured: all vote
+    return vw
+
+
+def fuse_rail(r_m: np.ndarray, measured: np.ndarray, sigma_r_m: np.ndarray, weights: np.ndarray,
+              vw: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(fused roughness, its σ), both (n,), from n×k wheel estimates of one rail.
 
     ``measured`` (n×k bool) says which wheels vote at each point, ``sigma_r_m`` (k,)
-    each wheel's posterior σ (m), ``weights`` (k,) its fusion weight (``fusion_weights``).
+    each wheel's posterior σ (m), ``weights`` (k,) its fusion weight (``fusion_weights``);
+    ``vw``: ``vote_weights(measured, weights)`` when the caller has it already.
     """
-    vw = measured * weights[None, :]                          # w_j = m_j / σ_j²
-    vw[vw.sum(axis=1) == 0] = weights                         # no wheel measured: all vote
+    vw = vote_weights(measured, weights) if vw is None else vw
     fused = (r_m * vw).sum(axis=1) / vw.sum(axis=1)           # r̂ = Σ w_j r_j / Σ w_j
     prec = (measured / sigma_r_m[None, :] ** 2).sum(axis=1)   # Σ m_j / σ_j²
     sigma = 1.0 / np.sqrt(np.where(prec > 0, prec, (1.0 / sigma_r_m ** 2).sum()))   # σ̂

@@ -92,9 +92,46 @@ class IntakeCounters:
         return self.duplicated + self.out_of_order + self.nonfinite + self.late + self.future
 
 
-def _signature(a: np.ndarray) -> np.ndarray:
-    """A number per row that tells a repeated row from another row with the same stamp."""
-    return np.nan_to_num(a, nan=1e300, posinf=2e300, neginf=-2e300) @ (1.0 + np.arange(a.shape[1]) / 7.0)
+def _signature(a: np.ndarray, finite: bool = False) -> np.ndarray:
+    """A number per row that tells a repeated row from another row with the same stamp
+    (``finite``: the caller knows every value is finite, and nan_to_num would change none)."""
+    return (a if finite else np.nan_to_num(a, nan=1e300, posinf=2e300, neginf=-2e300)) @ \
+        (1.0 + np.arange(a.shape[1]) / 7.0)
+
+
+class _Recent:
+    """The last ``size`` accepted stamps and their rows' signatures (``_signature``), appended in
+    a preallocated buffer: a call costs what it adds, not a copy of the ``size`` kept."""
+
+    def __init__(self, size: int = RECENT):
+        self.size = size
+        self._t = np.zeros(2 * size, np.int64)
+        self._s = np.zeros(2 * size)
+        self.lo = self.hi = 0
+
+    def add(self, t: np.ndarray, sig: np.ndarray) -> None:
+        k = t.size
+        if k >= self.size:
+            t, sig, k = t[-self.size:], sig[-self.size:], self.size
+            self.lo = self.hi = 0
+        elif self.hi + k > self._t.size:               # full: the rows still kept to the front
+            keep = min(self.size - k, self.hi - self.lo)
+            self._t[:keep], self._s[:keep] = self._t[self.hi - keep:self.hi], self._s[self.hi - keep:self.hi]
+            self.lo, self.hi = 0, keep
+        self._t[self.hi:self.hi + k], self._s[self.hi:self.hi + k] = t, sig
+        self.hi += k
+        self.lo = max(self.lo, self.hi - self.size)
+
+    def clear(self) -> None:
+        self.lo = self.hi = 0
+
+    @property
+    def t(self) -> np.ndarray:
+        return self._t[self.lo:self.hi]
+
+    @property
+    def sig(self) -> np.ndarray:
+        return self._s[self.lo:self.hi]
 
 
 @dataclass
@@ -128,15 +165,14 @@ class SampleIntake:
         self.count = IntakeCounters()
         self._alive_ns = np.full(n_channels, np.iinfo(np.int64).min // 2, dtype=np.int64)
         self._prev = np.full(n_channels, np.nan)
-        self._recent = np.zeros(0, np.int64)        # the last accepted stamps (duplicate check)
-        self._recent_sig = np.zeros(0)              # and a signature of their values
+        self._recent = _Recent()                    # the last accepted stamps and their values' signatures
 
     def silent_channels(self) -> list[int]:
         """Channels without a finite, changing value in the last ``silent_s`` of stream time."""
         return [] if self.last_ns is None else self._silent_at(self.last_ns)
 
     def _silent_at(self, stamp_ns: int) -> list[int]:
-        return [j for j in range(self.n) if stamp_ns - self._alive_ns[j] > self.silent_ns]
+        return np.flatnonzero(stamp_ns - self._alive_ns > self.silent_ns).tolist()
 
     def add(self, stamps_ns: np.ndarray, accel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         t = np.asarray(stamps_ns, dtype=np.int64)
@@ -201,43 +237,58 @@ class SampleIntake:
         self._behind_t, self._behind_a = self._behind_t[:0], self._behind_a[:0]
         self.count.resyncs += 1
         self.last_ns = int(run_t[0]) - 1
-        self._recent, self._recent_sig = self._recent[:0], self._recent_sig[:0]
+        self._recent.clear()
         self._alive_ns[:] = run_t[0]                           # liveness starts again with the stream
         return run_t, run_a
 
     def _repeats(self, t: np.ndarray, a: np.ndarray) -> np.ndarray:
         """Rows that repeat an accepted row: the same stamp and the same values."""
-        if not self._recent.size:
+        recent, sig = self._recent.t, self._recent.sig
+        if not recent.size:
             return np.zeros(t.size, bool)
-        i = np.clip(np.searchsorted(self._recent, t), 0, self._recent.size - 1)
-        return (self._recent[i] == t) & (self._recent_sig[i] == _signature(a))
+        i = np.clip(np.searchsorted(recent, t), 0, recent.size - 1)
+        return (recent[i] == t) & (sig[i] == _signature(a))
 
     def _accept(self, t: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         # strictly increasing stamps, after the last accepted one: a stamp seen
         # before is a duplicate, any other stamp not after the latest is out of order
-        before = np.concatenate([[self.last_ns if self.last_ns is not None else np.iinfo(np.int64).min], t[:-1]])
-        keep = t > np.maximum.accumulate(before)
-        if not keep.all():
-            dup = self._repeats(t[~keep], a[~keep]) | np.isin(t[~keep], t[keep])
-            self.count.duplicated += int(dup.sum())
-            self.count.out_of_order += int((~dup).sum())
-        self._recent = np.concatenate([self._recent, t[keep]])[-RECENT:]
-        self._recent_sig = np.concatenate([self._recent_sig, _signature(a[keep])])[-RECENT:]
-        t, a = t[keep], a[keep]
+        if not (t.size and (self.last_ns is None or t[0] > self.last_ns) and bool(np.all(t[1:] > t[:-1]))):
+            before = np.concatenate([[self.last_ns if self.last_ns is not None else np.iinfo(np.int64).min],
+                                     t[:-1]])
+            keep = t > np.maximum.accumulate(before)
+            if not keep.all():
+                dup = self._repeats(t[~keep], a[~keep]) | np.isin(t[~keep], t[keep])
+                self.count.duplicated += int(dup.sum())
+                self.count.out_of_order += int((~dup).sum())
+            t, a = t[keep], a[keep]                    # (else: every row kept, as they are)
+        finite = np.isfinite(a)
+        all_finite = bool(finite.all())
+        self._recent.add(t, _signature(a, all_finite))
         if t.size == 0:
             return t, a
         # values: saturation → NaN; NaN/Inf rows counted
-        with np.errstate(invalid="ignore"):
-            sat = np.isfinite(a) & (np.abs(a) >= self.saturation)
-        self.count.saturated += int(sat.sum())
-        a[sat] = np.nan
-        bad_rows = ~np.all(np.isfinite(a), axis=1)
-        self.count.nonfinite += int((bad_rows & ~sat.any(axis=1)).sum())
+        sat = np.abs(a) >= self.saturation            # (NaN compares False, silently)
+        if not all_finite:
+            sat &= finite
+        n_sat = int(np.count_nonzero(sat))
+        if n_sat:
+            self.count.saturated += n_sat
+            a[sat] = np.nan
+            finite &= ~sat
+        if n_sat or not all_finite:
+            bad_rows = ~np.all(finite, axis=1)
+            self.count.nonfinite += int((bad_rows & ~sat.any(axis=1)).sum())
         # liveness per channel: a finite value that differs from the one before
-        prev = np.vstack([self._prev[None, :], a[:-1]])
-        live = np.isfinite(a) & (a != prev)
-        for j in np.flatnonzero(live.any(axis=0)):
-            self._alive_ns[j] = t[np.flatnonzero(live[:, j])[-1]]
+        live = np.empty(a.shape, bool)
+        np.not_equal(a[0], self._prev, out=live[0])
+        np.not_equal(a[1:], a[:-1], out=live[1:])
+        if n_sat or not all_finite:
+            live &= finite
+        if live[-1].all():
+            self._alive_ns[:] = t[-1]
+        else:
+            ch = np.flatnonzero(live.any(axis=0))      # each channel's last live row
+            self._alive_ns[ch] = t[t.size - 1 - np.argmax(live[::-1, ch], axis=0)]
         if self.last_ns is None:
             self._alive_ns = np.maximum(self._alive_ns, t[0])   # grace from the first sample
         self._prev = a[-1].copy()
@@ -249,11 +300,14 @@ class SampleIntake:
             self.count.silenced += int(rows.sum())
             a[:, dead] = np.where(rows, np.nan, a[:, dead])
         # holes → NaN rows at the sample rate
-        full_t = np.concatenate([[self.last_ns if self.last_ns is not None else t[0] - round(self.dt_ns)], t])
+        first = t[0] - (self.last_ns if self.last_ns is not None else t[0] - round(self.dt_ns))
+        self.count.accepted += t.size
+        last_ns, self.last_ns = self.last_ns, int(t[-1])
+        if first <= 1.5 * self.dt_ns and (t.size == 1 or np.diff(t).max() <= 1.5 * self.dt_ns):
+            return t, a                                 # no hole (the usual block)
+        full_t = np.concatenate([[last_ns if last_ns is not None else t[0] - round(self.dt_ns)], t])
         d = np.diff(full_t)
         holes = np.flatnonzero(d > 1.5 * self.dt_ns)
-        self.count.accepted += t.size
-        self.last_ns = int(t[-1])
         if holes.size == 0:
             return t, a
         ts, rows = [], []
@@ -398,24 +452,29 @@ class GapRepair:
         self.interpolated = 0
 
     def add(self, stamps_ns: np.ndarray, accel: np.ndarray) -> list[tuple[bool, np.ndarray, np.ndarray]]:
-        self._t = np.concatenate([self._t, np.asarray(stamps_ns, np.int64)])
-        self._a = np.vstack([self._a, np.asarray(accel, float).reshape(-1, self.n)])
+        t, a = np.asarray(stamps_ns, np.int64), np.asarray(accel, float).reshape(-1, self.n)
+        if self._t.size:
+            t, a = np.concatenate([self._t, t]), np.vstack([self._a, a])
+        self._t, self._a = t, a
         return self._release(final=False)
 
     def finish(self) -> list[tuple[bool, np.ndarray, np.ndarray]]:
         return self._release(final=True)
 
     def _release(self, final: bool) -> list[tuple[bool, np.ndarray, np.ndarray]]:
-        t, a = self._t, self._a.copy()
+        t, a = self._t, self._a
         N = t.size
         if N == 0:
             return []
-        dead = np.zeros((N, self.n), bool)              # per row: channel inside a dead stretch
+        finite = np.isfinite(a)
+        bad_cols = np.flatnonzero(~finite.all(axis=0))
+        dead = None                                     # per row: channel inside a dead stretch (None: none)
         hold = N                                        # rows from here wait for more data
-        for j in range(self.n):
-            bad = ~np.isfinite(a[:, j])
-            if not bad.any():
-                continue
+        if bad_cols.size:
+            a = a.copy()                                # (else nothing is written: the rows as they came)
+            dead = np.zeros((N, self.n), bool)
+        for j in bad_cols.tolist():
+            bad = ~finite[:, j]
             edges = np.diff(np.r_[0, bad.astype(np.int8), 0])
             for s, e in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)):
                 continuing = s == 0 and self.dead[j]     # dead before this buffer and still NaN
@@ -436,29 +495,37 @@ class GapRepair:
                     dead[s:e, j] = True                 # nothing to interpolate from
         if hold == 0:
             return []
-        t, a, dead = t[:hold], a[:hold], dead[:hold]
-        a[dead] = np.nan
+        t, a = t[:hold], a[:hold]
+        if dead is not None:
+            dead = dead[:hold]
+            a[dead] = np.nan
         # segments: cut where the dead set changes or the stamps jump (a hole)
         prev_t = self._last_t
-        step = np.diff(np.r_[prev_t if prev_t is not None else t[0] - round(self.dt_ns), t])
+        step = np.diff(t, prepend=prev_t if prev_t is not None else t[0] - round(self.dt_ns))
         jump = (step > 1.5 * self.dt_ns) | (step <= 0)      # a hole, or a resynchronised stream behind
-        change = np.r_[np.any(dead[0] != self.dead), np.any(dead[1:] != dead[:-1], axis=1)]
-        cuts = np.flatnonzero(jump | change)
-        bounds = np.unique(np.r_[0, cuts, hold])
         out = []
-        for b0, b1 in zip(bounds[:-1], bounds[1:]):
-            restart = prev_t is not None and bool(jump[b0] or change[b0])
-            seg_dead = dead[b0]
-            self.dead = seg_dead.copy()
-            if not seg_dead.all():                      # rows with every channel dead are dropped
-                out.append((restart, t[b0:b1], a[b0:b1]))
-            prev_t = int(t[b1 - 1])
-        for j in range(self.n):
-            f = np.flatnonzero(np.isfinite(a[:, j]))
-            if f.size:
-                self._last_a[j] = a[f[-1], j]
+        if dead is None and not self.dead.any() and not jump.any():
+            out.append((False, t, a))                   # one segment, nothing dead (the usual block)
+            prev_t = int(t[-1])
+            last = a[-1]
+        else:
+            if dead is None:
+                dead = np.zeros((hold, self.n), bool)
+            change = np.r_[np.any(dead[0] != self.dead), np.any(dead[1:] != dead[:-1], axis=1)]
+            cuts = np.flatnonzero(jump | change)
+            bounds = np.unique(np.r_[0, cuts, hold])
+            for b0, b1 in zip(bounds[:-1], bounds[1:]):
+                restart = prev_t is not None and bool(jump[b0] or change[b0])
+                seg_dead = dead[b0]
+                self.dead = seg_dead.copy()
+                if not seg_dead.all():                  # rows with every channel dead are dropped
+                    out.append((restart, t[b0:b1], a[b0:b1]))
+                prev_t = int(t[b1 - 1])
+            fa = np.isfinite(a)                         # each channel's last finite value
+            last = np.where(fa.any(axis=0), a[hold - 1 - np.argmax(fa[::-1], axis=0), np.arange(self.n)], np.nan)
+        self._last_a = np.where(np.isfinite(last), last, self._last_a)
         self._last_t = prev_t
-        self._t, self._a = self._t[hold:], self._a[hold:]
+        self._t, self._a = (self._t[hold:].copy(), self._a[hold:].copy()) if hold < N else (t[:0], a[:0])
         return out
 
 
@@ -501,10 +568,10 @@ class InputConditioner:
 
     def add(self, stamps_ns: np.ndarray, accel: np.ndarray) -> list[tuple[bool, np.ndarray, np.ndarray]]:
         a = np.asarray(accel, float)
-        with np.errstate(invalid="ignore"):
-            sat = np.isfinite(a) & (np.abs(a) >= self.intake.saturation)
-        rows = np.flatnonzero(sat.any(axis=1))
-        if rows.size:
+        sat = np.abs(a) >= self.intake.saturation          # (NaN compares False, silently)
+        if sat.any():
+            sat &= np.isfinite(a)
+            rows = np.flatnonzero(sat.any(axis=1))
             self._sat_t = np.concatenate([self._sat_t, np.asarray(stamps_ns, np.int64)[rows]])
             self._sat_m = np.vstack([self._sat_m, (np.sign(a[rows]) * sat[rows]).astype(np.int8)])
         st, a = self.intake.add(stamps_ns, accel)
@@ -519,6 +586,9 @@ class InputConditioner:
         out = []
         for seg in segments:
             st, a = seg[1], seg[2]
+            if not self._sat_t.size:                   # nothing saturated waits (the usual block)
+                out.append(Segment(seg, np.zeros(a.shape, bool), np.zeros(self.repair.n, np.int64)))
+                continue
             sign = np.zeros((st.size, self.repair.n), np.int8)
             if self._sat_t.size and st.size:
                 hit = np.isin(st, self._sat_t)

@@ -64,7 +64,7 @@ from .health import SensorHealth
 from .uncertainty import BandSigma
 from .config import METHODS, EstimatorConfig
 from .dkf import SteadyStateDKF
-from .fusion import DriftHighpass, fuse_rail, fusion_weights
+from .fusion import DriftHighpass, fuse_rail, fusion_weights, vote_weights
 from ..model.sensor import AccelLowpass
 from ..model.statespace import DiscreteModel
 from ..model.vehicle import Vehicle
@@ -114,7 +114,8 @@ def hermite_chainage(t_ns: np.ndarray, odom_t_ns: np.ndarray, odom_s_m: np.ndarr
     i = np.clip(np.searchsorted(to, t, side="right") - 1, 0, to.size - 2)
     h = to[i + 1] - to[i]
     u = (t - to[i]) / h
-    h00, h10, h01, h11 = 2 * u**3 - 3 * u**2 + 1, u**3 - 2 * u**2 + u, -2 * u**3 + 3 * u**2, u**3 - u**2
+    u2, u3 = u**2, u**3
+    h00, h10, h01, h11 = 2 * u3 - 3 * u2 + 1, u3 - 2 * u2 + u, -2 * u3 + 3 * u2, u3 - u2
     s = h00 * odom_s_m[i] + h10 * h * odom_v_mps[i] + h01 * odom_s_m[i + 1] + h11 * h * odom_v_mps[i + 1]
     s = np.where(t > to[-1], odom_s_m[-1] + odom_v_mps[-1] * (t - to[-1]), s)
     return np.where(t < 0, odom_s_m[0] + odom_v_mps[0] * t, s)
@@ -132,32 +133,42 @@ def fast_transient_s(filt, e_folds: float = 5.0, slow_s: float = 1.0) -> float:
     return float(e_folds * fast.max()) if fast.size else 0.0
 
 
-class _Window:
-    """The mapped samples that later grid points still need: stamps ``t``, chainage per wheel
-    ``c``, roughness per wheel ``r``, measured / saturated per wheel ``v`` (views of the live
-    rows). Rows are appended at the end and dropped from the front in preallocated arrays,
-    so a call costs what it adds, not a copy of the whole window (≈ 500 rows at 150 km/h)."""
+class _Rows:
+    """Rows of stamps ``t`` and a float matrix ``f`` (views of the live rows), appended at the
+    end and dropped from the front in preallocated arrays, so a call costs what it adds, not a
+    copy of all the rows held. A view taken stays valid: rows are only ever written past the
+    live ones, and a move to the front goes to new arrays."""
 
-    def __init__(self, n_wheels: int, capacity: int = 2048):
+    def __init__(self, width: int, capacity: int = 2048):
         self._t = np.zeros(capacity, np.int64)
-        self._f = np.zeros((capacity, 4 * n_wheels))      # c | r | v (2 per wheel)
-        self.n = n_wheels
+        self._f = np.zeros((capacity, width))
         self.lo = self.hi = 0
 
-    def append(self, t: np.ndarray, c: np.ndarray, r: np.ndarray, v: np.ndarray) -> None:
+    def append(self, t: np.ndarray, *cols: np.ndarray) -> None:
+        """Rows of stamps t, their columns given side by side (each k×w or k)."""
         k, live = t.size, self.hi - self.lo
         if self.hi + k > self._t.size:                     # full: move the live rows to the front, or grow
             cap = self._t.size if live + k <= self._t.size // 2 else 2 * (live + k)
             t_new, f_new = np.zeros(cap, np.int64), np.zeros((cap, self._f.shape[1]))
             t_new[:live], f_new[:live] = self._t[self.lo:self.hi], self._f[self.lo:self.hi]
             self._t, self._f, self.lo, self.hi = t_new, f_new, 0, live
-        n, hi = self.n, self.hi
+        hi, j = self.hi, 0
         self._t[hi:hi + k] = t
-        self._f[hi:hi + k, :n], self._f[hi:hi + k, n:2 * n], self._f[hi:hi + k, 2 * n:] = c, r, v
+        for c in cols:
+            w = c.shape[1] if c.ndim > 1 else 1
+            self._f[hi:hi + k, j:j + w] = c if c.ndim > 1 else c[:, None]
+            j += w
         self.hi += k
 
     def drop(self, k: int) -> None:
         self.lo += k
+
+    def keep(self, mask: np.ndarray) -> None:
+        """Keep only the live rows where mask is True (in order)."""
+        t, f = self.t[mask], self.f[mask]
+        self._t, self._f = np.zeros_like(self._t), np.zeros_like(self._f)   # (new arrays: views stay valid)
+        self.lo = self.hi = 0
+        self.append(t, f)
 
     def __len__(self) -> int:
         return self.hi - self.lo
@@ -165,6 +176,19 @@ class _Window:
     @property
     def t(self) -> np.ndarray:
         return self._t[self.lo:self.hi]
+
+    @property
+    def f(self) -> np.ndarray:
+        return self._f[self.lo:self.hi]
+
+
+class _Window(_Rows):
+    """The mapped samples that later grid points still need: stamps ``t``, chainage per wheel
+    ``c``, roughness per wheel ``r``, measured / saturated per wheel ``v`` (≈ 500 rows at 150 km/h)."""
+
+    def __init__(self, n_wheels: int, capacity: int = 2048):
+        super().__init__(4 * n_wheels, capacity)          # c | r | v (2 per wheel)
+        self.n = n_wheels
 
     @property
     def c(self) -> np.ndarray:
@@ -249,13 +273,13 @@ class StreamingEstimator:
             self.chain.reset_signals()
         if self.health is not None:
             self.health.restart()                        # the filter's restart is not a profile step
-        self._vw_last: dict[str, np.ndarray] = {}        # the fusion weights of the last point, per rail
+        self._vw_last: dict[str, tuple] = {}             # the fusion weights of the last point, per rail:
+        #                                                  normalised, and as given
         self._offset: dict[str, float] = {}
         self._dkf_t = np.zeros(0, np.int64)          # stamps of samples inside the filter's block buffer
         self._dkf_v = np.zeros((0, 2 * n_wheels), bool)   # measured, then saturated (intake.Segment), per wheel
-        self._pending_t: list[np.ndarray] = []      # estimates waiting for odometry
-        self._pending_r: list[np.ndarray] = []
-        self._pending_v: list[np.ndarray] = []      # and whether each wheel's channel was measured
+        self._pend = _Rows(3 * n_wheels)             # estimates waiting for odometry: stamps, roughness per
+        #                                              wheel, 1 where its channel was measured; saturated
         self._reset_mapping()
 
     def _reset_mapping(self) -> None:
@@ -363,7 +387,7 @@ class StreamingEstimator:
             return []  # stale or repeated odometry: ignored (the node counts it)
         # mapping and fusion run when samples arrive (add_samples); here only when
         # samples are waiting for this very message (odometry behind the samples)
-        if self._pending_t and self._pending_t[0].size and self._pending_t[0][0] <= stamp_ns:
+        if len(self._pend) and self._pend.t[0] <= stamp_ns:
             return self._map_pending(final=False)
         return []
 
@@ -427,13 +451,16 @@ class StreamingEstimator:
             return out + self.add_samples(stamps_ns[k:], accel[k:], sat[k:])
         accel = np.asarray(accel, dtype=float)
         if self.health is not None:                      # a saturated value (filled with the limit) is not
-            self.health.add_raw(np.where(sat, np.nan, accel))   # the channel clipping: one deep defect
+            #                                              the channel clipping: one deep defect
+            self.health.add_raw(np.where(sat, np.nan, accel) if sat.any() else accel)
         if self._gains is not None:
             accel = accel / self._gains                  # calibrated relative sensitivities
         self.samples_in += accel.shape[0]
-        self.samples_skipped += int((~np.all(np.isfinite(accel), axis=1)).sum())
-        self._dkf_t = np.concatenate([self._dkf_t, np.asarray(stamps_ns, dtype=np.int64)])
-        self._dkf_v = np.vstack([self._dkf_v, np.hstack([np.isfinite(accel), sat])])
+        finite = np.isfinite(accel)
+        if not finite.all():
+            self.samples_skipped += int((~np.all(finite, axis=1)).sum())
+        self._dkf_t = np.concatenate([self._dkf_t, stamps_ns]) if self._dkf_t.size else stamps_ns
+        self._dkf_v = np.vstack([self._dkf_v, np.hstack([finite, sat])])
         self._take(self.filter.push(accel))
         return self._map_pending(final=False)
 
@@ -450,27 +477,21 @@ class StreamingEstimator:
         """Estimates out of the DKF, in sample order, join the odometry queue."""
         k = p.shape[0]
         if k:
-            self._pending_t.append(self._dkf_t[:k] - self._lag_ns)
-            self._pending_r.append(p / self.kH)
-            self._pending_v.append(self._dkf_v[:k])
+            r = p / self.kH
+            self._pend.append(self._dkf_t[:k] - self._lag_ns, r, self._dkf_v[:k])
             if self.chain is not None:                   # the wheels' estimates also feed the ruler
-                for o in self.chain.add_signals(self._dkf_t[:k], self._pending_r[-1], self._dkf_v[:k, :p.shape[1]]):
+                for o in self.chain.add_signals(self._dkf_t[:k], r, self._dkf_v[:k, :p.shape[1]]):
                     self._append_odom(*o)
             self._dkf_t, self._dkf_v = self._dkf_t[k:], self._dkf_v[k:]
             self._bound_pending()
 
     def _bound_pending(self) -> None:
         """Samples waiting for odometry longer than ``max_unmapped_s`` are dropped, oldest first."""
-        if len(self._pending_t) > 1:
-            self._pending_t = [np.concatenate(self._pending_t)]
-            self._pending_r = [np.vstack(self._pending_r)]
-            self._pending_v = [np.vstack(self._pending_v)]
-        t = self._pending_t[0]
+        t = self._pend.t
         old = t < t[-1] - self.cfg.limits.max_unmapped_s * 1e9
         if old.any():
             self.unmapped["waited_too_long"] += int(old.sum())
-            self._pending_t, self._pending_r, self._pending_v = [t[~old]], [self._pending_r[0][~old]], \
-                [self._pending_v[0][~old]]
+            self._pend.keep(~old)
 
     def settle_distance_m(self) -> float:
         """How far after a (re)start the profile is marked invalid (module docstring): the
@@ -481,22 +502,26 @@ class StreamingEstimator:
 
     # ---------------------------------------------------------- internals
     def _map_pending(self, final: bool, before_ns: int | None = None) -> list[ProfileBlock]:
-        if not self._pending_t or not self._odom:
+        if not len(self._pend) or not self._odom:
             return []
-        t = np.concatenate(self._pending_t)
-        r = np.vstack(self._pending_r)
-        v = np.vstack(self._pending_v)
-        od = np.array(self._odom, dtype=object)
-        ot, os_, ov = od[:, 0].astype(np.int64), od[:, 1].astype(float), od[:, 2].astype(float)
+        t, f = self._pend.t, self._pend.f
+        odom = self._odom
+        ot = np.array([o[0] for o in odom], np.int64)
+        os_, ov = np.array([o[1] for o in odom], float), np.array([o[2] for o in odom], float)
         ready = np.ones(t.size, bool) if final else t <= ot[-1]
         if before_ns is not None:
             ready &= t < before_ns
-        if not ready.any():
+        k = int(np.count_nonzero(ready))
+        if not k:
             return []
-        self._pending_t = [t[~ready]] if (~ready).any() else []
-        self._pending_r = [r[~ready]] if (~ready).any() else []
-        self._pending_v = [v[~ready]] if (~ready).any() else []
-        t, r, v = t[ready], r[ready], v[ready]
+        if ready[:k].all():                          # the first k (samples in stamp order: the usual case)
+            t, f = t[:k], f[:k]
+            self._pend.drop(k)
+        else:
+            t, f = t[ready], f[ready]
+            self._pend.keep(~ready)
+        n = len(self.delay)
+        r, v = f[:, :n], f[:, n:]
         lim = self.cfg.limits
         s = hermite_chainage(t, ot, os_, ov)
         # what is not mapped: samples of an old frame (before a relocalisation), standstill and
@@ -507,10 +532,11 @@ class StreamingEstimator:
         prev = -np.inf if self._s_max is None else self._s_max
         ahead = s > np.maximum.accumulate(np.concatenate(([prev], s[:-1])))
         keep = ~early & ~slow & ahead
-        self.unmapped["before_odometry"] += int(early.sum())
-        self.unmapped["slow"] += int((~early & slow).sum())
-        self.unmapped["reversing"] += int((~early & ~slow & ~ahead).sum())
-        t, r, v, s = t[keep], r[keep], v[keep], s[keep]
+        if not keep.all():
+            self.unmapped["before_odometry"] += int(early.sum())
+            self.unmapped["slow"] += int((~early & slow).sum())
+            self.unmapped["reversing"] += int((~early & ~slow & ~ahead).sum())
+            t, r, v, s = t[keep], r[keep], v[keep], s[keep]
         if t.size:
             # samples processed in stamp order: odometry before the last one mapped (but the
             # one bracketing it) is no longer needed
@@ -544,10 +570,10 @@ class StreamingEstimator:
             measured = measured & (self.health.fusion_weights(x, r, measured) > 0)
         fused = {}
         for rail, cols in (("left", self.left), ("right", self.right)):
-            mean, sigma = fuse_rail(r[:, cols], measured[:, cols], self.sigma_r[cols], self._w[cols])
-            vw = measured[:, cols] * self._w[cols]
-            vw[vw.sum(axis=1) == 0] = self._w[cols]
-            fused[rail] = (mean + self._level_offset(rail, r[:, cols], vw), sigma, vw)
+            r_rail, w = r[:, cols], self._w[cols]
+            vw = vote_weights(measured[:, cols], w)
+            mean, sigma = fuse_rail(r_rail, measured[:, cols], self.sigma_r[cols], w, vw)
+            fused[rail] = (mean + self._level_offset(rail, r_rail, vw), sigma, vw)
         left, right = self._drift.apply(fused["left"][0], fused["right"][0])
         if self.band_sigma is not None:                  # σ in the scored band (uncertainty.py)
             for rail, cols, hp in (("left", self.left, left), ("right", self.right, right)):
@@ -555,8 +581,9 @@ class StreamingEstimator:
         valid = x >= self._settled_x
         if sat is not None:
             valid &= ~self.guard.mark(x, sat[:, self.left], sat[:, self.right])
-        sig = {rail: np.where(valid, fused[rail][1], np.hypot(fused[rail][1], z))   # unsettled: as uncertain
-               for rail, z in (("left", left), ("right", right))}                 # as the value itself
+        settled = bool(valid.all())
+        sig = {rail: fused[rail][1] if settled else np.where(valid, fused[rail][1], np.hypot(fused[rail][1], z))
+               for rail, z in (("left", left), ("right", right))}   # unsettled: as uncertain as the value itself
         blk = ProfileBlock(x, left, right, sig["left"], sig["right"], self._final_stamps(x), valid=valid)
         if self.detector is not None:
             blk.defects = self._settled(self.guard.screen(self.detector.add(x, blk.left_m, blk.right_m),
@@ -576,9 +603,12 @@ class StreamingEstimator:
         the high-pass afterwards); a change of the weights would turn the drifts' difference into
         a step, which rings in every band. At each change the level is carried over: the offset
         grows by the fused value with the old weights minus the one with the new, at that point."""
-        wn = vw / vw.sum(axis=1, keepdims=True)
         last = self._vw_last.get(rail)
-        self._vw_last[rail] = wn[-1:].copy()
+        if last is not None and bool((vw == last[1]).all()):
+            return self._offset.get(rail, 0.0)        # the weights stay (so do the normalised): so does the level
+        wn = vw / vw.sum(axis=1, keepdims=True)
+        self._vw_last[rail] = (wn[-1:].copy(), vw[-1:].copy())
+        last = None if last is None else last[0]
         if last is not None and np.array_equal(wn, np.broadcast_to(last, wn.shape)):
             return np.full(wn.shape[0], self._offset.get(rail, 0.0))        # the weights stay: so does the level
         prev = np.vstack([wn[:1] if last is None else last, wn[:-1]])
@@ -615,25 +645,24 @@ class StreamingEstimator:
         channel was measured there: a wheel whose channel was missing around a point does
         not vote (its estimate is the filter's prediction); with ``saturated``, also whether
         its input was saturated around the point (else None)."""
-        c, w = self._win.c, self._win
-        n = c.shape[1]
+        f = self._win.f                                      # c | r | v columns of the window
+        N, W = f.shape
+        n = W // 4
         # np.interp for all wheels at once: wheel j's chainage is the leading one minus its delay d_j,
         # so its samples bracketing x are found on the leading wheel's at x + d_j (x is inside every
         # wheel's samples: _grid); then np.interp's own formula on wheel j's chainage
-        i = np.clip(np.searchsorted(c[:, 0] + self.delay[0], x[:, None] + self.delay[None, :], side="right") - 1,
-                    0, c.shape[0] - 2)
-        j = np.arange(n)[None, :]
-        xl, dxl = c[i, j], c[i + 1, j] - c[i, j]
-        f = w._f[w.lo:w.hi]                                  # r | v columns of the window
-        lo, hi = f[i, n + j], f[i + 1, n + j]                # roughness, then measured, per wheel
-        lo2, hi2 = f[i, 2 * n + j], f[i + 1, 2 * n + j]
+        i = (f[:, 0] + self.delay[0]).searchsorted(x[:, None] + self.delay[None, :], side="right") - 1
+        i = np.minimum(np.maximum(i, 0), N - 2)
+        # the bracketing rows' chainage, roughness, measured (and saturated) of each wheel in one
+        # gather each: flat index of row i, wheel j's column of each quantity
+        k = (i * W + np.arange(n)[None, :])[:, :, None] + np.arange(0, 4 * n if saturated else 3 * n, n)
+        flat = f.reshape(-1)
+        at, nxt = flat[k], flat[k + W]
+        xl, dxl = at[..., 0], nxt[..., 0] - at[..., 0]
         u = x[:, None] - xl
-        r = (hi - lo) / dxl * u + lo
-        measured = (hi2 - lo2) / dxl * u + lo2
-        sat = None
-        if saturated:
-            lo3, hi3 = f[i, 3 * n + j], f[i + 1, 3 * n + j]
-            sat = (hi3 - lo3) / dxl * u + lo3 > 0
+        r = (nxt[..., 1] - at[..., 1]) / dxl * u + at[..., 1]
+        measured = (nxt[..., 2] - at[..., 2]) / dxl * u + at[..., 2]
+        sat = (nxt[..., 3] - at[..., 3]) / dxl * u + at[..., 3] > 0 if saturated else None
         return r, measured > 0.999, sat
 
     def _final_stamps(self, x: np.ndarray) -> np.ndarray:
