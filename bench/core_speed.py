@@ -4,7 +4,8 @@
 
 Feeds a bag's data to ``StreamingEstimator`` the way ``estimate`` does (``feed_recording``:
 ``InputConditioner``, the odometry gate, ``drive``) in calls of each block size, and times
-the whole feed in-process. What the core calls in other modules (the chainage fusion, the
+the whole feed in-process, in CPU seconds of the process (``time.process_time``: on a shared
+machine, what the work costs rather than how long it waited). What the core calls in other modules (the chainage fusion, the
 detector, the saturation guard, the quality index, σ's ``BandSigma``, the odometry gate and
 the odometry path ``add_odometry_many``) is timed apart by wrapping their classes' methods
 (outermost call only); ``core`` is the rest: the conditioner, the DKF, mapping, the grid, the
@@ -29,7 +30,7 @@ import numpy as np
 
 
 def _wrap_classes(classes, acc: dict) -> None:
-    """Every method of these classes adds its wall time to acc['other'] (outermost call only)."""
+    """Every method of these classes adds its CPU time to acc['other'] (outermost call only)."""
     import functools
     depth = [0]
 
@@ -39,11 +40,11 @@ def _wrap_classes(classes, acc: dict) -> None:
             if depth[0]:
                 return f(*a, **k)
             depth[0] += 1
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             try:
                 return f(*a, **k)
             finally:
-                acc["other"] += time.perf_counter() - t0
+                acc["other"] += time.process_time() - t0
                 depth[0] -= 1
         return g
 
@@ -84,9 +85,9 @@ def run_once(bag: str, block: int, out_npz: str | None = None) -> dict:
         calls[0] += 1
         return add(*a, **k)
     est.add_samples = counted
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     blocks = feed_recording(rec, est, block=block)
-    total = time.perf_counter() - t0
+    total = time.process_time() - t0
     data_s = rec.stamps_ns.size / rec.fs_Hz
     if out_npz:
         p = ProfileBlock.concat(blocks)

@@ -86,7 +86,11 @@ class SosStream:
         if not self.exact:
             out = self._block(n) @ np.concatenate([zi.reshape(self.m, -1), x.reshape(n, -1)])
             return out[:n].reshape(x.shape), out[n:].reshape(zi.shape)
-        cols = x.reshape(n, -1).T.tolist()
+        y, z = self.exact_columns(x.reshape(n, -1).T.tolist(), zi)
+        return y.T.reshape(x.shape), z
+
+    def exact_columns(self, cols: list[list[float]], zi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The exact kernel on columns given as lists: (y (columns × n), zf (as zi))."""
         z = zi.reshape(len(self._rows), 2, -1).tolist()
         for c, col in enumerate(cols):
             for s, (b0, b1, b2, _, a1, a2) in enumerate(self._rows):
@@ -97,8 +101,7 @@ class SosStream:
                     z1 = b2 * xc - a2 * xn
                     col[i] = xn
                 z[s][0][c], z[s][1][c] = z0, z1
-        y = np.array(cols, dtype=float).T.reshape(x.shape)
-        return y, np.array(z, dtype=float).reshape(zi.shape)
+        return np.array(cols, dtype=float), np.array(z, dtype=float).reshape(zi.shape)
 
     def _block(self, n: int) -> np.ndarray:
         M = self._M.get(n)
@@ -128,8 +131,10 @@ class DriftHighpass:
     def apply(self, left_m: np.ndarray, right_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if self.sos is None:
             return left_m, right_m
-        z = np.column_stack([left_m, right_m])
         if self._zi is None:                                  # start in steady state at the first value
-            self._zi = self.sos.zi()[:, :, None] * z[0][None, None, :]
-        z, self._zi = self.sos(z, self._zi)
+            self._zi = self.sos.zi()[:, :, None] * np.array([left_m[0], right_m[0]])[None, None, :]
+        if 0 < left_m.size <= self.sos.max_n:                 # (SosStream's exact kernel, without the stacking)
+            y, self._zi = self.sos.exact_columns([left_m.tolist(), right_m.tolist()], self._zi)
+            return y[0], y[1]
+        z, self._zi = self.sos(np.column_stack([left_m, right_m]), self._zi)
         return z[:, 0], z[:, 1]

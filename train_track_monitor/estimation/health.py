@@ -35,6 +35,7 @@ its gain before the filter).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -70,6 +71,7 @@ class SensorHealth:
         n = len(self.names)
         self.rail_cols = {r: [j for j, rr in enumerate(wheel_rail) if rr == r] for r in dict.fromkeys(wheel_rail)}
         self.rail_of = list(wheel_rail)
+        self._others = [(cols, [[k for k in cols if k != j] for j in cols]) for cols in self.rail_cols.values()]
         self.seg_pts = max(2, int(round(self.cfg.segment_m / dx_m)))
         self.lag_pts = max(1, int(round(self.cfg.diff_m / dx_m)))
         self.dx = dx_m
@@ -103,13 +105,18 @@ class SensorHealth:
     def add_raw(self, accel: np.ndarray) -> None:
         """Raw accelerations as they come (L × 8, m/s²; NaN where missing)."""
         ok = np.isfinite(accel)
-        a = np.where(ok, accel, 0.0)
-        self.raw_n += ok.sum(axis=0)
+        if ok.all():                                     # (the usual block: nothing to zero)
+            a = accel
+            self.raw_n += accel.shape[0]
+        else:
+            a = np.where(ok, accel, 0.0)
+            self.raw_n += ok.sum(axis=0)
         self.raw_sum += a.sum(axis=0)
         self.raw_sq += (a * a).sum(axis=0)
         near = (np.abs(a) >= self.clip_level).sum(axis=0)
         self.clipped += near
-        self._seg_clip += (near, np.full(len(self.names), accel.shape[0]))
+        self._seg_clip[0] += near
+        self._seg_clip[1] += accel.shape[0]
 
     def add_clipped(self, counts: np.ndarray) -> None:
         """Values at or beyond the saturation level per channel (the intake's, made missing
@@ -123,16 +130,24 @@ class SensorHealth:
         return self._clip[0] / np.maximum(self._clip[1], 1.0)
 
     def fusion_weights(self, x_m: np.ndarray, r: np.ndarray, valid: np.ndarray) -> np.ndarray:
-        """Weights (points × wheels) for the fusion of these grid points, then learn from them.
+        """Weights (points × wheels) for the fusion of these grid points (increasing), then learn from them.
 
         A point's weights are the decisions made before its segment started."""
-        out = np.ones_like(r)
         if not self.cfg.enabled or not x_m.size:
+            return np.ones_like(r)
+        first, last = (round(float(v) / self.dx) // self.seg_pts for v in (x_m[0], x_m[-1]))
+        if first == last:                                # one segment (x increasing: the grid's points)
+            if self._seg_index is not None and first != self._seg_index:
+                self._close_segment()
+            self._seg_index = first
+            self._learn(r, valid)
+            out = np.empty_like(r)
+            out[:] = self.weight
             return out
-        idx = np.round(x_m / self.dx).astype(np.int64)
-        seg = idx // self.seg_pts
-        cuts = np.flatnonzero(np.diff(seg)) + 1
-        for a, b in zip([0, *cuts.tolist()], [*cuts.tolist(), idx.size]):
+        out = np.ones_like(r)
+        seg = np.round(x_m / self.dx).astype(np.int64) // self.seg_pts
+        cuts = np.flatnonzero(seg[1:] != seg[:-1]) + 1
+        for a, b in zip([0, *cuts.tolist()], [*cuts.tolist(), seg.size]):
             if self._seg_index is not None and seg[a] != self._seg_index:
                 self._close_segment()
             self._seg_index = int(seg[a])
@@ -208,17 +223,22 @@ class SensorHealth:
         # estimate's long-wavelength drift (locally linear) exactly
         d = r[2 * h:] - 2 * r[h:-h] + r[:-2 * h]
         ok = valid[2 * h:] & valid[h:-h] & valid[:-2 * h]
+        every = bool(ok.all())                           # every point usable (the usual case): no selection
         for cols in self.rail_cols.values():
             for j in cols:
                 # the reference: the others not suspect; if none, those not out for a fault of their own
                 # (dead, noisy, biased, clipping: one such channel must not keep condemning its rail)
                 others = ([k for k in cols if k != j and not self.suspect[k]]
                           or [k for k in cols if k != j and not self.faulty[k]] or [k for k in cols if k != j])
-                use = ok[:, j] & ok[:, others].all(axis=1)
-                if not use.any():
-                    continue
-                ref = d[use][:, others].mean(axis=1)
-                dj = d[use, j]
+                # (the mean as np.mean makes it, without its cost: the sum, over the count)
+                if every:
+                    ref, dj = np.add.reduce(d[:, others], axis=1) / len(others), d[:, j].copy()   # (contiguous)
+                else:
+                    use = ok[:, j] & ok[:, others].all(axis=1)
+                    if not use.any():
+                        continue
+                    ref = np.add.reduce(d[use][:, others], axis=1) / len(others)
+                    dj = d[use, j]
                 self._seg[:, j] += (dj @ ref, ref @ ref, dj @ dj)
 
     def _close_segment(self) -> None:
@@ -238,22 +258,24 @@ class SensorHealth:
         self._seg_clip[:] = 0.0
         clip = self.clip_share()
         clip_peer = np.zeros_like(clip)
-        for cols in self.rail_cols.values():
-            for j in cols:
-                clip_peer[j] = np.median(clip[[k for k in cols if k != j]])
+        for cols, others in self._others:               # the median of each channel's rail's others
+            clip_peer[cols] = _median_rows(clip[others])
         at_m = float((self._seg_index + 1) * self.seg_pts * self.dx)
+        # as Python floats: the same doubles, without a NumPy scalar's cost per comparison
+        s, nr, rms, bias, clip, clip_peer, valid_frac, signed_bias = (
+            v.tolist() for v in (s, nr, rms, bias, clip, clip_peer, self.valid_frac, self.bias_mps2()))
         for j in range(len(self.names)):
             reasons = []
             limit = c.clear_gain_error if self.suspect[j] and "sensitivity" in self.reasons[j] else c.max_gain_error
-            limit += c.gain_per_noise * (nr[j] if np.isfinite(nr[j]) else 0.0)
-            if self.valid_frac[j] < c.min_valid:
+            limit += c.gain_per_noise * (nr[j] if math.isfinite(nr[j]) else 0.0)
+            if valid_frac[j] < c.min_valid:
                 reasons.append("dead (no measurements)")
-            elif np.isfinite(s[j]) and abs(s[j] - 1) > limit:
+            elif math.isfinite(s[j]) and abs(s[j] - 1) > limit:
                 reasons.append(f"sensitivity {100 * (s[j] - 1):+.1f} %")
-            if np.isfinite(nr[j]) and nr[j] > c.max_noise_ratio:
+            if math.isfinite(nr[j]) and nr[j] > c.max_noise_ratio:
                 reasons.append(f"noisy (disagreement {100 * nr[j]:.0f} % of the rail's signal)")
             if rms[j] > 0 and bias[j] > c.max_bias_ratio * rms[j]:
-                reasons.append(f"biased ({self.bias_mps2()[j]:+.3g} m/s^2)")
+                reasons.append(f"biased ({signed_bias[j]:+.3g} m/s^2)")
             if clip[j] > c.max_clip_fraction and clip[j] > c.clip_peer_ratio * clip_peer[j]:
                 reasons.append(f"clipping ({100 * clip[j]:.1f} % of samples)")
             self.suspect[j] = bool(reasons)
@@ -266,6 +288,16 @@ class SensorHealth:
         for cols in self.rail_cols.values():           # a rail whose every wheel is suspect: all vote
             if not self.weight[cols].any():
                 self.weight[cols] = 1.0
+
+
+def _median_rows(a: np.ndarray) -> np.ndarray:
+    """``np.median(a, axis=1)`` for finite values (the middle one, or the mean of the two middle
+    ones), without np.median's cost (≈ 200 µs a call)."""
+    k = a.shape[1]
+    if k == 0:
+        return np.full(a.shape[0], np.nan)
+    srt = np.sort(a, axis=1)
+    return srt[:, k // 2] if k % 2 else (srt[:, k // 2 - 1] + srt[:, k // 2]) / 2.0
 
 
 def _num(v: float) -> float | None:

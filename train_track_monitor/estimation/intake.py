@@ -95,8 +95,13 @@ class IntakeCounters:
 def _signature(a: np.ndarray, finite: bool = False) -> np.ndarray:
     """A number per row that tells a repeated row from another row with the same stamp
     (``finite``: the caller knows every value is finite, and nan_to_num would change none)."""
-    return (a if finite else np.nan_to_num(a, nan=1e300, posinf=2e300, neginf=-2e300)) @ \
-        (1.0 + np.arange(a.shape[1]) / 7.0)
+    w = _SIGNATURE_WEIGHTS.get(a.shape[1])
+    if w is None:
+        w = _SIGNATURE_WEIGHTS[a.shape[1]] = 1.0 + np.arange(a.shape[1]) / 7.0
+    return (a if finite else np.nan_to_num(a, nan=1e300, posinf=2e300, neginf=-2e300)) @ w
+
+
+_SIGNATURE_WEIGHTS: dict[int, np.ndarray] = {}       # per number of channels
 
 
 class _Recent:
@@ -467,7 +472,7 @@ class GapRepair:
         if N == 0:
             return []
         finite = np.isfinite(a)
-        bad_cols = np.flatnonzero(~finite.all(axis=0))
+        bad_cols = np.zeros(0, np.int64) if finite.all() else np.flatnonzero(~finite.all(axis=0))
         dead = None                                     # per row: channel inside a dead stretch (None: none)
         hold = N                                        # rows from here wait for more data
         if bad_cols.size:
@@ -501,14 +506,17 @@ class GapRepair:
             a[dead] = np.nan
         # segments: cut where the dead set changes or the stamps jump (a hole)
         prev_t = self._last_t
-        step = np.diff(t, prepend=prev_t if prev_t is not None else t[0] - round(self.dt_ns))
-        jump = (step > 1.5 * self.dt_ns) | (step <= 0)      # a hole, or a resynchronised stream behind
+        step0 = t[0] - prev_t if prev_t is not None else round(self.dt_ns)
+        steps = np.diff(t)
         out = []
-        if dead is None and not self.dead.any() and not jump.any():
-            out.append((False, t, a))                   # one segment, nothing dead (the usual block)
+        if dead is None and not self.dead.any() and 0 < step0 <= 1.5 * self.dt_ns and \
+                (hold == 1 or (steps.min() > 0 and steps.max() <= 1.5 * self.dt_ns)):
+            out.append((False, t, a))                   # one segment, nothing dead, no jump (the usual block)
             prev_t = int(t[-1])
-            last = a[-1]
+            self._last_a = a[-1].copy()                 # (every value finite)
         else:
+            step = np.r_[step0, steps]
+            jump = (step > 1.5 * self.dt_ns) | (step <= 0)      # a hole, or a resynchronised stream behind
             if dead is None:
                 dead = np.zeros((hold, self.n), bool)
             change = np.r_[np.any(dead[0] != self.dead), np.any(dead[1:] != dead[:-1], axis=1)]
@@ -523,7 +531,7 @@ class GapRepair:
                 prev_t = int(t[b1 - 1])
             fa = np.isfinite(a)                         # each channel's last finite value
             last = np.where(fa.any(axis=0), a[hold - 1 - np.argmax(fa[::-1], axis=0), np.arange(self.n)], np.nan)
-        self._last_a = np.where(np.isfinite(last), last, self._last_a)
+            self._last_a = np.where(np.isfinite(last), last, self._last_a)
         self._last_t = prev_t
         self._t, self._a = (self._t[hold:].copy(), self._a[hold:].copy()) if hold < N else (t[:0], a[:0])
         return out

@@ -111,14 +111,19 @@ def hermite_chainage(t_ns: np.ndarray, odom_t_ns: np.ndarray, odom_s_m: np.ndarr
     t = (np.asarray(t_ns) - odom_t_ns[0]) * 1e-9
     if to.size == 1:
         return odom_s_m[0] + odom_v_mps[0] * t
-    i = np.clip(np.searchsorted(to, t, side="right") - 1, 0, to.size - 2)
-    h = to[i + 1] - to[i]
-    u = (t - to[i]) / h
+    i = np.minimum(np.maximum(to.searchsorted(t, side="right") - 1, 0), to.size - 2)
+    i1 = i + 1
+    ti = to[i]
+    h = to[i1] - ti
+    u = (t - ti) / h
     u2, u3 = u**2, u**3
     h00, h10, h01, h11 = 2 * u3 - 3 * u2 + 1, u3 - 2 * u2 + u, -2 * u3 + 3 * u2, u3 - u2
-    s = h00 * odom_s_m[i] + h10 * h * odom_v_mps[i] + h01 * odom_s_m[i + 1] + h11 * h * odom_v_mps[i + 1]
-    s = np.where(t > to[-1], odom_s_m[-1] + odom_v_mps[-1] * (t - to[-1]), s)
-    return np.where(t < 0, odom_s_m[0] + odom_v_mps[0] * t, s)
+    s = h00 * odom_s_m[i] + h10 * h * odom_v_mps[i] + h01 * odom_s_m[i1] + h11 * h * odom_v_mps[i1]
+    after = t > to[-1]
+    if after.any():
+        s = np.where(after, odom_s_m[-1] + odom_v_mps[-1] * (t - to[-1]), s)
+    before = t < 0
+    return np.where(before, odom_s_m[0] + odom_v_mps[0] * t, s) if before.any() else s
 
 
 def fast_transient_s(filt, e_folds: float = 5.0, slow_s: float = 1.0) -> float:
@@ -225,6 +230,8 @@ class StreamingEstimator:
         self.settle_s = fast_transient_s(self.filter)
         self.sigma_r = self.filter.sigma_p / self.kH
         self._w = fusion_weights(self.sigma_r)        # 1/σ² (fusion.py)
+        self._rails = [(rail, np.array(cols), self._w[cols], self.sigma_r[cols])   # per rail: wheels, 1/σ², σ
+                       for rail, cols in (("left", self.left), ("right", self.right))]
         self._odom: list[tuple[int, float, float]] = []
         self._frame_ns: int | None = None
         self._s_max: float | None = None             # furthest leading chainage mapped (reversing check)
@@ -527,12 +534,16 @@ class StreamingEstimator:
         # what is not mapped: samples of an old frame (before a relocalisation), standstill and
         # creeping (the model's band is not excited), reversing (chainage mapped already; this also
         # drops a restarted stream's samples until the odometry follows it)
-        early = t < self._frame_ns if self._frame_ns is not None else np.zeros(t.size, bool)
         slow = np.abs(np.interp(t, ot, ov)) < lim.min_speed_mps
         prev = -np.inf if self._s_max is None else self._s_max
         ahead = s > np.maximum.accumulate(np.concatenate(([prev], s[:-1])))
-        keep = ~early & ~slow & ahead
+        keep = ~slow & ahead
+        if self._frame_ns is not None:
+            early = t < self._frame_ns
+            keep &= ~early
         if not keep.all():
+            if self._frame_ns is None:
+                early = np.zeros(t.size, bool)
             self.unmapped["before_odometry"] += int(early.sum())
             self.unmapped["slow"] += int((~early & slow).sum())
             self.unmapped["reversing"] += int((~early & ~slow & ~ahead).sum())
@@ -540,7 +551,7 @@ class StreamingEstimator:
         if t.size:
             # samples processed in stamp order: odometry before the last one mapped (but the
             # one bracketing it) is no longer needed
-            first = max(0, int(np.searchsorted(ot, t[-1], side="right")) - 2)
+            first = max(0, int(ot.searchsorted(t[-1], side="right")) - 2)
             self._odom = self._odom[first:]
         out: list[ProfileBlock] = []
         # a chainage gap wider than max_gap_mapped_m is not bridged: close the stretch, start afresh
@@ -569,10 +580,10 @@ class StreamingEstimator:
         if self.health is not None:                      # a suspect channel's wheel leaves its rail's fusion
             measured = measured & (self.health.fusion_weights(x, r, measured) > 0)
         fused = {}
-        for rail, cols in (("left", self.left), ("right", self.right)):
-            r_rail, w = r[:, cols], self._w[cols]
-            vw = vote_weights(measured[:, cols], w)
-            mean, sigma = fuse_rail(r_rail, measured[:, cols], self.sigma_r[cols], w, vw)
+        for rail, cols, w, sigma_r in self._rails:
+            r_rail, m_rail = r[:, cols], measured[:, cols]
+            vw = vote_weights(m_rail, w)
+            mean, sigma = fuse_rail(r_rail, m_rail, sigma_r, w, vw)
             fused[rail] = (mean + self._level_offset(rail, r_rail, vw), sigma, vw)
         left, right = self._drift.apply(fused["left"][0], fused["right"][0])
         if self.band_sigma is not None:                  # σ in the scored band (uncertainty.py)

@@ -273,7 +273,6 @@ def simulate_discrete(Phi: np.ndarray, Gamma: np.ndarray, C: np.ndarray, D: np.n
     n = Phi.shape[0]
     p = C.shape[0]
     x = np.zeros(n) if x0 is None else np.asarray(x0, dtype=float).copy()
-    y = np.empty((N, p))
     L = block
     n_full = N // L
     if n_full:
@@ -284,7 +283,13 @@ def simulate_discrete(Phi: np.ndarray, Gamma: np.ndarray, C: np.ndarray, D: np.n
         for b in range(n_full):           # recursion of N/L steps
             X0[b] = x
             x = PhiL @ x + RU[b]
-        y[:n_full * L] = (X0 @ O.T + U @ T.T).reshape(n_full * L, p)
+        Y = (X0 @ O.T + U @ T.T).reshape(n_full * L, p)
+        if n_full * L == N:               # whole blocks only (the streaming filter's usual call)
+            return Y, x
+        y = np.empty((N, p))
+        y[:n_full * L] = Y
+    else:
+        y = np.empty((N, p))
     for k in range(n_full * L, N):
         y[k] = C @ x + D @ u[k]
         x = Phi @ x + Gamma @ u[k]
