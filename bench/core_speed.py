@@ -1,6 +1,6 @@
 """Benchmark: the streaming core's own cost, per second of data and per call (issue 15).
 
-    python bench/core_speed.py BAG [--blocks 50,500] [--repeat 3] [--vs PYTHONPATH] [--check]
+    python bench/core_speed.py BAG [--blocks 50,500] [--repeat 3] [--vs PYTHONPATH] [--check] [--alone]
 
 Feeds a bag's data to ``StreamingEstimator`` the way ``estimate`` does (``feed_recording``:
 ``InputConditioner``, the odometry gate, ``drive``) in calls of each block size, and times
@@ -57,8 +57,9 @@ def _wrap_classes(classes, acc: dict) -> None:
                 setattr(cls, name, wrap(v))
 
 
-def run_once(bag: str, block: int, out_npz: str | None = None) -> dict:
-    """One feed of the bag in calls of ``block`` samples: total and other seconds."""
+def run_once(bag: str, block: int, out_npz: str | None = None, alone: bool = False) -> dict:
+    """One feed of the bag in calls of ``block`` samples: total and other seconds (``alone``:
+    with the chainage fusion, detection, the quality index and σ switched off)."""
     from train_track_monitor.detection.defects import DefectDetector
     from train_track_monitor.detection.quality import QualityIndex
     from train_track_monitor.detection.saturation import SaturationGuard
@@ -77,6 +78,9 @@ def run_once(bag: str, block: int, out_npz: str | None = None) -> dict:
                    (streaming.StreamingEstimator, ["add_odometry", "add_odometry_many", "_append_odom"])], acc)
     rec = load_recording(bag)
     cfg = load_params(None)
+    if alone:
+        cfg.chainage.enabled = cfg.detect = cfg.uncertainty.enabled = False
+        cfg.quality.segment_m = 0.0
     _, est, _ = build_estimator(None, 16, rec.fs_Hz, cfg)
     calls = [0]
     add = est.add_samples
@@ -99,9 +103,10 @@ def run_once(bag: str, block: int, out_npz: str | None = None) -> dict:
             "data_s": data_s, "calls": calls[0]}
 
 
-def _child(pythonpath: str, bag: str, block: int, npz: str | None) -> dict:
+def _child(pythonpath: str, bag: str, block: int, npz: str | None, alone: bool) -> dict:
     env = dict(os.environ, PYTHONPATH=pythonpath)
-    cmd = [sys.executable, __file__, bag, "--child", str(block)] + (["--npz", npz] if npz else [])
+    cmd = [sys.executable, __file__, bag, "--child", str(block)] + (["--npz", npz] if npz else []) + \
+        (["--alone"] if alone else [])
     out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True).stdout
     return json.loads(out.strip().splitlines()[-1])
 
@@ -127,15 +132,17 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--vs", default=None, help="PYTHONPATH of the package to compare with (B)")
     ap.add_argument("--check", action="store_true")
+    ap.add_argument("--alone", action="store_true", help="chainage fusion, detection, quality index and σ off")
     ap.add_argument("--child", type=int, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--npz", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.child is not None:
-        print(json.dumps(run_once(a.bag, a.child, a.npz)))
+        print(json.dumps(run_once(a.bag, a.child, a.npz, a.alone)))
         return
     mine = os.environ.get("PYTHONPATH", str(Path(__file__).resolve().parents[1]))
     sides = [("A", mine)] + ([("B", a.vs)] if a.vs else [])
-    print(f"bag {a.bag}; A = {mine}" + (f", B = {a.vs}" if a.vs else ""))
+    print(f"bag {a.bag}; A = {mine}" + (f", B = {a.vs}" if a.vs else "") +
+          ("; chainage fusion, detection, quality, σ off" if a.alone else ""))
     print(f"{'side':4} {'block':>5} {'calls':>6} {'total s':>8} {'other s':>8} {'core s':>8} "
           f"{'core ms/s data':>14} {'core us/call':>12}")
     for block in (int(b) for b in a.blocks.split(",")):
@@ -143,7 +150,7 @@ def main() -> None:
         for r in range(a.repeat):
             for s, pp in sides:
                 npz = f"/tmp/core_speed_{os.getpid()}_{s}_{block}.npz" if a.check and r == 0 else None
-                res[s].append(_child(pp, a.bag, block, npz))
+                res[s].append(_child(pp, a.bag, block, npz, a.alone))
         for s, _ in sides:
             med = {k: float(np.median([x[k] for x in res[s]])) for k in ("total_s", "other_s", "core_s")}
             x = res[s][0]

@@ -555,9 +555,13 @@ class StreamingEstimator:
             self._odom = self._odom[first:]
         out: list[ProfileBlock] = []
         # a chainage gap wider than max_gap_mapped_m is not bridged: close the stretch, start afresh
-        gaps = np.flatnonzero(np.diff(np.concatenate(([prev] if np.isfinite(prev) else s[:1], s)))
-                              > lim.max_gap_mapped_m)
-        bounds = [0, *gaps.tolist(), t.size]
+        wide = np.diff(s) > lim.max_gap_mapped_m
+        if (s.size and np.isfinite(prev) and s[0] - prev > lim.max_gap_mapped_m) or wide.any():
+            gaps = np.flatnonzero(np.diff(np.concatenate(([prev] if np.isfinite(prev) else s[:1], s)))
+                                  > lim.max_gap_mapped_m)
+            bounds = [0, *gaps.tolist(), t.size]
+        else:
+            bounds = [0, t.size]                     # no gap (the usual call)
         for j, (lo, hi) in enumerate(zip(bounds[:-1], bounds[1:])):
             if j > 0:
                 out += self._emit(True) + self._close_stretch()
@@ -578,7 +582,9 @@ class StreamingEstimator:
         # where the estimate depends on saturated input: each wheel's saturated flag at the points too
         r, measured, sat = self._wheels_at(x, saturated=bool(self._win.v[:, n:].any() or self.guard.stretches))
         if self.health is not None:                      # a suspect channel's wheel leaves its rail's fusion
-            measured = measured & (self.health.fusion_weights(x, r, measured) > 0)
+            fw = self.health.fusion_weights(x, r, measured)
+            if not fw.all():                             # (weights are 0 or 1)
+                measured = measured & (fw > 0)
         fused = {}
         for rail, cols, w, sigma_r in self._rails:
             r_rail, m_rail = r[:, cols], measured[:, cols]
