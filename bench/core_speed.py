@@ -5,12 +5,13 @@
 Feeds a bag's data to ``StreamingEstimator`` the way ``estimate`` does (``feed_recording``:
 ``InputConditioner``, the odometry gate, ``drive``) in calls of each block size, and times
 the whole feed in-process, in CPU seconds of the process (``time.process_time``: on a shared
-machine, what the work costs rather than how long it waited). What the core calls in other modules (the chainage fusion, the
-detector, the saturation guard, the quality index, σ's ``BandSigma``, the odometry gate and
-the odometry path ``add_odometry_many``) is timed apart by wrapping their classes' methods
-(outermost call only); ``core`` is the rest: the conditioner, the DKF, mapping, the grid, the
-wheels' interpolation, fusion, health, the high-pass. Reading the bag and building the model
-are not timed.
+machine, what the work costs rather than how long it waited). What the core calls in other
+modules (the chainage fusion, the detector, the saturation guard, the quality index, σ's
+``BandSigma``, the odometry gate and the odometry path ``add_odometry_many``) is timed apart
+by wrapping their classes' methods (outermost call only); ``core`` is the rest: the
+conditioner, the DKF, mapping, the grid, the wheels' interpolation, fusion, health, the
+high-pass. ``--alone``: those others switched off instead (the chainage fusion, detection,
+the quality index, σ). Reading the bag and building the model are not timed.
 
 ``--vs PYTHONPATH`` runs the same figures with another checkout's package (say main's) in a
 child process, alternating A B A B per repeat, and prints the ratios; ``--check`` compares the

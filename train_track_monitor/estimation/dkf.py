@@ -246,7 +246,7 @@ class SteadyStateDKF:
             if b > a + n_full:
                 outs.append(self._segment(buf[a + n_full:b], miss[a]))
             start = b
-        self._pending = buf[start:]
+        self._pending = buf[start:].copy()          # (buf may be the caller's Y)
         return np.vstack(outs) if outs else np.zeros((0, self.nu))
 
     def flush(self) -> np.ndarray:

@@ -466,7 +466,7 @@ class StreamingEstimator:
         finite = np.isfinite(accel)
         if not finite.all():
             self.samples_skipped += int((~np.all(finite, axis=1)).sum())
-        self._dkf_t = np.concatenate([self._dkf_t, stamps_ns]) if self._dkf_t.size else stamps_ns
+        self._dkf_t = np.concatenate([self._dkf_t, stamps_ns])   # (a copy: the caller's array may change)
         self._dkf_v = np.vstack([self._dkf_v, np.hstack([finite, sat])])
         self._take(self.filter.push(accel))
         return self._map_pending(final=False)
