@@ -27,15 +27,22 @@ def fusion_weights(sigma_r_m: np.ndarray) -> np.ndarray:
     return 1.0 / sigma_r_m ** 2 if np.all(np.isfinite(sigma_r_m)) else np.ones(sigma_r_m.size)
 
 
-def fuse_rail(r_m: np.ndarray, measured: np.ndarray, sigma_r_m: np.ndarray, weights: np.ndarray
-              ) -> tuple[np.ndarray, np.ndarray]:
+def vote_weights(measured: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Each point's weights (n×k) of the wheels that vote there (``fuse_rail``)."""
+    vw = measured * weights[None, :]                          # w_j = m_j / σ_j²
+    vw[vw.sum(axis=1) == 0] = weights                         # no wheel measured: all vote
+    return vw
+
+
+def fuse_rail(r_m: np.ndarray, measured: np.ndarray, sigma_r_m: np.ndarray, weights: np.ndarray,
+              vw: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(fused roughness, its σ), both (n,), from n×k wheel estimates of one rail.
 
     ``measured`` (n×k bool) says which wheels vote at each point, ``sigma_r_m`` (k,)
-    each wheel's posterior σ (m), ``weights`` (k,) its fusion weight (``fusion_weights``).
+    each wheel's posterior σ (m), ``weights`` (k,) its fusion weight (``fusion_weights``);
+    ``vw``: ``vote_weights(measured, weights)`` when the caller has it already.
     """
-    vw = measured * weights[None, :]                          # w_j = m_j / σ_j²
-    vw[vw.sum(axis=1) == 0] = weights                         # no wheel measured: all vote
+    vw = vote_weights(measured, weights) if vw is None else vw
     fused = (r_m * vw).sum(axis=1) / vw.sum(axis=1)           # r̂ = Σ w_j r_j / Σ w_j
     prec = (measured / sigma_r_m[None, :] ** 2).sum(axis=1)   # Σ m_j / σ_j²
     sigma = 1.0 / np.sqrt(np.where(prec > 0, prec, (1.0 / sigma_r_m ** 2).sum()))   # σ̂
@@ -79,7 +86,11 @@ class SosStream:
         if not self.exact:
             out = self._block(n) @ np.concatenate([zi.reshape(self.m, -1), x.reshape(n, -1)])
             return out[:n].reshape(x.shape), out[n:].reshape(zi.shape)
-        cols = x.reshape(n, -1).T.tolist()
+        y, z = self.exact_columns(x.reshape(n, -1).T.tolist(), zi)
+        return y.T.reshape(x.shape), z
+
+    def exact_columns(self, cols: list[list[float]], zi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The exact kernel on columns given as lists: (y (columns × n), zf (as zi))."""
         z = zi.reshape(len(self._rows), 2, -1).tolist()
         for c, col in enumerate(cols):
             for s, (b0, b1, b2, _, a1, a2) in enumerate(self._rows):
@@ -90,8 +101,7 @@ class SosStream:
                     z1 = b2 * xc - a2 * xn
                     col[i] = xn
                 z[s][0][c], z[s][1][c] = z0, z1
-        y = np.array(cols, dtype=float).T.reshape(x.shape)
-        return y, np.array(z, dtype=float).reshape(zi.shape)
+        return np.array(cols, dtype=float), np.array(z, dtype=float).reshape(zi.shape)
 
     def _block(self, n: int) -> np.ndarray:
         M = self._M.get(n)
@@ -121,8 +131,10 @@ class DriftHighpass:
     def apply(self, left_m: np.ndarray, right_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if self.sos is None:
             return left_m, right_m
-        z = np.column_stack([left_m, right_m])
         if self._zi is None:                                  # start in steady state at the first value
-            self._zi = self.sos.zi()[:, :, None] * z[0][None, None, :]
-        z, self._zi = self.sos(z, self._zi)
+            self._zi = self.sos.zi()[:, :, None] * np.array([left_m[0], right_m[0]])[None, None, :]
+        if 0 < left_m.size <= self.sos.max_n:                 # (SosStream's exact kernel, without the stacking)
+            y, self._zi = self.sos.exact_columns([left_m.tolist(), right_m.tolist()], self._zi)
+            return y[0], y[1]
+        z, self._zi = self.sos(np.column_stack([left_m, right_m]), self._zi)
         return z[:, 0], z[:, 1]
