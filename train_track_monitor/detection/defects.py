@@ -103,14 +103,19 @@ after the profile passes it. The buffer holds one window per rail.
 ``finish`` judges the rest but the last ``margin_m``; the first ``margin_m``
 of a run is not judged either (filter edges).
 
-Cost: a window's first pass (band-pass, curvature, the bank's correlations, their robust
-σ, the best judged score) is made for both rails at once (``_screen``); a rail where no
-bank reaches ``threshold`` (four windows in five on S5) goes no further. That pass is
-FFT-, filter- and selection-bound (numpy's), and every sample is in four windows
-(``window_m`` / ``hop_m``): on the 2-core test machine ~1 ms a window, about half the
-detector's cost on S5; the matching pursuit of the windows with a candidate is the
-other half. Within a window, a filter, whitener or whitened template of bit-equal
-inputs is computed once (``_Memo``). Nothing of this changes a result.
+Cost: the stream screen (``_stream_screen``) correlates each sample once, where a window
+judges it, with the bank's composite filters (band-pass, curvature and template in one FIR,
+±``screen_half_m``; no window edges), its noise σ_c the robust deviation of those
+correlations over the window's span; a window and rail goes further only where it scores
+``screen_factor`` × ``threshold`` within the longest shape and one separation of the centres
+it reports (``_near``: a candidate farther away is the neighbour window's), about one window
+and rail in eight on S5. Only those are screened as they came (``_screen``: band-pass,
+curvature, the bank's correlations, their robust σ, the best score there, both rails at once)
+and, where that reaches ``threshold``, judged by the matching pursuit over the whole judged
+span as before. So the screen decides only which windows are looked at, with a margin (on S5
+600 s no unflagged window scored more than 4.6 in its first pass, against 6): the defects are
+those of judging every window whose reported neighbourhood holds a candidate. Within a window,
+a filter, whitener or whitened template of bit-equal inputs is computed once (``_Memo``).
 """
 from __future__ import annotations
 
@@ -156,6 +161,8 @@ class DetectorConfig:
     window_m: float = 80.0
     hop_m: float = 20.0
     margin_m: float = 20.0
+    screen_factor: float = 0.7                       # stream screen: a window is judged where it scores this × threshold
+    screen_half_m: float = 12.0                       # ... its composite filters' half-length
     limits_file: str = ""                             # severity limits YAML; empty: config/limits.yaml
 
 
@@ -195,6 +202,7 @@ class _Bank:
         self._cache: dict[tuple[str, float], _Template] = {}
         self._shapes: dict[tuple[str, float], np.ndarray] = {}    # band-passed unit shapes
         self._spec: dict[int, np.ndarray] = {}
+        self._kern: dict = {}                  # the screen's composite filters (``kernels``) and their spectra
         self.fine: list | None = None          # the GLS search's shapes (DefectDetector._fine_spectra)
 
     def whiten(self, zb: np.ndarray, w: np.ndarray | None = None, part: tuple[int, int] | None = None
@@ -236,6 +244,35 @@ class _Bank:
             self._shapes[key] = self.filtfilt(np.r_[np.zeros(self.pad), _shape(kind, length_m, self.dx),
                                                     np.zeros(self.pad)])
         return self._shapes[key]
+
+    def kernels(self, half: int) -> np.ndarray:
+        """The screen's composite filters q_k = D²·BP ∗ g_k (band-pass, curvature, template k: all
+        linear and, away from a window's edges, shift-invariant), truncated to ±half samples:
+        Σ_v z(i+v) q_k(v) is the bank's correlation of a long profile z at i (cached)."""
+        if half not in self._kern:
+            n = max(self.pad, half + max(t.g.size for t in self.templates)) + half
+            imp = np.zeros(2 * n + 1)
+            imp[n] = 1.0
+            s = self.whiten(self.filtfilt(imp))                 # D²·BP of a unit impulse (symmetric)
+            self._kern[half] = np.array([np.convolve(s, t.g, mode="same")[n - half:n + half + 1]
+                                         for t in self.templates])
+        return self._kern[half]
+
+    def stream_correlate(self, Z: np.ndarray, o0: int, o1: int, half: int) -> np.ndarray:
+        """The correlations (rows, templates, o1 − o0) of profiles Z (rows) at samples o0 … o1 − 1
+        by the composite filters (``kernels``): one pass, no window edges inside (samples outside
+        Z read as zeros)."""
+        q = self.kernels(half)
+        a0, a1 = o0 - half, o1 + half
+        seg = Z[:, max(0, a0):min(Z.shape[1], a1)]
+        if a0 < 0 or a1 > Z.shape[1]:
+            seg = np.pad(seg, ((0, 0), (max(0, -a0), max(0, a1 - Z.shape[1]))))
+        nfft = _fft_length(seg.shape[1])
+        spec = self._kern.get((half, nfft))
+        if spec is None:                                         # correlation: convolution, reversed
+            spec = self._kern[(half, nfft)] = np.fft.rfft(q[:, ::-1], nfft, axis=-1)
+        full = np.fft.irfft(np.fft.rfft(seg, nfft, axis=-1)[:, None, :] * spec[None], nfft, axis=-1)
+        return full[:, :, 2 * half:2 * half + o1 - o0]
 
     def correlate(self, zb: np.ndarray) -> np.ndarray:
         """Correlation of zb with every template, 'same' alignment: (templates, samples) for
@@ -288,11 +325,15 @@ class DefectDetector:
                                else [short.template("squat", 2 * dx_m, resolved=False)])
             self.banks.append(short)
         self.templates = [t for b in self.banks for t in b.templates]
+        # the farthest a defect's centre can be from one it overlaps (longest shape, a sub-sample shift)
+        self._reach = max(max(t.length_m for t in self.templates), *c.joint_lengths_m, *c.weld_lengths_m) + 2 * dx_m
         self._x0: float | None = None                 # chainage of buffer index 0
         self._buf = {"left": np.zeros(0), "right": np.zeros(0)}
         self._next_end: float | None = None           # end of the next analysis window
         self._judged_to: float | None = None          # chainage judged so far
         self._off = 0                                 # buffer samples no later window needs (dropped by add)
+        self._x_first: float | None = None            # the first sample's chainage (the screen's grid index 0)
+        self._stream: dict = {}                       # per bank: (first grid index, correlations) the screen keeps
         self.defects: list[dict] = []
 
     def _whitener(self, zb: np.ndarray, half: int) -> np.ndarray:
@@ -338,6 +379,7 @@ class DefectDetector:
             return []
         if self._x0 is None:
             self._x0 = float(x_m[0])
+            self._x_first = self._x0
             c = self.cfg
             self._judged_to = self._x0 + c.margin_m
             self._next_end = (np.floor((self._x0 + c.window_m) / c.hop_m) + 1) * c.hop_m
@@ -398,9 +440,11 @@ class DefectDetector:
         cheaper: the arrays outgrow the cache.)"""
         out: list[dict] = []
         for x, zs, lo, hi in (w for w in windows if w is not None):
-            rails = tuple(zs)
-            judged = self._judged(x, hi)
-            pre = self._screen(np.array([zs[r] for r in rails]), np.array([judged] * len(rails)))
+            gate = self._judged(x, hi) & self._near(x, lo, hi)
+            rails = tuple(r for r, hit in zip(zs, self._stream_screen(x, zs, gate)) if hit)
+            if not rails:
+                continue
+            pre = self._screen(np.array([zs[r] for r in rails]), np.array([gate] * len(rails)))
             found = []
             for rail, row in zip(rails, pre):
                 if any(p["top"] >= self.cfg.threshold for p in row):
@@ -416,6 +460,56 @@ class DefectDetector:
         pass for another inside); those whose centre lies in [lo, hi) are the window's to report."""
         c = self.cfg
         return (x >= x[0] + c.margin_m) & (x < max(hi, x[-1] - 0.5 * c.margin_m))
+
+    def _near(self, x: np.ndarray, lo: float, hi: float) -> np.ndarray:
+        """Where a candidate makes a window worth judging: within ``_reach`` (the longest shape)
+        and one separation of [lo, hi), the centres it reports (a defect there can be reported
+        or overlap a reported one). A window whose candidates all lie farther away reports
+        nothing of them (they are the neighbour's): so a defect sends ~1.5 windows to the
+        matching pursuit, not every window whose judged span holds it (2.5 with 80 m / 20 m)."""
+        r = self._reach + self.cfg.separation_m
+        return (x >= lo - r) & (x < hi + r)
+
+    def _stream_screen(self, x: np.ndarray, zs: dict, judged: np.ndarray) -> list[bool]:
+        """Per rail, whether the window can hold a defect to fit: a bank scores at least
+        ``screen_factor`` × ``threshold`` at a judged sample. Each sample is correlated once
+        (``_Bank.stream_correlate``, where the window judges, not again in the next window), and
+        the noise σ_c is 1.4826·MAD of those correlations over the window's span so far (kept per
+        rail and bank, every third sample); only a window that passes is screened as it came
+        (``_screen``) and judged, so the screen's approximations (truncated filters, no window
+        edges, σ from the stream) decide only which windows are looked at, with a margin."""
+        c = self.cfg
+        on = np.flatnonzero(judged)
+        if on.size == 0:
+            return [False] * len(zs)
+        o0, o1 = int(on[0]), int(on[-1]) + 1
+        g0 = int(round((x[0] - self._x_first) / self.dx))          # the window's first grid index
+        Z = np.array([zs[r] for r in zs])
+        hit = np.zeros(len(zs), bool)
+        for b, bank in enumerate(self.banks):
+            half = int(min(round(c.screen_half_m / self.dx), bank.pad))
+            g_begin, C = self._stream.get(b, (0, None))             # grid index of C's first sample
+            if C is None or g_begin + C.shape[-1] < g0 + o0:         # nothing kept, or a gap: afresh
+                g_begin, C = g0 + o0, bank.stream_correlate(Z, o0, o1, half)
+            else:                                                    # the samples not yet correlated
+                new = g_begin + C.shape[-1] - g0
+                C = C[:, :, max(0, g0 - g_begin):]                   # only the window's span is kept
+                g_begin = max(g_begin, g0)
+                if new < o1:
+                    C = np.concatenate([C, bank.stream_correlate(Z, new, o1, half)], axis=-1)
+            self._stream[b] = (g_begin, C)
+            sub = C[:, :, ::3]
+            mad = _median_rows(np.abs(sub - _median_rows(sub)))
+            sigma = np.where(mad > 0, 1.4826 * mad, np.inf)
+            A = np.abs(C[:, :, g0 + o0 - g_begin:g0 + o1 - g_begin]) / sigma
+            score = A.max(axis=1)
+            if bank.templates[0].kind == "squat":                    # no deeper than reportable: none
+                n0 = max(0, o0 - 8)
+                dep = np.array([self._sample_depths(z[n0:o1 + 8]) for z in Z])[:, o0 - n0:o1 - n0]
+                score[np.abs(dep) * 1e3 < c.min_amplitude_mm] = 0.0
+            score[:, ~judged[o0:o1]] = 0.0
+            hit |= score.max(axis=1) >= c.screen_factor * c.threshold
+        return list(hit)
 
     def _screen(self, Z: np.ndarray, judged: np.ndarray) -> list[list[dict]]:
         """Each bank's first pass over profiles Z (rows, one length) as ``_detect`` makes it on a
@@ -669,7 +763,7 @@ class DefectDetector:
                 resid = trial
         # only defects that can be reported ([lo, hi), a sub-sample shift of at most 1.5 dx) or can
         # overlap one there (half the sum of two lengths: at most the longest shape) are recorded
-        reach = max(max(t.length_m for t in self.templates), *c.joint_lengths_m, *c.weld_lengths_m) + 2 * self.dx
+        reach = self._reach
         out = [d for d in (self._record(rail, x, z, resid, d) for d in taken
                            if lo - reach <= x[d["i"]] < hi + reach) if d is not None]
         # a shape no template fits, overlapping one that fits, is that defect's misfit
