@@ -475,7 +475,7 @@ class DefectDetector:
         ``screen_factor`` × ``threshold`` at a judged sample. Each sample is correlated once
         (``_Bank.stream_correlate``, where the window judges, not again in the next window), and
         the noise σ_c is 1.4826·MAD of those correlations over the window's span so far (kept per
-        rail and bank, every third sample); only a window that passes is screened as it came
+        rail and bank; every sixth grid sample); only a window that passes is screened as it came
         (``_screen``) and judged, so the screen's approximations (truncated filters, no window
         edges, σ from the stream) decide only which windows are looked at, with a margin."""
         c = self.cfg
@@ -498,17 +498,19 @@ class DefectDetector:
                 if new < o1:
                     C = np.concatenate([C, bank.stream_correlate(Z, new, o1, half)], axis=-1)
             self._stream[b] = (g_begin, C)
-            sub = C[:, :, ::3]
+            sub = C[:, :, (-g_begin) % 6::6]           # every sixth grid sample (0.24 m at 1 kHz): a screen's σ
             mad = _median_rows(np.abs(sub - _median_rows(sub)))
             sigma = np.where(mad > 0, 1.4826 * mad, np.inf)
             A = np.abs(C[:, :, g0 + o0 - g_begin:g0 + o1 - g_begin]) / sigma
             score = A.max(axis=1)
-            if bank.templates[0].kind == "squat":                    # no deeper than reportable: none
-                n0 = max(0, o0 - 8)
-                dep = np.array([self._sample_depths(z[n0:o1 + 8]) for z in Z])[:, o0 - n0:o1 - n0]
-                score[np.abs(dep) * 1e3 < c.min_amplitude_mm] = 0.0
             score[:, ~judged[o0:o1]] = 0.0
-            hit |= score.max(axis=1) >= c.screen_factor * c.threshold
+            up = score >= c.screen_factor * c.threshold
+            if bank.templates[0].kind == "squat" and up.any():       # no deeper than reportable: none
+                k1 = self._depth_fir().size // 2 + 1                 # the depth FIR's reach (samples)
+                n0 = max(0, o0 - k1)
+                dep = np.array([self._sample_depths(z[n0:o1 + k1]) for z in Z])[:, o0 - n0:o1 - n0]
+                up &= np.abs(dep) * 1e3 >= c.min_amplitude_mm
+            hit |= up.any(axis=1)
         return list(hit)
 
     def _screen(self, Z: np.ndarray, judged: np.ndarray) -> list[list[dict]]:
@@ -853,11 +855,15 @@ class DefectDetector:
         steps either side (on a grid that resolves squats, 40–60 mm either side): that line
         at the centre is the neighbours' mean (symmetric), so this is one FIR. An
         unresolved short dip's depth: the grid's sample of the wheel's path."""
+        return np.convolve(own, self._depth_fir(), mode="same")
+
+    def _depth_fir(self) -> np.ndarray:
+        """``_sample_depths``' FIR: the neighbours' mean less the sample."""
         k0, k1 = (2, 5) if not self.squats_resolved else (int(0.04 / self.dx), int(0.06 / self.dx) + 1)
         h = np.zeros(2 * k1 - 1)
         h[k1 - 1 + np.r_[-np.arange(k0, k1), np.arange(k0, k1)]] = 1.0 / (2 * (k1 - k0))
         h[k1 - 1] -= 1.0
-        return np.convolve(own, h, mode="same")
+        return h
 
     def _sample_depth(self, own: np.ndarray, i: int) -> float:
         return float(self._sample_depths(own[max(0, i - 20):i + 21])[min(i, 20)])
