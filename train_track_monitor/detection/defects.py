@@ -161,7 +161,7 @@ class DetectorConfig:
     window_m: float = 80.0
     hop_m: float = 20.0
     margin_m: float = 20.0
-    screen_factor: float = 0.7                       # stream screen: a window is judged where it scores this × threshold
+    screen_factor: float = 0.7                        # stream screen: judge a window where it scores this × threshold
     screen_half_m: float = 12.0                       # ... its composite filters' half-length
     limits_file: str = ""                             # severity limits YAML; empty: config/limits.yaml
 
