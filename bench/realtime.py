@@ -1,33 +1,43 @@
 """Benchmark: simulator_node -> estimator_node across processes, in real time (issue 5).
 
-    python bench/realtime.py [--duration 60] [--input block|imu] [--load]
+    python bench/realtime.py [--duration 60] [--input block|imu] [--load] [--vs TREE] [--repeat N]
 
 Starts both executables (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, a domain
 of their own), lets the simulator publish S2 (150 km/h, 8 x 1 kHz) in real
 time, and listens to the estimator's /diagnostics. Prints: samples
 accepted / missing / rejected (no sample lost means accepted = 1000 x
 duration and missing = 0), the estimator's CPU (user + system time of its
-process over the run, % of one core, from /proc), and the profile latency
-(p50 / p95 / max over every published point, from the moment the point
-could be final, the stamp of the last wheelset's sample there, to its
-publication), the time from the estimator's start to its first profile
-message (its model from the disk cache: the bench builds it once first; the
-simulator is started first and publishes once the estimator subscribes), and
-the input lag (how far processing is behind the input, /diagnostics
-``input_lag_s``) in the first and the last 10 s: growth means a backlog.
-``--load`` keeps one of the cores busy with a competing process for the run
-(the input lag shows whether the node keeps up).
+process, from /proc): % of one core over the run, and CPU seconds per second
+of data (which the machine's other load disturbs less: a busy machine
+stretches the wall time, not the work), the profile messages per second, and
+the profile latency (p50 / p95 / max over every published point, from the
+moment the point could be final, the stamp of the last wheelset's sample
+there, to its publication), the time from the estimator's start to its
+first profile message (its model from the disk cache: the bench builds it
+once first; the simulator is started first and publishes once the estimator
+subscribes), and the input lag (how far processing is behind the input,
+/diagnostics ``input_lag_s``) in the first and the last 10 s: growth means a
+backlog. ``--load`` keeps one of the cores busy with a competing process for
+the run (the input lag shows whether the node keeps up).
+
+``--vs TREE`` runs the estimator alternately from this source tree and from
+TREE (another checkout, e.g. main's: its package on PYTHONPATH; the
+simulator always from this one), ``--repeat`` times each, and prints each
+figure's median per tree with the machine's load average at each run.
 """
 from __future__ import annotations
 
 import argparse
 import os
-import shutil
 import signal
+import statistics
 import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent.parent
 
 
 def cpu_s(pid: int) -> float:
@@ -37,31 +47,24 @@ def cpu_s(pid: int) -> float:
 
 
 def exe(name: str) -> list[str]:
-    found = shutil.which(name)
-    return [found] if found else [sys.executable, "-m", f"train_track_monitor.nodes.{name.split('_')[0]}"]
+    """A node run from source (``-m``): the tree on PYTHONPATH decides which (not an installed script)."""
+    return [sys.executable, "-m", f"train_track_monitor.nodes.{name.split('_')[0]}"]
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--duration", type=float, default=60.0)
-    ap.add_argument("--input", choices=("block", "imu"), default="block")
-    ap.add_argument("--domain", type=int, default=77)
-    ap.add_argument("--load", action="store_true", help="a competing process keeps one core busy")
-    args = ap.parse_args()
-    from train_track_monitor.estimation.setup import build_estimator
-    build_estimator(None, 16, 1000.0)            # the node's model into the cache (as after a first start)
-    hog = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if args.load else None
-    logdir = tempfile.mkdtemp(prefix="ttm_rt_")
-    env = dict(os.environ, ROS_DOMAIN_ID=str(args.domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               ROS_LOG_DIR=logdir)
-    os.environ.update(env)
+def tree_env(tree: Path) -> dict:
+    return dict(os.environ, PYTHONPATH=os.pathsep.join([str(tree), os.environ.get("PYTHONPATH", "")]))
+
+
+def run_once(node, args, tree: Path) -> dict:
+    """One run: the simulator from this tree, the estimator from ``tree``."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
-    from sensor_msgs.msg import PointCloud2
+    from sensor_msgs.msg import Imu, PointCloud2
 
-    rclpy.init()
-    node = rclpy.create_node("bench_realtime")
-    last = {}
+    last: dict = {}
+    first_profile, first_input, ready, profiles = [], [], [], [0]
+    lags: list[tuple[float, float]] = []
+    overloaded: list[bool] = []
 
     def on_diag(msg):
         for st in msg.status:
@@ -69,23 +72,25 @@ def main() -> None:
                 if not ready:
                     ready.append(time.monotonic())
                 last.update({kv.key: kv.value for kv in st.values})
-                last["_level"] = st.level
                 if "input_lag_s" in last:
                     lags.append((time.monotonic(), float(last["input_lag_s"])))
                     overloaded.append(last.get("overloaded") == "True")
-    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
-    first_profile, first_input, ready = [], [], []
-    node.create_subscription(PointCloud2, "roughness/profile",
-                             lambda _: first_profile or first_profile.append(time.monotonic()), 10, raw=True)
-    probe = []                                  # the first input message (then unsubscribed)
+
+    def on_profile(_):
+        profiles[0] += 1
+        if not first_profile:
+            first_profile.append(time.monotonic())
 
     def on_input(_):
         if not first_input:
             first_input.append(time.monotonic())
-    probe.append(node.create_subscription(PointCloud2, "axle_box/accel", on_input, 10, raw=True)
-                 if args.input == "block" else
-                 node.create_subscription(__import__("sensor_msgs.msg", fromlist=["Imu"]).Imu,
-                                          "axle_box/w1_left/imu", on_input, 10, raw=True))
+    subs = [node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10),
+            node.create_subscription(PointCloud2, "roughness/profile", on_profile, 100, raw=True)]
+    probe = [node.create_subscription(PointCloud2, "axle_box/accel", on_input, 10, raw=True)
+             if args.input == "block" else
+             node.create_subscription(Imu, "axle_box/w1_left/imu", on_input, 10, raw=True)]
+    env, env_est = tree_env(HERE), tree_env(tree)
+    logdir = env["ROS_LOG_DIR"]
     # the simulator first, then the estimator once the simulator is up: the time to the first
     # profile is the estimator's own start-up (imports, cached model, discovery) and the wheelbase
     # of data the first point needs; the simulator waits for the estimator's subscriptions
@@ -94,57 +99,124 @@ def main() -> None:
                                                     f"duration_s:={args.duration}", "-p", f"input:={args.input}",
                                                     "-p", f"wait_for_subscribers:={2 if args.input == 'block' else 1}",
                                                     "-p", "start_delay_s:=0.0", "-p", "shutdown_when_done:=true"],
-                           env=env, stdout=subprocess.DEVNULL, stderr=open(os.path.join(logdir, "sim.log"), "w"))
+                           env=env, stdout=subprocess.DEVNULL, stderr=open(os.path.join(logdir, "sim.log"), "a"))
     in_topic = "axle_box/accel" if args.input == "block" else "axle_box/w1_left/imu"
     while node.count_publishers(in_topic) == 0 and sim.poll() is None:
         rclpy.spin_once(node, timeout_sec=0.05)
+    load = os.getloadavg()[0]
     t_start = time.monotonic()
-    est = subprocess.Popen(exe("estimator_node") + ["--ros-args", "-p", f"input:={args.input}"], env=env,
-                           stdout=subprocess.DEVNULL, stderr=open(os.path.join(logdir, "est.log"), "w"))
-    lags: list[tuple[float, float]] = []
-    overloaded = []
-    cpu0 = None
-    t0 = None
+    est = subprocess.Popen(exe("estimator_node") + ["--ros-args", "-p", f"input:={args.input}"], env=env_est,
+                           stdout=subprocess.DEVNULL, stderr=open(os.path.join(logdir, "est.log"), "a"))
+    cpu0 = t0 = acc0 = None
     try:
         while sim.poll() is None:
             rclpy.spin_once(node, timeout_sec=0.1)
             if first_input and probe:
                 node.destroy_subscription(probe.pop())
             if cpu0 is None and int(last.get("samples_received", "0")) > 0:
-                cpu0, t0 = cpu_s(est.pid), time.monotonic()
-        end = time.monotonic() + 2.5
+                cpu0, t0, acc0 = cpu_s(est.pid), time.monotonic(), int(last["samples_accepted"])
+        cpu_run = cpu_s(est.pid) - cpu0 if cpu0 is not None else float("nan")
+        wall_run = time.monotonic() - t0 if t0 is not None else float("nan")
+        end = time.monotonic() + 2.5              # the last diagnostics, the estimator's last work
         while time.monotonic() < end:
             rclpy.spin_once(node, timeout_sec=0.1)
-        cpu = (cpu_s(est.pid) - cpu0) / (time.monotonic() - t0 - 2.5) if cpu0 is not None else float("nan")
+        cpu_all = cpu_s(est.pid) - cpu0 if cpu0 is not None else float("nan")
+    finally:
+        est.send_signal(signal.SIGINT)
+        est.wait(10)
+        for s in subs + probe:
+            node.destroy_subscription(s)
+    acc = int(last.get("samples_accepted", "0"))
+    data_s = (acc - acc0) / 1000.0 if acc0 is not None else float("nan")
+    t_end = lags[-1][0] if lags else 0.0
+    head = [v for t, v in lags if t <= lags[0][0] + 10] if lags else [float("nan")]
+    tail = [v for t, v in lags if t >= t_end - 10] if lags else [float("nan")]
+    return {
+        "load": load, "accepted": acc, "missing": int(last.get("samples_missing", "0")),
+        "rejected": int(last.get("samples_rejected", "0")),
+        "cpu_pct": 100 * cpu_run / wall_run, "cpu_ms_per_data_s": 1000 * cpu_all / data_s if data_s else float("nan"),
+        "profile_msgs_per_s": profiles[0] / args.duration,
+        **{f"lat_{k}": float(last.get(f"latency_{k}_ms_all", "nan")) for k in ("p50", "p95", "max")},
+        "first_profile_s": first_profile[0] - t_start if first_profile else float("nan"),
+        "first_input_s": first_input[0] - t_start if first_input else float("nan"),
+        "first_diag_s": ready[0] - t_start if ready else float("nan"),
+        "lag_head_s": max(head), "lag_tail_s": max(tail), "lag_max_s": max([v for _, v in lags] or [float("nan")]),
+        "overloaded": sum(overloaded), "periods": len(overloaded),
+        "rtf": float(last.get("real_time_factor", "nan")), "nis": last.get("nis_mean"),
+        "points": last.get("profile_points"), "blocks": last.get("profile_blocks"),
+    }
+
+
+def report(args, r: dict) -> None:
+    n = int(args.duration * 1000)
+    print(f"{args.input} input, {args.duration:.0f} s of 8 x 1 kHz, {os.cpu_count()} cores, load average "
+          f"{r['load']:.1f} at the start:")
+    print(f"  samples accepted {r['accepted']} of {n}, missing {r['missing']}, rejected {r['rejected']}: "
+          f"{'no sample lost' if r['accepted'] == n and r['missing'] == 0 else 'SAMPLES LOST'}")
+    print(f"  estimator CPU {r['cpu_pct']:.1f} % of one core, {r['cpu_ms_per_data_s']:.0f} ms per second of "
+          f"data (user + system, /proc); {r['profile_msgs_per_s']:.1f} profile messages/s")
+    print(f"  profile latency over the run: p50 {r['lat_p50']:.1f} ms, p95 {r['lat_p95']:.1f} ms, "
+          f"max {r['lat_max']:.1f} ms")
+    print(f"  start-up: first profile {r['first_profile_s']:.2f} s after the estimator's start (the simulator up "
+          f"before it; first input {r['first_input_s']:.2f} s, first /diagnostics {r['first_diag_s']:.2f} s after it)")
+    print(f"  input lag: first 10 s max {r['lag_head_s']:.3f} s, last 10 s max {r['lag_tail_s']:.3f} s, max "
+          f"{r['lag_max_s']:.3f} s; reported overloaded in {r['overloaded']} of {r['periods']} diagnostics periods"
+          + (" (one core kept busy by a competing process)" if args.load else ""))
+    print(f"  estimator real-time factor {r['rtf']:.1f} (data s / callback s; > 1 keeps up), "
+          f"mean NIS {r['nis']}, profile points {r['points']} in {r['blocks']} messages")
+
+
+COLUMNS = [("cpu_pct", "CPU %", "{:.1f}"), ("cpu_ms_per_data_s", "CPU ms/data s", "{:.0f}"),
+           ("lat_p50", "p50 ms", "{:.1f}"), ("lat_p95", "p95 ms", "{:.1f}"), ("lat_max", "max ms", "{:.0f}"),
+           ("first_profile_s", "first profile s", "{:.2f}"), ("profile_msgs_per_s", "profile msg/s", "{:.1f}"),
+           ("lag_tail_s", "lag last 10 s", "{:.3f}"), ("lost", "lost", "{:.0f}"), ("load", "load avg", "{:.1f}")]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--input", choices=("block", "imu"), default="block")
+    ap.add_argument("--domain", type=int, default=77)
+    ap.add_argument("--load", action="store_true", help="a competing process keeps one core busy")
+    ap.add_argument("--vs", type=Path, help="another source tree: its estimator alternately with this one's")
+    ap.add_argument("--repeat", type=int, default=3, help="runs per tree with --vs")
+    args = ap.parse_args()
+    from train_track_monitor.estimation.setup import build_estimator
+    build_estimator(None, 16, 1000.0)            # the node's model into the cache (as after a first start)
+    if args.vs is not None:                      # and the other tree's, whose cache key may differ
+        subprocess.run([sys.executable, "-c", "from train_track_monitor.estimation.setup import build_estimator; "
+                        "build_estimator(None, 16, 1000.0)"], check=True, env=tree_env(args.vs.resolve()))
+    os.environ.update(ROS_DOMAIN_ID=str(args.domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+                      ROS_LOG_DIR=tempfile.mkdtemp(prefix="ttm_rt_"))
+    import rclpy
+    rclpy.init()
+    node = rclpy.create_node("bench_realtime")
+    hog = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if args.load else None
+    trees = [("this", HERE)] + ([("vs", args.vs.resolve())] if args.vs is not None else [])
+    runs: dict[str, list[dict]] = {name: [] for name, _ in trees}
+    try:
+        for i in range(1 if args.vs is None else args.repeat):
+            for name, tree in (trees if i % 2 == 0 else trees[::-1]):
+                r = run_once(node, args, tree)
+                r["lost"] = int(args.duration * 1000) - r["accepted"] + r["missing"]
+                runs[name].append(r)
+                if args.vs is not None:
+                    print(f"run {i + 1} {name} ({tree}):", flush=True)
+                report(args, r)
     finally:
         if hog is not None:
             hog.kill()
-        est.send_signal(signal.SIGINT)
-        est.wait(10)
         node.destroy_node()
         rclpy.try_shutdown()
-    n = int(args.duration * 1000)
-    acc, miss, rej = (int(last.get(k, "0")) for k in ("samples_accepted", "samples_missing", "samples_rejected"))
-    print(f"{args.input} input, {args.duration:.0f} s of 8 x 1 kHz, {os.cpu_count()} cores:")
-    print(f"  samples accepted {acc} of {n}, missing {miss}, rejected {rej}: "
-          f"{'no sample lost' if acc == n and miss == 0 else 'SAMPLES LOST'}")
-    print(f"  estimator CPU {100 * cpu:.1f} % of one core (user + system, /proc)")
-    lat = {k: float(last.get(f"latency_{k}_ms_all", "nan")) for k in ("p50", "p95", "max")}
-    print(f"  profile latency over the run: p50 {lat['p50']:.1f} ms, p95 {lat['p95']:.1f} ms, max {lat['max']:.1f} ms")
-    if first_profile and first_input and ready:
-        print(f"  start-up: first profile {first_profile[0] - t_start:.2f} s after the estimator's start (the "
-              f"simulator up before it; first input {first_input[0] - t_start:.2f} s, first /diagnostics "
-              f"{ready[0] - t_start:.2f} s after it)")
-    if lags:
-        t_end = lags[-1][0]
-        head = [v for t, v in lags if t <= lags[0][0] + 10]
-        tail = [v for t, v in lags if t >= t_end - 10]
-        print(f"  input lag: first 10 s max {max(head):.3f} s, last 10 s max {max(tail):.3f} s, max "
-              f"{max(v for _, v in lags):.3f} s; reported overloaded in {sum(overloaded)} of {len(overloaded)} "
-              f"diagnostics periods" + (" (one core kept busy by a competing process)" if args.load else ""))
-    print(f"  estimator real-time factor {float(last.get('real_time_factor', 'nan')):.1f} "
-          "(data s / callback s; > 1 keeps up), "
-          f"mean NIS {last.get('nis_mean')}, profile points {last.get('profile_points')}")
+    if args.vs is not None:
+        print(f"\nmedians of {args.repeat} runs each ({args.input} input, {args.duration:.0f} s"
+              f"{', one core kept busy' if args.load else ''}):")
+        print("| tree | " + " | ".join(h for _, h, _ in COLUMNS) + " |")
+        print("|---" * (len(COLUMNS) + 1) + "|")
+        for name, tree in trees:
+            med = {k: statistics.median(r[k] for r in runs[name]) for k, _, _ in COLUMNS}
+            print(f"| {name} ({tree}) | " + " | ".join(f.format(med[k]) for k, _, f in COLUMNS)
+                  + " |")
 
 
 if __name__ == "__main__":
