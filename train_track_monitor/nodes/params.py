@@ -10,8 +10,6 @@ from typing import Any
 
 from ..estimation.settings import MODEL_SETTINGS, SETTINGS
 from ..io.settings import ParamSpec
-from ..pipeline.simulate import FS_RANGE_HZ, SPEED_RANGE_KMH
-from ..sim.scenarios import SCENARIOS
 
 
 ESTIMATOR = (
@@ -31,25 +29,6 @@ ESTIMATOR = (
               "(an estimate --params file; relative to the working folder)", read_only=False),
 ) + SETTINGS   # the estimator's settings: the same schema as the params file (estimation/settings.py)
 
-SIMULATOR = (
-    ParamSpec("mode", "synthesise", "synthesise a full-model run, or replay a bag", choices=("synthesise", "replay")),
-    ParamSpec("scenario", "S2", "synthesise: the evaluation scenario preset", choices=tuple(SCENARIOS)),
-    ParamSpec("duration_s", 60.0, "synthesise: length of the run", "s", 1.0, 86400.0),
-    ParamSpec("seed", 1, "synthesise: random seed of rails and noise", "", 0, 2**31 - 1),
-    ParamSpec("speed_kmh", 0.0, "synthesise: constant speed; 0: the scenario's", "km/h", 0.0, SPEED_RANGE_KMH[1]),
-    ParamSpec("vehicle", "", "synthesise: vehicle YAML; empty: the reference car"),
-    ParamSpec("fs_Hz", 1000.0, "synthesise: sample rate (the estimator's fs_Hz must match)", "Hz", *FS_RANGE_HZ),
-    ParamSpec("input", "block", "synthesise: publish blocks or the eight Imu topics", choices=("block", "imu")),
-    ParamSpec("block_len", 20, "synthesise: samples per axle_box/accel block (20: 50 Hz at 1 kHz)", "samples", 1,
-              10000),
-    ParamSpec("bag", "", "replay: the bag folder"),
-    ParamSpec("rate", 1.0, "playback speed: 1 is real time", "x", 0.01, 100.0),
-    ParamSpec("start_delay_s", 0.5, "wait before the first message (discovery)", "s", 0.0, 60.0),
-    ParamSpec("wait_for_subscribers", 0, "also wait until this many subscribers match the input topic(s)",
-              "", 0, 100),
-    ParamSpec("shutdown_when_done", False, "exit after the last message"),
-)
-
 RECORDER = (
     ParamSpec("bag", "", "output bag folder; empty: ttm_<date>-<time> in the working folder"),
     ParamSpec("topics", ["axle_box/accel", "odom", "roughness/profile", "roughness/defects", "/diagnostics",
@@ -60,7 +39,45 @@ RECORDER = (
     ParamSpec("discovery_period_s", 0.5, "how often to look for the topics' types", "s", 0.05, 60.0),
 )
 
-SPECS = {"estimator_node": ESTIMATOR, "simulator_node": SIMULATOR, "recorder_node": RECORDER}
+
+def _simulator() -> tuple[ParamSpec, ...]:
+    """The simulator's specs: its ranges come from pipeline/simulate.py, whose simulator imports
+    (scipy.interpolate, scipy.signal: ~1.5 s) the estimator's start does not need."""
+    from ..pipeline.simulate import FS_RANGE_HZ, SPEED_RANGE_KMH
+    from ..sim.scenarios import SCENARIOS
+    return (
+        ParamSpec("mode", "synthesise", "synthesise a full-model run, or replay a bag",
+                  choices=("synthesise", "replay")),
+        ParamSpec("scenario", "S2", "synthesise: the evaluation scenario preset", choices=tuple(SCENARIOS)),
+        ParamSpec("duration_s", 60.0, "synthesise: length of the run", "s", 1.0, 86400.0),
+        ParamSpec("seed", 1, "synthesise: random seed of rails and noise", "", 0, 2**31 - 1),
+        ParamSpec("speed_kmh", 0.0, "synthesise: constant speed; 0: the scenario's", "km/h", 0.0,
+                  SPEED_RANGE_KMH[1]),
+        ParamSpec("vehicle", "", "synthesise: vehicle YAML; empty: the reference car"),
+        ParamSpec("fs_Hz", 1000.0, "synthesise: sample rate (the estimator's fs_Hz must match)", "Hz",
+                  *FS_RANGE_HZ),
+        ParamSpec("input", "block", "synthesise: publish blocks or the eight Imu topics", choices=("block", "imu")),
+        ParamSpec("block_len", 20, "synthesise: samples per axle_box/accel block (20: 50 Hz at 1 kHz)", "samples", 1,
+                  10000),
+        ParamSpec("bag", "", "replay: the bag folder"),
+        ParamSpec("rate", 1.0, "playback speed: 1 is real time", "x", 0.01, 100.0),
+        ParamSpec("start_delay_s", 0.5, "wait before the first message (discovery)", "s", 0.0, 60.0),
+        ParamSpec("wait_for_subscribers", 0, "also wait until this many subscribers match the input topic(s)",
+                  "", 0, 100),
+        ParamSpec("shutdown_when_done", False, "exit after the last message"),
+    )
+
+
+def __getattr__(name: str):
+    """``SIMULATOR`` and ``SPECS`` (all three nodes' specs), made on first use (PEP 562)."""
+    if name == "SIMULATOR":
+        globals()[name] = _simulator()
+    elif name == "SPECS":
+        globals()[name] = {"estimator_node": ESTIMATOR, "simulator_node": __getattr__("SIMULATOR"),
+                           "recorder_node": RECORDER}
+    else:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return globals()[name]
 
 
 def defaults(specs: tuple[ParamSpec, ...]) -> dict[str, Any]:
