@@ -1,6 +1,6 @@
 """Benchmark: the cost of chainage from the data (estimation/chainage.py) per second of data (issue 15).
 
-    python bench/chainage_speed.py [--scenario T2] [--duration 60] [--seed 2] [--repeat 3]
+    python bench/chainage_speed.py [--scenario T2] [--duration 60] [--seed 2] [--repeat 3] [--measure-cells 1 2 4]
 
 Runs the scenario through ``estimate``'s driver once, recording what the ChainageFusion gets
 (the odometry in the batches the offline driver gives, the wheels' roughness estimates as the
@@ -11,11 +11,13 @@ filter releases them), then replays that into fresh ChainageFusions:
 
 Prints the CPU time of each (best of ``--repeat``) in ms per second of data and as a real-time
 factor, the measurement points, and the largest difference between the two replays' corrected
-chainage (the node must equal ``estimate`` to 1e-9 m) and scale error.
+chainage (the node must equal ``estimate`` to 1e-9 m) and scale error. ``--measure-cells``: the
+offline replay's cost at other measurement cadences (ChainageConfig.measure_cells), the same data.
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 import numpy as np
@@ -80,8 +82,17 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--seed", type=int, default=2)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--measure-cells", type=int, nargs="*", default=[],
+                    help="also replay offline with these measurement cadences (cells), to compare the cost")
     a = ap.parse_args()
     args, calls, dur = record(a.scenario, a.seed, a.duration)
+    for n in a.measure_cells:
+        alt = (*args[:3], dataclasses.replace(args[3], measure_cells=n))
+        runs = [replay(alt, calls, False) for _ in range(a.repeat)]
+        best = min(r[0] for r in runs)
+        print(f"{a.scenario} {dur:.0f} s, offline, measure_cells {n}: {1e3 * best / dur:6.2f} ms CPU per s of data "
+              f"(RTF {dur / best:6.0f}), {runs[0][1].measurements} measurements, "
+              f"scale error {runs[0][1].scale_error():+.6%}")
     out = {}
     for mode in ("offline", "node"):
         runs = [replay(args, calls, mode == "node") for _ in range(a.repeat)]

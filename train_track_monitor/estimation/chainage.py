@@ -15,7 +15,7 @@ How:
 - Signals: each wheel's roughness estimate r_j(t) (the DKF's, before any
   mapping), differenced over ``diff_samples`` (a band-pass: a sharp peak, no
   long-wavelength drift).
-- Measurements: every ``cell_s`` of data, for each pair of wheels of a rail
+- Measurements: every ``measure_cells`` × ``cell_s`` of data, for each pair of wheels of a rail
   (six per rail on the reference car, baselines 2.5–19.9 m), the last
   ``window_s`` of the rear wheel is correlated (Pearson) with the front
   wheel's signal around the expected delay (d / v_odo ± ``search`` the first
@@ -56,7 +56,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-SOLVE_EVERY = 2           # measurement points between two fits (cells are frozen in groups of this many)
+SOLVE_EVERY = 2           # cells between two fits (cells are frozen in groups of this many, or per point)
 WINDOW_POINTS = 16        # quadrature points of the window average
 
 
@@ -64,7 +64,8 @@ WINDOW_POINTS = 16        # quadrature points of the window average
 class ChainageConfig:
     enabled: bool = True
     fix_variance_m2: float = 0.01   # pose.covariance[0] below this (and ≥ 0): a position fix
-    cell_s: float = 0.1             # speed cells (and measurement points)
+    cell_s: float = 0.1             # speed cells
+    measure_cells: int = 1          # a measurement point every this many cells (the ends of cells N, 2N, …)
     window_s: float = 0.4           # correlation window of the rear wheel
     max_delay_s: float = 1.0        # longest delay measured (the longest baseline down to ~72 km/h)
     search: float = 0.3             # first search: delay within d / v_odo × (1 ± search)
@@ -156,6 +157,8 @@ class ChainageFusion:
         self.n_win = int(round(c.window_s * self.fs))
         self.n_maxlag = int(round(c.max_delay_s * self.fs))
         self.lag_cells = int(np.ceil((c.window_s + c.max_delay_s) / c.cell_s)) + 1
+        self._every = max(1, int(c.measure_cells))           # cells between two measurement points
+        self._fit_points = max(1, SOLVE_EVERY // self._every)  # measurement points between two fits
         self.t0: int | None = None        # stamp of cell 0's start: the first odometry message
         # raw odometry: stamps and ξ, the odometry distance, continuous across fixes
         self._odo = _Columns(t=np.int64, q=float)
@@ -374,7 +377,7 @@ class ChainageFusion:
         measurement point (st.size if none does)."""
         if not self._st.size:
             return st.size
-        nxt = self._cell_start(self._next_point if self._next_point is not None else 1)
+        nxt = self._cell_start(self._next_point if self._next_point is not None else self._every)
         if int(self._st[-1]) < nxt:
             return st.size
         return i + int(np.searchsorted(st[i:], nxt))
@@ -385,16 +388,17 @@ class ChainageFusion:
         if head is None:
             return
         if self._next_point is None:
-            self._next_point = 1
+            self._next_point = self._every
         if self._cell_start(self._next_point) <= head:
             self._measure_points(*self._points_upto(self._next_point, head))
         self._trim()
 
     def _points_upto(self, m0: int, head: int) -> tuple[np.ndarray, np.ndarray]:
-        """The measurement points m0, m0 + 1, … whose cell starts are at or before head, and those starts."""
-        k = max(int((head - self.t0) * 1e-9 / self.cfg.cell_s) - m0 + 3, 1)
+        """The measurement points m0, m0 + N, … (N = ``measure_cells``) whose cell starts are at or
+        before head, and those starts."""
+        k = max((int((head - self.t0) * 1e-9 / self.cfg.cell_s) - m0) // self._every + 3, 1)
         while True:
-            ms = np.arange(m0, m0 + k)
+            ms = m0 + self._every * np.arange(k)
             starts = self._cell_starts(ms)
             n = int(np.searchsorted(starts, head, side="right"))
             if n < k:
@@ -402,7 +406,8 @@ class ChainageFusion:
             k *= 2
 
     def _measure_points(self, ms: np.ndarray, t_end: np.ndarray) -> None:
-        """Measure at the points ms (cell starts t_end) in turn, fitting every SOLVE_EVERY: what does
+        """Measure at the points ms (cell starts t_end) in turn, fitting every SOLVE_EVERY cells (at
+        every point when they are that far apart): what does
         not depend on the pairs' tracks (the windows, the odometry's speed) for all of them at once."""
         c = self.cfg
         h = c.diff_samples
@@ -433,8 +438,8 @@ class ChainageFusion:
                 rows = self._measure(int(a[p]), int(end[p]), float(dt[p]), v_odo[p], rear_ok[p], sig, bad)
                 if rows is not None:
                     found.append(rows)
-            self._next_point = m + 1
-            if m % SOLVE_EVERY == 0:
+            self._next_point = m + self._every
+            if (m // self._every) % self._fit_points == 0:
                 if found:
                     self._add_measurements(np.concatenate(found) if len(found) > 1 else found[0])
                     found = []
@@ -550,7 +555,7 @@ class ChainageFusion:
         var_f = (c2.take(hi_at) - c2.take(lo_at)) - f1 ** 2 / n[:, None]
         rho = num / np.sqrt(np.maximum(var_f * np.einsum("pn,pn->p", rear, rear)[:, None], 1e-300))
         out = []
-        c_rate = c.cell_s * self.fs
+        c_rate = self._every * c.cell_s * self.fs                 # samples between two measurement points
         for (q_, _, _, _, _, _, hi_, _, rate_, had, lag0), rr, k in zip(grp, rho.tolist(), rho.argmax(axis=1).tolist()):
             y1 = rr[k]
             if y1 < c.min_corr or k == 0 or k == span:
