@@ -27,7 +27,8 @@ def test_every_config_field_is_a_setting_or_named_internal():
     internal = {"block", "dkf.P0_state", "dkf.P0_input_N"}   # lifted block (node = offline), initial covariances
     internal |= {p for p in LEAVES if p.startswith("detector.") and p not in PATHS.values()}  # template bank
     internal |= {"quality.margin_m"}
-    internal |= {p for p in LEAVES if p.split(".")[0] in ("chainage", "health", "uncertainty")}   # issue 13's models
+    internal |= {p for p in LEAVES if p.split(".")[0] in ("chainage", "health", "uncertainty")   # issue 13's models
+                 and p not in PATHS.values()}
     assert set(LEAVES) - set(PATHS.values()) == internal
 
 

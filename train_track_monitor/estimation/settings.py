@@ -92,7 +92,7 @@ SETTINGS: tuple[ParamSpec, ...] = (
     _s("dint_highpass_Hz", "dint.highpass_Hz", "double integration only: its drift high-pass", "Hz",
        0.01, 100.0),
     _s("chainage_measure_cells", "chainage.measure_cells", "chainage from the data: a wheelbase delay "
-       "measurement every this many speed cells (chainage.cell_s = 0.1 s); more: cheaper, fewer measurements",
+       "measurement every this many speed cells (chainage.cell_s = 0.1 s); larger: cheaper, fewer measurements",
        "cells", 1, 10),
     # fault limits (intake.FaultLimits): what one message may do, in the node and in estimate
     _s("max_stamp_jump_s", "limits.max_stamp_jump_s", "samples stamped further ahead are held until "
