@@ -38,7 +38,7 @@ estimator_node:
     defect_separation_m: 1.0                # one defect is reported per this distance [m]
     quality_segment_m: 200.0                # segment length of the track quality index; 0: off [m]
     dint_highpass_Hz: 0.5                   # double integration only: its drift high-pass [Hz]
-    chainage_measure_cells: 2               # chainage from the data: a wheelbase delay measurement every this many speed cells (chainage.cell_s = 0.1 s); larger: cheaper, fewer measurements [cells]
+    chainage_measure_cells: 1               # chainage from the data: a wheelbase delay measurement every this many speed cells (chainage.cell_s = 0.1 s); larger: cheaper, fewer measurements [cells]
     channel_gains: [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]   # relative sensitivity of each channel, w1_left..w4_right (tune --calibrate); divided out before the filter
     calibration_file: estimator_params.yaml # ~/save_calibration writes the settings in use here
     max_stamp_jump_s: 2.0                   # samples stamped further ahead are held until resync_samples rows confirm them [s]

@@ -26,7 +26,7 @@ def t2_calls():
 
 
 def test_the_cadence_is_a_setting():
-    assert BY_NAME["chainage_measure_cells"].default == 2        # the default: every other cell (0.2 s)
+    assert BY_NAME["chainage_measure_cells"].default == 1        # the default: every cell (0.1 s)
     assert config_from_values({"chainage_measure_cells": 3}).chainage.measure_cells == 3
 
 

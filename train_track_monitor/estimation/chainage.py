@@ -65,7 +65,7 @@ class ChainageConfig:
     enabled: bool = True
     fix_variance_m2: float = 0.01   # pose.covariance[0] below this (and ≥ 0): a position fix
     cell_s: float = 0.1             # speed cells
-    measure_cells: int = 2          # a measurement point every this many cells (the ends of cells N, 2N, …)
+    measure_cells: int = 1          # a measurement point every this many cells (the ends of cells N, 2N, …)
     window_s: float = 0.4           # correlation window of the rear wheel
     max_delay_s: float = 1.0        # longest delay measured (the longest baseline down to ~72 km/h)
     search: float = 0.3             # first search: delay within d / v_odo × (1 ± search)
