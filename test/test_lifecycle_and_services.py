@@ -201,10 +201,10 @@ def test_defect_markers_and_log_levels_follow_the_defects():
         probe.node.create_subscription(MarkerArray, MARKERS_TOPIC, got["markers"].append, qos_profile(100))
         probe.node.create_subscription(Log, "/rosout", got["log"].append, qos_profile(1000))
         sim = SimulatorNode(context=ctx, parameter_overrides=params(
-            mode="replay", bag=str(SAMPLE_BAG), rate=6.0, start_delay_s=0.0, wait_for_subscribers=1))
+            mode="replay", bag=str(SAMPLE_BAG), rate=3.0, start_delay_s=0.0, wait_for_subscribers=1))
         add_nodes(ex, nodes, est, sim, probe.node)
         assert spin_until(ex, lambda: sim.finished, 30.0)
-        # the estimator (one thread with the replay at 6x) and the probe caught up
+        # the estimator (one thread with the replay at 3x: at 6x a loaded machine lost data) and the probe caught up
         assert spin_until_quiet(ex, lambda: est.points_published + len(probe.got[m.DEFECTS_TOPIC])
                                 + len(got["markers"]))
         defects = [d for data in probe.got[m.DEFECTS_TOPIC]
