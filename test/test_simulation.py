@@ -89,3 +89,26 @@ def test_chunked_simulation_is_one_continuous_run(oversample):
     y = np.vstack([c.accel_clean for c in chunks])
     assert np.abs(y - full.accel_clean).max() <= 1e-9 * np.abs(full.accel_clean).max()
     assert np.allclose(np.concatenate([c.chainage_m for c in chunks]), full.chainage_m)
+
+
+def test_chunked_truth_is_sent_once_on_one_grid():
+    """run_messages over simulate_chunks (simulator_node, bench/estimate_speed.py's synthesis): each
+    truth point once, in increasing chainage, the grid of one run. Before, the point past each
+    chunk's end was sent again by the next chunk (1e-11 m apart), and a stream reader that saw the
+    two in different batches read the whole bag instead (10 min of Imu form: 3.2 GB)."""
+    from train_track_monitor.io import messages as m
+    from train_track_monitor.pipeline.recording import TRUTH_DX_M, run_messages
+    from train_track_monitor.sim.scenarios import SCENARIOS, scenario_setup
+    from train_track_monitor.sim.simulation import simulate_chunks
+    veh, track, speed, s0 = scenario_setup(SCENARIOS["S1"], seed=3, duration_s=3.0)
+    xs, prev = [], None
+    for chunk in simulate_chunks(veh, track, speed, 1000.0, 0.0, None, 3, s0, chunk_samples=700):
+        for _, msgs in run_messages(chunk, "block", 50, with_truth_defects=prev is None, truth_after_m=prev):
+            for topic, _, data in msgs:
+                if topic == m.TRUTH_PROFILE_TOPIC:
+                    prof = m.decode_profile(m.deserialize(data, m.POINTCLOUD2))
+                    xs.append(prof["x"][prof["y"] > 0])
+        prev = float(chunk.chainage_m[-1])
+    x = np.concatenate(xs)
+    assert np.all(np.diff(x) > 0.5 * TRUTH_DX_M) and np.allclose(np.diff(x), TRUTH_DX_M)
+    assert x[-1] > prev                                   # the grid still covers the run's end

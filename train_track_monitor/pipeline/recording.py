@@ -22,10 +22,14 @@ TRUTH_BLOCK_POINTS = 1000
 ODOM_RATE_HZ = 100.0
 
 
-def truth_grid(result: SimResult, dx_m: float = TRUTH_DX_M) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(x, left, right) ground truth on a uniform chainage grid covering the run."""
+def truth_grid(result: SimResult, dx_m: float = TRUTH_DX_M, after_m: float | None = None
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(x, left, right) ground truth on the chainage grid k·dx covering the run, up to the first
+    point past its end. ``after_m``: only the points a run ending there did not cover (a run sent
+    in chunks: each point once, by integer index, whatever the rounding of k·dx)."""
     lo, hi = result.truth_range_m()
-    x = np.arange(np.floor(lo / dx_m) * dx_m, hi + dx_m, dx_m)
+    k0 = np.floor(lo / dx_m) if after_m is None else max(np.floor(lo / dx_m), np.floor(after_m / dx_m) + 2)
+    x = np.arange(k0, np.floor(hi / dx_m) + 2) * dx_m
     return x, result.track("left", x), result.track("right", x)
 
 
@@ -68,10 +72,7 @@ def run_messages(result: SimResult, input_form: str = "block", block_len: int = 
         yield 0, [(m.TRUTH_DEFECTS_TOPIC, start_ns, m.encode_diagnostics(start_ns, statuses))]
     # the truth profile in chainage blocks, each sent when the leading
     # wheelset reaches its start (so a cut bag keeps truth and data alike)
-    x, left, right = truth_grid(result)
-    if truth_after_m is not None:
-        new = x > truth_after_m + 1e-9
-        x, left, right = x[new], left[new], right[new]
+    x, left, right = truth_grid(result, after_m=truth_after_m)
     truth_blocks = []
     for i in range(0, x.size, TRUTH_BLOCK_POINTS):
         sl = slice(i, i + TRUTH_BLOCK_POINTS)
