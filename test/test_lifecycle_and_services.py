@@ -199,7 +199,9 @@ def test_defect_markers_and_log_levels_follow_the_defects():
         est = EstimatorNode(context=ctx, parameter_overrides=params())
         probe = Probe(ctx, {m.DEFECTS_TOPIC: m.DIAGNOSTIC_ARRAY})
         probe.node.create_subscription(MarkerArray, MARKERS_TOPIC, got["markers"].append, qos_profile(100))
-        probe.node.create_subscription(Log, "/rosout", got["log"].append, qos_profile(1000))
+        # /rosout is published transient-local (depth 1000, 10 s lifespan): so taken, a log written
+        # before discovery matched the probe (seconds on a loaded machine) still arrives
+        probe.node.create_subscription(Log, "/rosout", got["log"].append, qos_profile(1000, transient_local=True))
         sim = SimulatorNode(context=ctx, parameter_overrides=params(
             mode="replay", bag=str(SAMPLE_BAG), rate=3.0, start_delay_s=0.0, wait_for_subscribers=1))
         add_nodes(ex, nodes, est, sim, probe.node)
