@@ -367,7 +367,11 @@ def test_live_node_names_a_clipping_channel_on_diagnostics(tmp_path):
     vals = {kv.key: kv.value for kv in st.values}
     assert (st.level[0] if isinstance(st.level, bytes) else st.level) == 1
     assert vals["w2_left_state"].startswith("out of fusion") and "clipping" in vals["w2_left_state"]
-    assert int(vals["w2_left_clipped"]) > 5 * max(int(vals[f"w{k}_left_clipped"]) for k in (1, 3, 4))
+    # counted so far when that status went out (live: when the diagnostics timer fired), beyond the
+    # rule's peer ratio (HealthConfig.clip_peer_ratio x the median of the others) even against their largest
+    from train_track_monitor.estimation.health import HealthConfig
+    peer = HealthConfig().clip_peer_ratio
+    assert int(vals["w2_left_clipped"]) > peer * max(int(vals[f"w{k}_left_clipped"]) for k in (1, 3, 4))
     last = {kv.key: kv.value for kv in sensors[-1].values}
     assert int(last["w2_left_clipped"]) <= (np.abs(rec.accel[:, 2]) >= 0.98 * limit).sum()
     # and the profile `estimate` makes of the same messages with the same range (the fusion left w2_left out alike)
