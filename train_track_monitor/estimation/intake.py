@@ -50,6 +50,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .rows import Rows
+
 
 RECENT = 10000          # accepted stamps remembered to tell duplicates from out-of-order samples
 
@@ -104,39 +106,24 @@ def _signature(a: np.ndarray, finite: bool = False) -> np.ndarray:
 _SIGNATURE_WEIGHTS: dict[int, np.ndarray] = {}       # per number of channels
 
 
-class _Recent:
-    """The last ``size`` accepted stamps and their rows' signatures (``_signature``), appended in
-    a preallocated buffer: a call costs what it adds, not a copy of the ``size`` kept."""
+class _Recent(Rows):
+    """The last ``size`` accepted stamps and their rows' signatures (``_signature``): a
+    ``Rows`` of one column whose oldest rows leave beyond ``size``."""
 
     def __init__(self, size: int = RECENT):
+        super().__init__(1, 2 * size)
         self.size = size
-        self._t = np.zeros(2 * size, np.int64)
-        self._s = np.zeros(2 * size)
-        self.lo = self.hi = 0
 
     def add(self, t: np.ndarray, sig: np.ndarray) -> None:
-        k = t.size
-        if k >= self.size:
-            t, sig, k = t[-self.size:], sig[-self.size:], self.size
-            self.lo = self.hi = 0
-        elif self.hi + k > self._t.size:               # full: the rows still kept to the front
-            keep = min(self.size - k, self.hi - self.lo)
-            self._t[:keep], self._s[:keep] = self._t[self.hi - keep:self.hi], self._s[self.hi - keep:self.hi]
-            self.lo, self.hi = 0, keep
-        self._t[self.hi:self.hi + k], self._s[self.hi:self.hi + k] = t, sig
-        self.hi += k
-        self.lo = max(self.lo, self.hi - self.size)
-
-    def clear(self) -> None:
-        self.lo = self.hi = 0
-
-    @property
-    def t(self) -> np.ndarray:
-        return self._t[self.lo:self.hi]
+        if t.size >= self.size:
+            t, sig = t[-self.size:], sig[-self.size:]
+            self.clear()
+        self.append(t, sig)
+        self.drop(max(0, len(self) - self.size))
 
     @property
     def sig(self) -> np.ndarray:
-        return self._s[self.lo:self.hi]
+        return self.f[:, 0]
 
 
 @dataclass
