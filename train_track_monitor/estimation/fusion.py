@@ -54,21 +54,14 @@ class SosStream:
     points a call, where sosfilt's own argument handling costs ≈ 60 µs). The state is
     sosfilt's ``zi``; blocks longer than ``max_n`` go to sosfilt itself.
 
-    ``exact`` (the drift high-pass: the published profile): the transposed direct form II of
-    sosfilt's kernel, the same operations in the same order on Python floats (≈ 10 µs),
-    bit-identical to sosfilt however the input is split. Otherwise (σ's filters): the
-    cascade is linear in (state, input), so a block of n samples is one product
-    [y; z'] = M_n [z; x], M_n its responses to each state and input impulse, made once per n
-    by sosfilt (≈ 4 µs a call; equal to sosfilt to round-off: σ within 2e-12 m of sosfilt's
-    on a 20 s S2 run)."""
+    Short blocks (the drift high-pass: the published profile) run the transposed direct
+    form II of sosfilt's kernel, the same operations in the same order on Python floats
+    (≈ 10 µs), bit-identical to sosfilt however the input is split."""
 
-    def __init__(self, sos: np.ndarray, exact: bool = True, max_n: int = 64):
+    def __init__(self, sos: np.ndarray, max_n: int = 64):
         self.sos = np.asarray(sos, float)
         self._rows = self.sos.tolist()
-        self.m = 2 * self.sos.shape[0]                     # state size: two per section
-        self.exact = exact
         self.max_n = max_n
-        self._M: dict[int, np.ndarray] = {}
 
     def zi(self) -> np.ndarray:
         """The steady state for a unit step (``sosfilt_zi``), sections × 2."""
@@ -83,9 +76,6 @@ class SosStream:
         if n > self.max_n:
             from ..detection import iir as signal
             return signal.sosfilt(self.sos, x, axis=0, zi=zi)
-        if not self.exact:
-            out = self._block(n) @ np.concatenate([zi.reshape(self.m, -1), x.reshape(n, -1)])
-            return out[:n].reshape(x.shape), out[n:].reshape(zi.shape)
         y, z = self.exact_columns(x.reshape(n, -1).T.tolist(), zi)
         return y.T.reshape(x.shape), z
 
@@ -102,19 +92,6 @@ class SosStream:
                     col[i] = xn
                 z[s][0][c], z[s][1][c] = z0, z1
         return np.array(cols, dtype=float), np.array(z, dtype=float).reshape(zi.shape)
-
-    def _block(self, n: int) -> np.ndarray:
-        M = self._M.get(n)
-        if M is None:
-            from ..detection import iir as signal
-            m = self.m
-            x = np.zeros((n, m + n))
-            x[:, m:] = np.eye(n)                           # input impulses
-            z = np.zeros((m, m + n))
-            z[:, :m] = np.eye(m)                           # state impulses
-            y, zf = signal.sosfilt(self.sos, x, axis=0, zi=z.reshape(m // 2, 2, m + n))
-            M = self._M[n] = np.vstack([y, zf.reshape(m, m + n)])
-        return M
 
 
 class DriftHighpass:
