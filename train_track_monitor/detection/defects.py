@@ -499,7 +499,7 @@ class DefectDetector:
                     C = np.concatenate([C, bank.stream_correlate(Z, new, o1, half)], axis=-1)
             self._stream[b] = (g_begin, C)
             sub = C[:, :, (-g_begin) % 6::6]           # every sixth grid sample (0.24 m at 1 kHz): a screen's σ
-            mad = _median_rows(np.abs(sub - _median_rows(sub)))
+            mad = _mad_rows(sub)
             sigma = np.where(mad > 0, 1.4826 * mad, np.inf)
             A = np.abs(C[:, :, g0 + o0 - g_begin:g0 + o1 - g_begin]) / sigma
             score = A.max(axis=1)
@@ -536,7 +536,7 @@ class DefectDetector:
             zb = np.array([bank.whiten(r) for r in zbp])
             corr = bank.correlate(zb)
             sub = corr[:, :, ::3]              # every third sample: as good, 3x cheaper
-            mad = _median_rows(np.abs(sub - _median_rows(sub)))
+            mad = _mad_rows(sub)
             sigma = np.where(mad > 0, 1.4826 * mad, np.inf)
             # the best score where judged, over the judged span only (one contiguous range a row)
             on = on[rows]
@@ -708,7 +708,7 @@ class DefectDetector:
                                if bank.templates[0].kind == "squat" else np.zeros(x.size, bool))
                 if sigma is None:                   # the noise level of the window as it came
                     sub = corr[:, ::3]              # every third sample: as good, 3x cheaper
-                    mad = _median_rows(np.abs(sub - _median_rows(sub)))
+                    mad = _mad_rows(sub)
                     sigma = np.where(mad > 0, 1.4826 * mad, np.inf)
                     var_w = None if long_band else _robust_var(zb)
                 if score_of is not corr:            # |c| / σ_c of this correlation (kept while it lasts)
@@ -1050,21 +1050,32 @@ def _fft_length(n: int) -> int:
     return best
 
 
-def _median_rows(a: np.ndarray) -> np.ndarray:
+def _median_rows(a: np.ndarray, scratch: bool = False) -> np.ndarray:
     """``np.median(a, axis=-1, keepdims=True)`` to the last bit (the middle element, or the
     mean of the two middle ones, of one partition), without np.median's overhead: the
-    detector takes four medians of short windows per window and rail."""
+    detector takes four medians of short windows per window and rail. One partition at the
+    upper middle; the lower middle is the largest element below it. ``scratch``: a is a
+    C-contiguous array of the caller's own, partitioned in place."""
     n = a.shape[-1]
     k = n // 2
+    p = a if scratch else np.array(a, order="C")
+    p.partition(k, axis=-1)
     if n % 2:
-        return np.partition(a, k, axis=-1)[..., k:k + 1]
-    p = np.partition(a, (k - 1, k), axis=-1)
-    return (p[..., k - 1:k] + p[..., k:k + 1]) / 2
+        return p[..., k:k + 1]
+    return (p[..., :k].max(axis=-1, keepdims=True) + p[..., k:k + 1]) / 2
+
+
+def _mad_rows(a: np.ndarray) -> np.ndarray:
+    """MAD along the last axis, keepdims: ``_median_rows(np.abs(a - _median_rows(a)))``, the
+    deviations made and partitioned in one scratch array."""
+    d = a - _median_rows(a)
+    np.abs(d, out=d)
+    return _median_rows(d, scratch=True)
 
 
 def _robust_var(z: np.ndarray) -> float:
     """(1.4826 · MAD)²: the variance of z's bulk, untouched by a few defects."""
-    return float((1.4826 * _median_rows(np.abs(z - _median_rows(z)))[0]) ** 2)
+    return float((1.4826 * _mad_rows(z)[0]) ** 2)
 
 
 def _fit(zb: np.ndarray, t: _Template, i: int) -> float:
