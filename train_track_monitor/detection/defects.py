@@ -175,7 +175,10 @@ class _Template:
     resolved: bool = True
 
 
+@lru_cache(maxsize=1024)
 def _shape(kind: str, length_m: float, dx: float) -> np.ndarray:
+    """The unit-depth shape of a kind and length on the dx grid, centred, odd length (cached:
+    read-only)."""
     half = int(np.ceil(length_m / (2 * dx)))
     u = np.arange(-half, half + 1) * dx + length_m / 2
     inside = (u >= 0) & (u <= length_m)
@@ -183,7 +186,9 @@ def _shape(kind: str, length_m: float, dx: float) -> np.ndarray:
         h = 1 - np.abs(2 * u / length_m - 1)
     else:
         h = 0.5 * (1 - np.cos(2 * np.pi * u / length_m))
-    return -np.where(inside, h, 0.0)
+    out = -np.where(inside, h, 0.0)
+    out.flags.writeable = False
+    return out
 
 
 class _Bank:
@@ -333,8 +338,9 @@ class DefectDetector:
         self._judged_to: float | None = None          # chainage judged so far
         self._off = 0                                 # buffer samples no later window needs (dropped by add)
         self._x_first: float | None = None            # the first sample's chainage (the screen's grid index 0)
-        self._stream: dict = {}                       # per bank: (first grid index, correlations) the screen keeps
+        self._stream: dict = {}                       # per bank: the correlations the screen keeps (_Kept)
         self.defects: list[dict] = []
+        self._depth_h: np.ndarray | None = None       # _sample_depths' FIR (``_depth_fir``)
 
     def _whitener(self, zb: np.ndarray, half: int) -> np.ndarray:
         """Whitening FIR of this window's band-passed profile ``zb``: 1/√P(f), P its Welch
@@ -483,29 +489,38 @@ class DefectDetector:
         if on.size == 0:
             return [False] * len(zs)
         o0, o1 = int(on[0]), int(on[-1]) + 1
+        contiguous = on.size == o1 - o0                             # judged: one stretch (as _judged, _near)
         g0 = int(round((x[0] - self._x_first) / self.dx))          # the window's first grid index
         Z = np.array([zs[r] for r in zs])
         hit = np.zeros(len(zs), bool)
         for b, bank in enumerate(self.banks):
             half = int(min(round(c.screen_half_m / self.dx), bank.pad))
-            g_begin, C = self._stream.get(b, (0, None))             # grid index of C's first sample
-            if C is None or g_begin + C.shape[-1] < g0 + o0:         # nothing kept, or a gap: afresh
-                g_begin, C = g0 + o0, bank.stream_correlate(Z, o0, o1, half)
+            kept = self._stream.get(b)                               # correlations so far, by grid index
+            if kept is None or kept.g_end < g0 + o0:                 # nothing kept, or a gap: afresh
+                kept = self._stream[b] = _Kept(g0 + o0, bank.stream_correlate(Z, o0, o1, half))
             else:                                                    # the samples not yet correlated
-                new = g_begin + C.shape[-1] - g0
-                C = C[:, :, max(0, g0 - g_begin):]                   # only the window's span is kept
-                g_begin = max(g_begin, g0)
+                new = kept.g_end - g0
+                kept.drop_before(g0)                                 # only the window's span is kept
                 if new < o1:
-                    C = np.concatenate([C, bank.stream_correlate(Z, new, o1, half)], axis=-1)
-            self._stream[b] = (g_begin, C)
+                    kept.append(bank.stream_correlate(Z, new, o1, half))
+            g_begin, C = kept.g_begin, kept.C
             sub = C[:, :, (-g_begin) % 6::6]           # every sixth grid sample (0.24 m at 1 kHz): a screen's σ
             mad = _mad_rows(sub)
             sigma = np.where(mad > 0, 1.4826 * mad, np.inf)
-            A = np.abs(C[:, :, g0 + o0 - g_begin:g0 + o1 - g_begin]) / sigma
-            score = A.max(axis=1)
+            span = C[:, :, g0 + o0 - g_begin:g0 + o1 - g_begin]
+            limit = c.screen_factor * c.threshold
+            squats = bank.templates[0].kind == "squat"
+            if not squats and contiguous:
+                # the best score of each rail and template: |c| / σ rounds monotonically, so the
+                # largest |c| gives the largest score, to the last bit
+                hit |= (np.abs(span).max(axis=-1) / sigma[..., 0] >= limit).any(axis=1)
+                continue
+            if contiguous and not (np.abs(span).max(axis=-1) / sigma[..., 0] >= limit).any():
+                continue                                             # nothing scores: the depths unneeded
+            score = (np.abs(span) / sigma).max(axis=1)
             score[:, ~judged[o0:o1]] = 0.0
-            up = score >= c.screen_factor * c.threshold
-            if bank.templates[0].kind == "squat" and up.any():       # no deeper than reportable: none
+            up = score >= limit
+            if squats and up.any():                                  # no deeper than reportable: none
                 k1 = self._depth_fir().size // 2 + 1                 # the depth FIR's reach (samples)
                 n0 = max(0, o0 - k1)
                 dep = np.array([self._sample_depths(z[n0:o1 + k1]) for z in Z])[:, o0 - n0:o1 - n0]
@@ -858,11 +873,15 @@ class DefectDetector:
         return np.convolve(own, self._depth_fir(), mode="same")
 
     def _depth_fir(self) -> np.ndarray:
-        """``_sample_depths``' FIR: the neighbours' mean less the sample."""
+        """``_sample_depths``' FIR: the neighbours' mean less the sample (made once)."""
+        if self._depth_h is not None:
+            return self._depth_h
         k0, k1 = (2, 5) if not self.squats_resolved else (int(0.04 / self.dx), int(0.06 / self.dx) + 1)
         h = np.zeros(2 * k1 - 1)
         h[k1 - 1 + np.r_[-np.arange(k0, k1), np.arange(k0, k1)]] = 1.0 / (2 * (k1 - k0))
         h[k1 - 1] -= 1.0
+        h.flags.writeable = False
+        self._depth_h = h
         return h
 
     def _sample_depth(self, own: np.ndarray, i: int) -> float:
@@ -998,6 +1017,39 @@ def _envelope_table(radius_m: float, step_m: float = 5e-4, half_m: float = 0.1
     return depth, length, u, table
 
 
+class _Kept:
+    """The stream screen's correlations of one bank (rows, templates, samples) from grid index
+    ``g_begin`` on, in a buffer with room to append: the samples a window no longer needs are
+    dropped by moving a start, and the kept ones are moved to a new buffer only when it is full
+    (every few windows), not concatenated anew at every window."""
+
+    def __init__(self, g_begin: int, C: np.ndarray):
+        self.g_begin, self.buf, self.i0, self.i1 = g_begin, C, 0, C.shape[-1]
+
+    @property
+    def C(self) -> np.ndarray:
+        return self.buf[:, :, self.i0:self.i1]
+
+    @property
+    def g_end(self) -> int:
+        return self.g_begin + self.i1 - self.i0
+
+    def drop_before(self, g: int) -> None:
+        k = min(max(0, g - self.g_begin), self.i1 - self.i0)
+        self.i0 += k
+        self.g_begin += k
+
+    def append(self, new: np.ndarray) -> None:
+        n = new.shape[-1]
+        if self.i1 + n > self.buf.shape[-1]:
+            kept = self.i1 - self.i0
+            buf = np.empty(self.buf.shape[:2] + (4 * (kept + n),))
+            buf[:, :, :kept] = self.buf[:, :, self.i0:self.i1]
+            self.buf, self.i0, self.i1 = buf, 0, kept
+        self.buf[:, :, self.i1:self.i1 + n] = new
+        self.i1 += n
+
+
 class _Memo:
     """A function's results on one window, reused when it is called again with arguments equal to
     earlier ones (arrays: the same object or equal bit for bit; the rest: equal): the matching
@@ -1038,6 +1090,7 @@ def _fir_part(z: np.ndarray, w: np.ndarray, a0: int, a1: int) -> np.ndarray:
     return np.convolve(z, w, mode="same")[a0:a1]
 
 
+@lru_cache(maxsize=4096)
 def _fft_length(n: int) -> int:
     """The smallest 2^a · 3^b ≥ n: an FFT length pocketfft does fast (a power of two
     alone can be nearly twice n)."""
