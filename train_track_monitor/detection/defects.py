@@ -207,7 +207,7 @@ class _Bank:
         self._cache: dict[tuple[str, float], _Template] = {}
         self._shapes: dict[tuple[str, float], np.ndarray] = {}    # band-passed unit shapes
         self._spec: dict[int, np.ndarray] = {}
-        self._kern: dict = {}                  # the screen's composite filters (``kernels``) and their spectra
+        self._kern: dict = {}                  # the screen's composite filters (``kernels``), by half-length
         self.fine: list | None = None          # the GLS search's shapes (DefectDetector._fine_spectra)
 
     def whiten(self, zb: np.ndarray, w: np.ndarray | None = None, part: tuple[int, int] | None = None
@@ -263,22 +263,6 @@ class _Bank:
                                          for t in self.templates])
         return self._kern[half]
 
-    def stream_correlate(self, Z: np.ndarray, o0: int, o1: int, half: int) -> np.ndarray:
-        """The correlations (rows, templates, o1 − o0) of profiles Z (rows) at samples o0 … o1 − 1
-        by the composite filters (``kernels``): one pass, no window edges inside (samples outside
-        Z read as zeros)."""
-        q = self.kernels(half)
-        a0, a1 = o0 - half, o1 + half
-        seg = Z[:, max(0, a0):min(Z.shape[1], a1)]
-        if a0 < 0 or a1 > Z.shape[1]:
-            seg = np.pad(seg, ((0, 0), (max(0, -a0), max(0, a1 - Z.shape[1]))))
-        nfft = _fft_length(seg.shape[1])
-        spec = self._kern.get((half, nfft))
-        if spec is None:                                         # correlation: convolution, reversed
-            spec = self._kern[(half, nfft)] = np.fft.rfft(q[:, ::-1], nfft, axis=-1)
-        full = np.fft.irfft(np.fft.rfft(seg, nfft, axis=-1)[:, None, :] * spec[None], nfft, axis=-1)
-        return full[:, :, 2 * half:2 * half + o1 - o0]
-
     def correlate(self, zb: np.ndarray) -> np.ndarray:
         """Correlation of zb with every template, 'same' alignment: (templates, samples) for
         one profile, (profiles, templates, samples) for rows of profiles of one length. One
@@ -303,6 +287,34 @@ class _Bank:
             h = t.g.size // 2
             out[:, k] = full[:, k, h:h + n]
         return out if zb.ndim > 1 else out[0]
+
+
+class _ScreenFilters:
+    """The stream screen's composite filters of every bank (``_Bank.kernels``, each bank's own
+    half-length, zero-padded to the longest), rows in bank order: one FFT correlates a stretch
+    of both rails with all of them."""
+
+    def __init__(self, banks: list[_Bank], half_m: float, dx_m: float):
+        halves = [int(min(round(half_m / dx_m), bank.pad)) for bank in banks]
+        self.half = h = max(halves)
+        self.q = np.vstack([np.pad(bank.kernels(k), ((0, 0), (h - k, h - k))) for bank, k in zip(banks, halves)])
+        self.squat = np.array([t.kind == "squat" for bank in banks for t in bank.templates])
+        self._spec: dict[int, np.ndarray] = {}
+
+    def correlate(self, Z: np.ndarray, o0: int, o1: int) -> np.ndarray:
+        """The correlations (rows, filters, o1 − o0) of profiles Z (rows) at samples o0 … o1 − 1:
+        one pass, no window edges inside (samples outside Z read as zeros)."""
+        half = self.half
+        a0, a1 = o0 - half, o1 + half
+        seg = Z[:, max(0, a0):min(Z.shape[1], a1)]
+        if a0 < 0 or a1 > Z.shape[1]:
+            seg = np.pad(seg, ((0, 0), (max(0, -a0), max(0, a1 - Z.shape[1]))))
+        nfft = _fft_length(seg.shape[1])
+        spec = self._spec.get(nfft)
+        if spec is None:                                         # correlation: convolution, reversed
+            spec = self._spec[nfft] = np.fft.rfft(self.q[:, ::-1], nfft, axis=-1)
+        full = np.fft.irfft(np.fft.rfft(seg, nfft, axis=-1)[:, None, :] * spec[None], nfft, axis=-1)
+        return full[:, :, 2 * half:2 * half + o1 - o0]
 
 
 class DefectDetector:
@@ -338,7 +350,8 @@ class DefectDetector:
         self._judged_to: float | None = None          # chainage judged so far
         self._off = 0                                 # buffer samples no later window needs (dropped by add)
         self._x_first: float | None = None            # the first sample's chainage (the screen's grid index 0)
-        self._stream: dict = {}                       # per bank: the correlations the screen keeps (_Kept)
+        self._filters: _ScreenFilters | None = None   # the stream screen's (made when first needed)
+        self._kept: _Kept | None = None               # ... and the correlations it keeps
         self.defects: list[dict] = []
         self._depth_h: np.ndarray | None = None       # _sample_depths' FIR (``_depth_fir``)
 
@@ -478,10 +491,11 @@ class DefectDetector:
 
     def _stream_screen(self, x: np.ndarray, zs: dict, judged: np.ndarray) -> list[bool]:
         """Per rail, whether the window can hold a defect to fit: a bank scores at least
-        ``screen_factor`` × ``threshold`` at a judged sample. Each sample is correlated once
-        (``_Bank.stream_correlate``, where the window judges, not again in the next window), and
-        the noise σ_c is 1.4826·MAD of those correlations over the window's span so far (kept per
-        rail and bank; every sixth grid sample); only a window that passes is screened as it came
+        ``screen_factor`` × ``threshold`` at a judged sample. Each sample is correlated once, by
+        every bank's composite filters in one FFT (``_ScreenFilters``, where the window judges, not
+        again in the next window), and the noise σ_c is 1.4826·MAD of those correlations over the
+        window's span so far (kept per rail and filter, ``_Kept``; every sixth grid sample); only
+        a window that passes is screened as it came
         (``_screen``) and judged, so the screen's approximations (truncated filters, no window
         edges, σ from the stream) decide only which windows are looked at, with a margin."""
         c = self.cfg
@@ -492,40 +506,41 @@ class DefectDetector:
         contiguous = on.size == o1 - o0                             # judged: one stretch (as _judged, _near)
         g0 = int(round((x[0] - self._x_first) / self.dx))          # the window's first grid index
         Z = np.array([zs[r] for r in zs])
-        hit = np.zeros(len(zs), bool)
-        for b, bank in enumerate(self.banks):
-            half = int(min(round(c.screen_half_m / self.dx), bank.pad))
-            kept = self._stream.get(b)                               # correlations so far, by grid index
-            if kept is None or kept.g_end < g0 + o0:                 # nothing kept, or a gap: afresh
-                kept = self._stream[b] = _Kept(g0 + o0, bank.stream_correlate(Z, o0, o1, half))
-            else:                                                    # the samples not yet correlated
-                new = kept.g_end - g0
-                kept.drop_before(g0)                                 # only the window's span is kept
-                if new < o1:
-                    kept.append(bank.stream_correlate(Z, new, o1, half))
-            g_begin, C = kept.g_begin, kept.C
-            sub = C[:, :, (-g_begin) % 6::6]           # every sixth grid sample (0.24 m at 1 kHz): a screen's σ
-            mad = _mad_rows(sub)
-            sigma = np.where(mad > 0, 1.4826 * mad, np.inf)
-            span = C[:, :, g0 + o0 - g_begin:g0 + o1 - g_begin]
-            limit = c.screen_factor * c.threshold
-            squats = bank.templates[0].kind == "squat"
-            if not squats and contiguous:
-                # the best score of each rail and template: |c| / σ rounds monotonically, so the
-                # largest |c| gives the largest score, to the last bit
-                hit |= (np.abs(span).max(axis=-1) / sigma[..., 0] >= limit).any(axis=1)
-                continue
-            if contiguous and not (np.abs(span).max(axis=-1) / sigma[..., 0] >= limit).any():
-                continue                                             # nothing scores: the depths unneeded
-            score = (np.abs(span) / sigma).max(axis=1)
+        if self._filters is None:
+            self._filters = _ScreenFilters(self.banks, c.screen_half_m, self.dx)
+        f, kept = self._filters, self._kept
+        if kept is None or kept.g_end < g0 + o0:                     # nothing kept, or a gap: afresh
+            kept = self._kept = _Kept(g0 + o0, f.correlate(Z, o0, o1))
+        else:                                                        # the samples not yet correlated
+            new = kept.g_end - g0
+            kept.drop_before(g0)                                     # only the window's span is kept
+            if new < o1:
+                kept.append(f.correlate(Z, new, o1))
+        g_begin, C = kept.g_begin, kept.C
+        sub = C[:, :, (-g_begin) % 6::6]               # every sixth grid sample (0.24 m at 1 kHz): a screen's σ
+        mad = _mad_rows(sub)
+        sigma = np.where(mad > 0, 1.4826 * mad, np.inf)
+        span = C[:, :, g0 + o0 - g_begin:g0 + o1 - g_begin]
+        limit = c.screen_factor * c.threshold
+        if contiguous:
+            # each rail and filter's best score: |c| / σ rounds monotonically, so the largest |c|
+            # gives the largest score, to the last bit
+            up = np.abs(span).max(axis=-1) / sigma[..., 0] >= limit
+            hit = up[:, ~f.squat].any(axis=1)
+            check = ~hit & up[:, f.squat].any(axis=1)               # squats alone: their depths decide
+        else:
+            score = (np.abs(span[:, ~f.squat]) / sigma[:, ~f.squat]).max(axis=1)
             score[:, ~judged[o0:o1]] = 0.0
-            up = score >= limit
-            if squats and up.any():                                  # no deeper than reportable: none
-                k1 = self._depth_fir().size // 2 + 1                 # the depth FIR's reach (samples)
-                n0 = max(0, o0 - k1)
-                dep = np.array([self._sample_depths(z[n0:o1 + k1]) for z in Z])[:, o0 - n0:o1 - n0]
-                up &= np.abs(dep) * 1e3 >= c.min_amplitude_mm
-            hit |= up.any(axis=1)
+            hit = (score >= limit).any(axis=1)
+            check = ~hit & f.squat.any()
+        if check.any():
+            score = (np.abs(span[check][:, f.squat]) / sigma[check][:, f.squat]).max(axis=1)
+            score[:, ~judged[o0:o1]] = 0.0
+            k1 = self._depth_fir().size // 2 + 1                     # the depth FIR's reach (samples)
+            n0 = max(0, o0 - k1)
+            dep = np.array([self._sample_depths(z[n0:o1 + k1]) for z in Z[check]])[:, o0 - n0:o1 - n0]
+            # no deeper than reportable: none
+            hit[check] = ((score >= limit) & (np.abs(dep) * 1e3 >= c.min_amplitude_mm)).any(axis=1)
         return list(hit)
 
     def _screen(self, Z: np.ndarray, judged: np.ndarray) -> list[list[dict]]:
