@@ -206,7 +206,7 @@ class _Bank:
         self.templates: list[_Template] = []
         self._cache: dict[tuple[str, float], _Template] = {}
         self._shapes: dict[tuple[str, float], np.ndarray] = {}    # band-passed unit shapes
-        self._spec: dict[int, np.ndarray] = {}
+        self._spec: dict = {}                  # templates' spectra by FFT length; 'same' crops by length
         self._kern: dict = {}                  # the screen's composite filters (``kernels``), by half-length
         self.fine: list | None = None          # the GLS search's shapes (DefectDetector._fine_spectra)
 
@@ -282,10 +282,11 @@ class _Bank:
             spec = np.array([np.fft.rfft(t.g[::-1], nfft) for t in self.templates])
             self._spec[nfft] = spec
         full = np.fft.irfft(np.fft.rfft(rows, nfft, axis=-1)[:, None, :] * spec[None], nfft, axis=-1)
-        out = np.empty((rows.shape[0], len(self.templates), n))
-        for k, t in enumerate(self.templates):
-            h = t.g.size // 2
-            out[:, k] = full[:, k, h:h + n]
+        idx = self._spec.get(("same", n))
+        if idx is None:                        # each template's 'same' part: from its half-length on
+            idx = self._spec[("same", n)] = (np.array([t.g.size // 2 for t in self.templates])[:, None]
+                                             + np.arange(n))[None]
+        out = np.take_along_axis(full, idx, axis=-1)
         return out if zb.ndim > 1 else out[0]
 
 
@@ -380,8 +381,9 @@ class DefectDetector:
             return np.array([1.0])
         P = np.maximum(P, c.whiten_floor * P.max())
         nfft = max(nseg, 4 * half)
-        h = np.roll(np.fft.irfft(1.0 / np.sqrt(np.interp(np.fft.rfftfreq(nfft), f, P)), nfft), half)
-        return h[: 2 * half + 1] * np.hanning(2 * half + 3)[1:-1]
+        freq, taper = _whitener_grid(nfft, half)
+        h = np.roll(np.fft.irfft(1.0 / np.sqrt(np.interp(freq, f, P)), nfft), half)
+        return h[: 2 * half + 1] * taper
 
     def _whiten_half(self, length_m: float) -> int:
         """The whitener's half-length (taps each side; the AR model's order) for shapes up to
@@ -622,9 +624,9 @@ class DefectDetector:
             if a0 < 0 or a1 > zw.size:
                 seg = np.pad(seg, (max(0, -a0), max(0, a1 - zw.size)))
             C = np.ascontiguousarray(np.lib.stride_tricks.sliding_window_view(seg, G.shape[1])) @ G.T  # BLAS
-            e = C * C / E
-            shift = np.arange(-s, s + 1)[:, None]
-            e[np.abs(shift) > reach[None, :]] = 0.0          # centres within ±½ of each length
+            e = C * C
+            e /= E
+            e[_far(s, reach)] = 0.0                          # centres within ±½ of each length
             if kind == "dipped_joint":                       # a joint dips (c > 0: a positive depth)
                 e[C <= 0] = 0.0                              # welds may be raised
             k, j = np.unravel_index(int(np.argmax(e)), e.shape)
@@ -717,6 +719,7 @@ class DefectDetector:
             bank = self.banks[b]
             sigma = var_w = seen = w_ar = zw = score_of = None
             long_band = bank.templates[0].kind != "squat"
+            energy = np.array([t.energy for t in bank.templates])[:, None]
             ar_bank: dict = {}                      # whitened templates of this window
             for _ in range(3 * c.max_per_window):
                 if sum(d["bank"] == b for d in taken) >= c.max_per_window:
@@ -724,6 +727,7 @@ class DefectDetector:
                 if seen is None and resid is z and "zbp" in pre[b]:     # the window as it came: screened
                     p = pre[b]
                     zbp, zb, corr, shallow, seen = p["zbp"], p["zb"], p["corr"], p["shallow"], resid
+                    self._memo.put(bank.filtfilt, (z,), zbp)   # the refit band-passes z again: this
                     zw = None
                     sigma = p["sigma"]
                     var_w = None if long_band else _robust_var(zb)
@@ -754,7 +758,6 @@ class DefectDetector:
                 # unknown depth), among those that detect it; its own peak gives the centre
                 w = slice(max(0, i0 - sep // 2), min(x.size, i0 + sep // 2 + 1))
                 ok = S[:, i0] >= 0.5 * c.threshold
-                energy = np.array([t.energy for t in bank.templates])[:, None]
                 P = np.where(ok[:, None], corr[:, w] ** 2 / energy, -np.inf)
                 j, di = np.unravel_index(int(np.argmax(P)), P.shape)
                 if long_band:                       # shape, length, centre and kind by GLS
@@ -1032,6 +1035,19 @@ def _envelope_table(radius_m: float, step_m: float = 5e-4, half_m: float = 0.1
     return depth, length, u, table
 
 
+def _far(s: int, reach: np.ndarray) -> np.ndarray:
+    """Shifts −s … s (rows) beyond each length's half-reach (columns): the GLS search's excluded
+    centres (one mask per kind, made once)."""
+    key = (s, reach.tobytes())
+    m = _FAR.get(key)
+    if m is None:
+        m = _FAR[key] = np.abs(np.arange(-s, s + 1)[:, None]) > reach[None, :]
+    return m
+
+
+_FAR: dict = {}
+
+
 class _Kept:
     """The stream screen's correlations of one bank (rows, templates, samples) from grid index
     ``g_begin`` on, in a buffer with room to append: the samples a window no longer needs are
@@ -1081,6 +1097,11 @@ class _Memo:
             self._items.append((fn, args, r))
         return r
 
+    def put(self, fn, args: tuple, result) -> None:
+        """fn(*args) is result (computed elsewhere, equal bit for bit)."""
+        if self.get(fn, *args) is None:
+            self._items.append((fn, args, result))
+
     def get(self, fn, *args):
         """fn's result on these arguments if it was computed, else None."""
         for f, a, r in self._items:
@@ -1103,6 +1124,12 @@ def _fir_part(z: np.ndarray, w: np.ndarray, a0: int, a1: int) -> np.ndarray:
     if w.size % 2 and z.size >= w.size and k <= a0 < a1 <= z.size - k:
         return np.convolve(z[a0 - k:a1 + k], w, mode="valid")
     return np.convolve(z, w, mode="same")[a0:a1]
+
+
+@lru_cache(maxsize=64)
+def _whitener_grid(nfft: int, half: int) -> tuple[np.ndarray, np.ndarray]:
+    """The whitener's frequency grid (cycles per sample, nfft) and its Hann taper (2·half + 1)."""
+    return np.fft.rfftfreq(nfft), np.hanning(2 * half + 3)[1:-1]
 
 
 @lru_cache(maxsize=4096)
