@@ -206,7 +206,7 @@ class _Bank:
         self.templates: list[_Template] = []
         self._cache: dict[tuple[str, float], _Template] = {}
         self._shapes: dict[tuple[str, float], np.ndarray] = {}    # band-passed unit shapes
-        self._spec: dict = {}                  # templates' spectra by FFT length; 'same' crops by length
+        self._spec: dict[int, np.ndarray] = {}
         self._kern: dict = {}                  # the screen's composite filters (``kernels``), by half-length
         self.fine: list | None = None          # the GLS search's shapes (DefectDetector._fine_spectra)
 
@@ -282,11 +282,10 @@ class _Bank:
             spec = np.array([np.fft.rfft(t.g[::-1], nfft) for t in self.templates])
             self._spec[nfft] = spec
         full = np.fft.irfft(np.fft.rfft(rows, nfft, axis=-1)[:, None, :] * spec[None], nfft, axis=-1)
-        idx = self._spec.get(("same", n))
-        if idx is None:                        # each template's 'same' part: from its half-length on
-            idx = self._spec[("same", n)] = (np.array([t.g.size // 2 for t in self.templates])[:, None]
-                                             + np.arange(n))[None]
-        out = np.take_along_axis(full, idx, axis=-1)
+        out = np.empty((rows.shape[0], len(self.templates), n))
+        for k, t in enumerate(self.templates):
+            h = t.g.size // 2
+            out[:, k] = full[:, k, h:h + n]
         return out if zb.ndim > 1 else out[0]
 
 
