@@ -104,8 +104,8 @@ after the profile passes it. The buffer holds one window per rail.
 of a run is not judged either (filter edges).
 
 Cost: the stream screen (``_stream_screen``) correlates each sample once, where a window
-judges it, with the bank's composite filters (band-pass, curvature and template in one FIR,
-±``screen_half_m``; no window edges), its noise σ_c the robust deviation of those
+judges it, with the banks' composite filters (band-pass, curvature and template in one FIR,
+±``screen_half_m``; no window edges; every bank's in one single-precision FFT), its noise σ_c the robust deviation of those
 correlations over the window's span; a window and rail goes further only where it scores
 ``screen_factor`` × ``threshold`` within the longest shape and one separation of the centres
 it reports (``_near``: a candidate farther away is the neighbour window's), about one window
@@ -292,7 +292,9 @@ class _Bank:
 class _ScreenFilters:
     """The stream screen's composite filters of every bank (``_Bank.kernels``, each bank's own
     half-length, zero-padded to the longest), rows in bank order: one FFT correlates a stretch
-    of both rails with all of them."""
+    of both rails with all of them, in single precision (the screen's correlations are an
+    approximation of the first pass's anyway, their filters truncated and σ from the stream:
+    float32's 1e-7 is far inside its margin, and its FFTs and MADs cost two-thirds)."""
 
     def __init__(self, banks: list[_Bank], half_m: float, dx_m: float):
         halves = [int(min(round(half_m / dx_m), bank.pad)) for bank in banks]
@@ -312,8 +314,9 @@ class _ScreenFilters:
         nfft = _fft_length(seg.shape[1])
         spec = self._spec.get(nfft)
         if spec is None:                                         # correlation: convolution, reversed
-            spec = self._spec[nfft] = np.fft.rfft(self.q[:, ::-1], nfft, axis=-1)
-        full = np.fft.irfft(np.fft.rfft(seg, nfft, axis=-1)[:, None, :] * spec[None], nfft, axis=-1)
+            spec = self._spec[nfft] = np.fft.rfft(self.q[:, ::-1].astype(np.float32), nfft, axis=-1)
+        full = np.fft.irfft(np.fft.rfft(seg.astype(np.float32), nfft, axis=-1)[:, None, :] * spec[None], nfft,
+                            axis=-1)
         return full[:, :, 2 * half:2 * half + o1 - o0]
 
 
@@ -1073,7 +1076,7 @@ class _Kept:
         n = new.shape[-1]
         if self.i1 + n > self.buf.shape[-1]:
             kept = self.i1 - self.i0
-            buf = np.empty(self.buf.shape[:2] + (4 * (kept + n),))
+            buf = np.empty(self.buf.shape[:2] + (4 * (kept + n),), self.buf.dtype)
             buf[:, :, :kept] = self.buf[:, :, self.i0:self.i1]
             self.buf, self.i0, self.i1 = buf, 0, kept
         self.buf[:, :, self.i1:self.i1 + n] = new
