@@ -129,6 +129,38 @@ def test_fast_welch_is_scipys():
         assert np.array_equal(f, f2) and np.allclose(p2, p, rtol=1e-12, atol=0)
 
 
+def test_fast_median_and_mad_are_numpys_to_the_last_bit():
+    from train_track_monitor.detection.defects import _mad_rows, _median_rows
+    rng = np.random.default_rng(5)
+    for shape in ((7,), (8,), (2, 18, 275), (2, 18, 276), (3, 1)):
+        a = rng.normal(size=(2, 18, 1651))[..., ::6][..., :shape[-1]] if len(shape) == 3 else rng.normal(size=shape)
+        if a.shape[-1] > 2:
+            a[..., :2] = a[..., 2:3]                              # ties
+        ref = np.median(a, axis=-1, keepdims=True)
+        assert np.array_equal(_median_rows(a), ref)
+        assert np.array_equal(_mad_rows(a), np.median(np.abs(a - ref), axis=-1, keepdims=True))
+
+
+def test_the_stream_screens_kept_correlations_are_one_pass_of_its_filters():
+    """Window by window, the screen keeps each sample's correlation once (appended, the oldest
+    dropped): what it keeps equals one pass of its filters over the whole profile."""
+    from train_track_monitor.detection.defects import _Kept, _ScreenFilters
+    det = DefectDetector(0.04)
+    f = _ScreenFilters(det.banks, det.cfg.screen_half_m, det.dx)
+    Z = np.random.default_rng(2).normal(size=(2, 6000)) * 1e-4
+    whole = f.correlate(Z, 0, Z.shape[1])
+    q = f.q.astype(float)                                       # the filters, applied directly at a few samples
+    for i in (f.half, 3000, 5999 - f.half):
+        direct = Z[:, i - f.half:i + f.half + 1] @ q.T
+        assert np.allclose(whole[:, :, i], direct, rtol=1e-4, atol=1e-6 * np.abs(direct).max())
+    kept = _Kept(0, f.correlate(Z, 0, 700))
+    for end in range(1200, 6001, 500):                          # windows: the new samples, the oldest dropped
+        kept.drop_before(end - 2000)
+        kept.append(f.correlate(Z, kept.g_end, end))
+        assert kept.g_begin == max(0, end - 2000) and kept.g_end == end
+        assert np.allclose(kept.C, whole[:, :, kept.g_begin:end], rtol=0, atol=1e-6 * np.abs(whole).max())
+
+
 def _synthetic(dx, defects, seed=3, length_m=400.0):
     """A German-spectrum rail (the simulator's) with defects added, on the estimator's grid."""
     from train_track_monitor.rail.roughness import Track
