@@ -463,10 +463,12 @@ class DefectDetector:
         cheaper: the arrays outgrow the cache.)"""
         out: list[dict] = []
         for x, zs, lo, hi in (w for w in windows if w is not None):
-            gate = self._judged(x, hi) & self._near(x, lo, hi)
-            rails = tuple(r for r, hit in zip(zs, self._stream_screen(x, zs, gate)) if hit)
+            o0, o1 = self._gate(x, lo, hi)
+            rails = tuple(r for r, hit in zip(zs, self._stream_screen(x, zs, o0, o1)) if hit)
             if not rails:
                 continue
+            gate = np.zeros(x.size, bool)
+            gate[o0:o1] = True
             pre = self._screen(np.array([zs[r] for r in rails]), np.array([gate] * len(rails)))
             found = []
             for rail, row in zip(rails, pre):
@@ -493,7 +495,17 @@ class DefectDetector:
         r = self._reach + self.cfg.separation_m
         return (x >= lo - r) & (x < hi + r)
 
-    def _stream_screen(self, x: np.ndarray, zs: dict, judged: np.ndarray) -> list[bool]:
+    def _gate(self, x: np.ndarray, lo: float, hi: float) -> tuple[int, int]:
+        """``_judged(x, hi) & _near(x, lo, hi)`` as the index range [o0, o1) it is (both are
+        stretches of the increasing x; the same comparisons)."""
+        c = self.cfg
+        r = self._reach + c.separation_m
+        a = max(x[0] + c.margin_m, lo - r)
+        b = min(max(hi, x[-1] - 0.5 * c.margin_m), hi + r)
+        o0, o1 = (int(k) for k in np.searchsorted(x, [a, b], side="left"))
+        return o0, max(o0, o1)
+
+    def _stream_screen(self, x: np.ndarray, zs: dict, o0: int, o1: int) -> list[bool]:
         """Per rail, whether the window can hold a defect to fit: a bank scores at least
         ``screen_factor`` × ``threshold`` at a judged sample. Each sample is correlated once, by
         every bank's composite filters in one FFT (``_ScreenFilters``, where the window judges, not
@@ -503,11 +515,8 @@ class DefectDetector:
         (``_screen``) and judged, so the screen's approximations (truncated filters, no window
         edges, σ from the stream) decide only which windows are looked at, with a margin."""
         c = self.cfg
-        on = np.flatnonzero(judged)
-        if on.size == 0:
+        if o1 <= o0:
             return [False] * len(zs)
-        o0, o1 = int(on[0]), int(on[-1]) + 1
-        contiguous = on.size == o1 - o0                             # judged: one stretch (as _judged, _near)
         g0 = int(round((x[0] - self._x_first) / self.dx))          # the window's first grid index
         Z = np.array([zs[r] for r in zs])
         if self._filters is None:
@@ -526,20 +535,13 @@ class DefectDetector:
         sigma = np.where(mad > 0, 1.4826 * mad, np.inf)
         span = C[:, :, g0 + o0 - g_begin:g0 + o1 - g_begin]
         limit = c.screen_factor * c.threshold
-        if contiguous:
-            # each rail and filter's best score: |c| / σ rounds monotonically, so the largest |c|
-            # gives the largest score, to the last bit
-            up = np.abs(span).max(axis=-1) / sigma[..., 0] >= limit
-            hit = up[:, ~f.squat].any(axis=1)
-            check = ~hit & up[:, f.squat].any(axis=1)               # squats alone: their depths decide
-        else:
-            score = (np.abs(span[:, ~f.squat]) / sigma[:, ~f.squat]).max(axis=1)
-            score[:, ~judged[o0:o1]] = 0.0
-            hit = (score >= limit).any(axis=1)
-            check = ~hit & f.squat.any()
+        # each rail and filter's best score: |c| / σ rounds monotonically, so the largest |c|
+        # gives the largest score, to the last bit
+        up = np.abs(span).max(axis=-1) / sigma[..., 0] >= limit
+        hit = up[:, ~f.squat].any(axis=1)
+        check = ~hit & up[:, f.squat].any(axis=1)                   # squats alone: their depths decide
         if check.any():
             score = (np.abs(span[check][:, f.squat]) / sigma[check][:, f.squat]).max(axis=1)
-            score[:, ~judged[o0:o1]] = 0.0
             k1 = self._depth_fir().size // 2 + 1                     # the depth FIR's reach (samples)
             n0 = max(0, o0 - k1)
             dep = np.array([self._sample_depths(z[n0:o1 + k1]) for z in Z[check]])[:, o0 - n0:o1 - n0]
