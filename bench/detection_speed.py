@@ -82,7 +82,7 @@ def replay(calls: list[tuple]) -> list[dict]:
 def windows(calls: list[tuple]) -> int:
     """Analysis windows the record makes (one a hop of profile, per detector)."""
     from train_track_monitor.detection.defects import DetectorConfig
-    n, first, last = 0, None, None
+    n, first, last, hop = 0, None, None, DetectorConfig().hop_m
     for c in calls:
         if c[0] == "init":
             n += 0 if first is None else int((last - first) / hop)
@@ -92,8 +92,8 @@ def windows(calls: list[tuple]) -> int:
     return n + (0 if first is None else int((last - first) / hop))
 
 
-def run_child(inputs: str, repeat: int, index: int) -> dict:
-    """One timed replay (the ``index``-th of this side; the first also warms up)."""
+def run_child(inputs: str) -> dict:
+    """One timed replay, after an untimed one (caches, imports)."""
     with open(inputs, "rb") as f:
         data = pickle.load(f)
     replay(data["calls"])                                       # warm-up: caches, imports
@@ -104,9 +104,9 @@ def run_child(inputs: str, repeat: int, index: int) -> dict:
             "defects": repr(sorted(out, key=lambda d: (d["chainage_m"], d["rail"])))}
 
 
-def _child(pythonpath: str, inputs: str, index: int) -> dict:
+def _child(pythonpath: str, inputs: str) -> dict:
     env = dict(os.environ, PYTHONPATH=pythonpath)
-    cmd = [sys.executable, __file__, "-", "--inputs", inputs, "--child", str(index)]
+    cmd = [sys.executable, __file__, "-", "--inputs", inputs, "--child"]
     out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True).stdout
     return json.loads(out.strip().splitlines()[-1])
 
@@ -119,10 +119,10 @@ def main() -> None:
     ap.add_argument("--inputs", default=None, help="the detector's recorded inputs (made when missing)")
     ap.add_argument("--vs", default=None, help="PYTHONPATH of the package to compare with (B)")
     ap.add_argument("--check", action="store_true")
-    ap.add_argument("--child", type=int, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args()
-    if a.child is not None:
-        print(json.dumps(run_child(a.inputs, 1, a.child)))
+    if a.child:
+        print(json.dumps(run_child(a.inputs)))
         return
     inputs = a.inputs or f"/tmp/detection_speed_{os.getpid()}.pkl"
     if not Path(inputs).exists():
@@ -132,9 +132,9 @@ def main() -> None:
     sides = [("A", mine)] + ([("B", a.vs)] if a.vs else [])
     print(f"bag {a.bag}; A = {mine}" + (f", B = {a.vs}" if a.vs else ""))
     res = {s: [] for s, _ in sides}
-    for r in range(a.repeat):
+    for _ in range(a.repeat):
         for s, pp in sides:
-            res[s].append(_child(pp, inputs, r))
+            res[s].append(_child(pp, inputs))
     print(f"{'side':4} {'defects':>7} {'windows':>7} {'cpu s (median)':>14} {'cpu s / data h':>14} {'ms / window':>11}")
     for s, _ in sides:
         x = res[s][0]

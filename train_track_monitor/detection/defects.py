@@ -105,8 +105,8 @@ of a run is not judged either (filter edges).
 
 Cost: the stream screen (``_stream_screen``) correlates each sample once, where a window
 judges it, with the banks' composite filters (band-pass, curvature and template in one FIR,
-±``screen_half_m``; no window edges; every bank's in one single-precision FFT), its noise σ_c the robust deviation of those
-correlations over the window's span; a window and rail goes further only where it scores
+±``screen_half_m``; no window edges; all of them in one single-precision FFT), its noise σ_c
+the robust deviation of those correlations over the window's span; a window and rail goes further only where it scores
 ``screen_factor`` × ``threshold`` within the longest shape and one separation of the centres
 it reports (``_near``: a candidate farther away is the neighbour window's), about one window
 and rail in eight on S5. Only those are screened as they came (``_screen``: band-pass,
@@ -511,9 +511,10 @@ class DefectDetector:
         every bank's composite filters in one FFT (``_ScreenFilters``, where the window judges, not
         again in the next window), and the noise σ_c is 1.4826·MAD of those correlations over the
         window's span so far (kept per rail and filter, ``_Kept``; every sixth grid sample); only
-        a window that passes is screened as it came
-        (``_screen``) and judged, so the screen's approximations (truncated filters, no window
-        edges, σ from the stream) decide only which windows are looked at, with a margin."""
+        a window that passes is screened as it came (``_screen``) and judged, so the screen's
+        approximations (truncated filters, no window edges, σ from the stream, single precision)
+        decide only which windows are looked at, with a margin. [o0, o1): the judged samples
+        near the reported centres (``_gate``)."""
         c = self.cfg
         if o1 <= o0:
             return [False] * len(zs)
@@ -1053,10 +1054,10 @@ _FAR: dict = {}
 
 
 class _Kept:
-    """The stream screen's correlations of one bank (rows, templates, samples) from grid index
-    ``g_begin`` on, in a buffer with room to append: the samples a window no longer needs are
-    dropped by moving a start, and the kept ones are moved to a new buffer only when it is full
-    (every few windows), not concatenated anew at every window."""
+    """The stream screen's correlations (rows, filters, samples) from grid index ``g_begin`` on,
+    in a buffer with room to append: the samples a window no longer needs are dropped by moving
+    a start, and the kept ones are moved to a new buffer only when it is full (every few
+    windows), not concatenated anew at every window."""
 
     def __init__(self, g_begin: int, C: np.ndarray):
         self.g_begin, self.buf, self.i0, self.i1 = g_begin, C, 0, C.shape[-1]
@@ -1132,8 +1133,11 @@ def _fir_part(z: np.ndarray, w: np.ndarray, a0: int, a1: int) -> np.ndarray:
 
 @lru_cache(maxsize=64)
 def _whitener_grid(nfft: int, half: int) -> tuple[np.ndarray, np.ndarray]:
-    """The whitener's frequency grid (cycles per sample, nfft) and its Hann taper (2·half + 1)."""
-    return np.fft.rfftfreq(nfft), np.hanning(2 * half + 3)[1:-1]
+    """The whitener's frequency grid (cycles per sample, nfft) and its Hann taper (2·half + 1),
+    read-only."""
+    freq, taper = np.fft.rfftfreq(nfft), np.hanning(2 * half + 3)[1:-1]
+    freq.flags.writeable = taper.flags.writeable = False
+    return freq, taper
 
 
 @lru_cache(maxsize=4096)
