@@ -104,9 +104,9 @@ after the profile passes it. The buffer holds one window per rail.
 of a run is not judged either (filter edges).
 
 Cost: the stream screen (``_stream_screen``) correlates each sample once, where a window
-judges it, with the bank's composite filters (band-pass, curvature and template in one FIR,
-±``screen_half_m``; no window edges), its noise σ_c the robust deviation of those
-correlations over the window's span; a window and rail goes further only where it scores
+judges it, with the banks' composite filters (band-pass, curvature and template in one FIR,
+±``screen_half_m``; no window edges; all of them in one single-precision FFT), its noise σ_c
+the robust deviation of those correlations over the window's span; a window and rail goes further only where it scores
 ``screen_factor`` × ``threshold`` within the longest shape and one separation of the centres
 it reports (``_near``: a candidate farther away is the neighbour window's), about one window
 and rail in eight on S5. Only those are screened as they came (``_screen``: band-pass,
@@ -175,7 +175,10 @@ class _Template:
     resolved: bool = True
 
 
+@lru_cache(maxsize=1024)
 def _shape(kind: str, length_m: float, dx: float) -> np.ndarray:
+    """The unit-depth shape of a kind and length on the dx grid, centred, odd length (cached:
+    read-only)."""
     half = int(np.ceil(length_m / (2 * dx)))
     u = np.arange(-half, half + 1) * dx + length_m / 2
     inside = (u >= 0) & (u <= length_m)
@@ -183,7 +186,9 @@ def _shape(kind: str, length_m: float, dx: float) -> np.ndarray:
         h = 1 - np.abs(2 * u / length_m - 1)
     else:
         h = 0.5 * (1 - np.cos(2 * np.pi * u / length_m))
-    return -np.where(inside, h, 0.0)
+    out = -np.where(inside, h, 0.0)
+    out.flags.writeable = False
+    return out
 
 
 class _Bank:
@@ -202,7 +207,7 @@ class _Bank:
         self._cache: dict[tuple[str, float], _Template] = {}
         self._shapes: dict[tuple[str, float], np.ndarray] = {}    # band-passed unit shapes
         self._spec: dict[int, np.ndarray] = {}
-        self._kern: dict = {}                  # the screen's composite filters (``kernels``) and their spectra
+        self._kern: dict = {}                  # the screen's composite filters (``kernels``), by half-length
         self.fine: list | None = None          # the GLS search's shapes (DefectDetector._fine_spectra)
 
     def whiten(self, zb: np.ndarray, w: np.ndarray | None = None, part: tuple[int, int] | None = None
@@ -258,22 +263,6 @@ class _Bank:
                                          for t in self.templates])
         return self._kern[half]
 
-    def stream_correlate(self, Z: np.ndarray, o0: int, o1: int, half: int) -> np.ndarray:
-        """The correlations (rows, templates, o1 − o0) of profiles Z (rows) at samples o0 … o1 − 1
-        by the composite filters (``kernels``): one pass, no window edges inside (samples outside
-        Z read as zeros)."""
-        q = self.kernels(half)
-        a0, a1 = o0 - half, o1 + half
-        seg = Z[:, max(0, a0):min(Z.shape[1], a1)]
-        if a0 < 0 or a1 > Z.shape[1]:
-            seg = np.pad(seg, ((0, 0), (max(0, -a0), max(0, a1 - Z.shape[1]))))
-        nfft = _fft_length(seg.shape[1])
-        spec = self._kern.get((half, nfft))
-        if spec is None:                                         # correlation: convolution, reversed
-            spec = self._kern[(half, nfft)] = np.fft.rfft(q[:, ::-1], nfft, axis=-1)
-        full = np.fft.irfft(np.fft.rfft(seg, nfft, axis=-1)[:, None, :] * spec[None], nfft, axis=-1)
-        return full[:, :, 2 * half:2 * half + o1 - o0]
-
     def correlate(self, zb: np.ndarray) -> np.ndarray:
         """Correlation of zb with every template, 'same' alignment: (templates, samples) for
         one profile, (profiles, templates, samples) for rows of profiles of one length. One
@@ -298,6 +287,37 @@ class _Bank:
             h = t.g.size // 2
             out[:, k] = full[:, k, h:h + n]
         return out if zb.ndim > 1 else out[0]
+
+
+class _ScreenFilters:
+    """The stream screen's composite filters of every bank (``_Bank.kernels``, each bank's own
+    half-length, zero-padded to the longest), rows in bank order: one FFT correlates a stretch
+    of both rails with all of them, in single precision (the screen's correlations are an
+    approximation of the first pass's anyway, their filters truncated and σ from the stream:
+    float32's 1e-7 is far inside its margin, and its FFTs and MADs cost two-thirds)."""
+
+    def __init__(self, banks: list[_Bank], half_m: float, dx_m: float):
+        halves = [int(min(round(half_m / dx_m), bank.pad)) for bank in banks]
+        self.half = h = max(halves)
+        self.q = np.vstack([np.pad(bank.kernels(k), ((0, 0), (h - k, h - k))) for bank, k in zip(banks, halves)])
+        self.squat = np.array([t.kind == "squat" for bank in banks for t in bank.templates])
+        self._spec: dict[int, np.ndarray] = {}
+
+    def correlate(self, Z: np.ndarray, o0: int, o1: int) -> np.ndarray:
+        """The correlations (rows, filters, o1 − o0) of profiles Z (rows) at samples o0 … o1 − 1:
+        one pass, no window edges inside (samples outside Z read as zeros)."""
+        half = self.half
+        a0, a1 = o0 - half, o1 + half
+        seg = Z[:, max(0, a0):min(Z.shape[1], a1)]
+        if a0 < 0 or a1 > Z.shape[1]:
+            seg = np.pad(seg, ((0, 0), (max(0, -a0), max(0, a1 - Z.shape[1]))))
+        nfft = _fft_length(seg.shape[1])
+        spec = self._spec.get(nfft)
+        if spec is None:                                         # correlation: convolution, reversed
+            spec = self._spec[nfft] = np.fft.rfft(self.q[:, ::-1].astype(np.float32), nfft, axis=-1)
+        full = np.fft.irfft(np.fft.rfft(seg.astype(np.float32), nfft, axis=-1)[:, None, :] * spec[None], nfft,
+                            axis=-1)
+        return full[:, :, 2 * half:2 * half + o1 - o0]
 
 
 class DefectDetector:
@@ -333,8 +353,10 @@ class DefectDetector:
         self._judged_to: float | None = None          # chainage judged so far
         self._off = 0                                 # buffer samples no later window needs (dropped by add)
         self._x_first: float | None = None            # the first sample's chainage (the screen's grid index 0)
-        self._stream: dict = {}                       # per bank: (first grid index, correlations) the screen keeps
+        self._filters: _ScreenFilters | None = None   # the stream screen's (made when first needed)
+        self._kept: _Kept | None = None               # ... and the correlations it keeps
         self.defects: list[dict] = []
+        self._depth_h: np.ndarray | None = None       # _sample_depths' FIR (``_depth_fir``)
 
     def _whitener(self, zb: np.ndarray, half: int) -> np.ndarray:
         """Whitening FIR of this window's band-passed profile ``zb``: 1/√P(f), P its Welch
@@ -361,8 +383,9 @@ class DefectDetector:
             return np.array([1.0])
         P = np.maximum(P, c.whiten_floor * P.max())
         nfft = max(nseg, 4 * half)
-        h = np.roll(np.fft.irfft(1.0 / np.sqrt(np.interp(np.fft.rfftfreq(nfft), f, P)), nfft), half)
-        return h[: 2 * half + 1] * np.hanning(2 * half + 3)[1:-1]
+        freq, taper = _whitener_grid(nfft, half)
+        h = np.roll(np.fft.irfft(1.0 / np.sqrt(np.interp(freq, f, P)), nfft), half)
+        return h[: 2 * half + 1] * taper
 
     def _whiten_half(self, length_m: float) -> int:
         """The whitener's half-length (taps each side; the AR model's order) for shapes up to
@@ -440,10 +463,12 @@ class DefectDetector:
         cheaper: the arrays outgrow the cache.)"""
         out: list[dict] = []
         for x, zs, lo, hi in (w for w in windows if w is not None):
-            gate = self._judged(x, hi) & self._near(x, lo, hi)
-            rails = tuple(r for r, hit in zip(zs, self._stream_screen(x, zs, gate)) if hit)
+            o0, o1 = self._gate(x, lo, hi)
+            rails = tuple(r for r, hit in zip(zs, self._stream_screen(x, zs, o0, o1)) if hit)
             if not rails:
                 continue
+            gate = np.zeros(x.size, bool)
+            gate[o0:o1] = True
             pre = self._screen(np.array([zs[r] for r in rails]), np.array([gate] * len(rails)))
             found = []
             for rail, row in zip(rails, pre):
@@ -470,47 +495,59 @@ class DefectDetector:
         r = self._reach + self.cfg.separation_m
         return (x >= lo - r) & (x < hi + r)
 
-    def _stream_screen(self, x: np.ndarray, zs: dict, judged: np.ndarray) -> list[bool]:
-        """Per rail, whether the window can hold a defect to fit: a bank scores at least
-        ``screen_factor`` × ``threshold`` at a judged sample. Each sample is correlated once
-        (``_Bank.stream_correlate``, where the window judges, not again in the next window), and
-        the noise σ_c is 1.4826·MAD of those correlations over the window's span so far (kept per
-        rail and bank; every sixth grid sample); only a window that passes is screened as it came
-        (``_screen``) and judged, so the screen's approximations (truncated filters, no window
-        edges, σ from the stream) decide only which windows are looked at, with a margin."""
+    def _gate(self, x: np.ndarray, lo: float, hi: float) -> tuple[int, int]:
+        """``_judged(x, hi) & _near(x, lo, hi)`` as the index range [o0, o1) it is (both are
+        stretches of the increasing x; the same comparisons)."""
         c = self.cfg
-        on = np.flatnonzero(judged)
-        if on.size == 0:
+        r = self._reach + c.separation_m
+        a = max(x[0] + c.margin_m, lo - r)
+        b = min(max(hi, x[-1] - 0.5 * c.margin_m), hi + r)
+        o0, o1 = (int(k) for k in np.searchsorted(x, [a, b], side="left"))
+        return o0, max(o0, o1)
+
+    def _stream_screen(self, x: np.ndarray, zs: dict, o0: int, o1: int) -> list[bool]:
+        """Per rail, whether the window can hold a defect to fit: a bank scores at least
+        ``screen_factor`` × ``threshold`` at a judged sample. Each sample is correlated once, by
+        every bank's composite filters in one FFT (``_ScreenFilters``, where the window judges, not
+        again in the next window), and the noise σ_c is 1.4826·MAD of those correlations over the
+        window's span so far (kept per rail and filter, ``_Kept``; every sixth grid sample); only
+        a window that passes is screened as it came (``_screen``) and judged, so the screen's
+        approximations (truncated filters, no window edges, σ from the stream, single precision)
+        decide only which windows are looked at, with a margin. [o0, o1): the judged samples
+        near the reported centres (``_gate``)."""
+        c = self.cfg
+        if o1 <= o0:
             return [False] * len(zs)
-        o0, o1 = int(on[0]), int(on[-1]) + 1
         g0 = int(round((x[0] - self._x_first) / self.dx))          # the window's first grid index
         Z = np.array([zs[r] for r in zs])
-        hit = np.zeros(len(zs), bool)
-        for b, bank in enumerate(self.banks):
-            half = int(min(round(c.screen_half_m / self.dx), bank.pad))
-            g_begin, C = self._stream.get(b, (0, None))             # grid index of C's first sample
-            if C is None or g_begin + C.shape[-1] < g0 + o0:         # nothing kept, or a gap: afresh
-                g_begin, C = g0 + o0, bank.stream_correlate(Z, o0, o1, half)
-            else:                                                    # the samples not yet correlated
-                new = g_begin + C.shape[-1] - g0
-                C = C[:, :, max(0, g0 - g_begin):]                   # only the window's span is kept
-                g_begin = max(g_begin, g0)
-                if new < o1:
-                    C = np.concatenate([C, bank.stream_correlate(Z, new, o1, half)], axis=-1)
-            self._stream[b] = (g_begin, C)
-            sub = C[:, :, (-g_begin) % 6::6]           # every sixth grid sample (0.24 m at 1 kHz): a screen's σ
-            mad = _median_rows(np.abs(sub - _median_rows(sub)))
-            sigma = np.where(mad > 0, 1.4826 * mad, np.inf)
-            A = np.abs(C[:, :, g0 + o0 - g_begin:g0 + o1 - g_begin]) / sigma
-            score = A.max(axis=1)
-            score[:, ~judged[o0:o1]] = 0.0
-            up = score >= c.screen_factor * c.threshold
-            if bank.templates[0].kind == "squat" and up.any():       # no deeper than reportable: none
-                k1 = self._depth_fir().size // 2 + 1                 # the depth FIR's reach (samples)
-                n0 = max(0, o0 - k1)
-                dep = np.array([self._sample_depths(z[n0:o1 + k1]) for z in Z])[:, o0 - n0:o1 - n0]
-                up &= np.abs(dep) * 1e3 >= c.min_amplitude_mm
-            hit |= up.any(axis=1)
+        if self._filters is None:
+            self._filters = _ScreenFilters(self.banks, c.screen_half_m, self.dx)
+        f, kept = self._filters, self._kept
+        if kept is None or kept.g_end < g0 + o0:                     # nothing kept, or a gap: afresh
+            kept = self._kept = _Kept(g0 + o0, f.correlate(Z, o0, o1))
+        else:                                                        # the samples not yet correlated
+            new = kept.g_end - g0
+            kept.drop_before(g0)                                     # only the window's span is kept
+            if new < o1:
+                kept.append(f.correlate(Z, new, o1))
+        g_begin, C = kept.g_begin, kept.C
+        sub = C[:, :, (-g_begin) % 6::6]               # every sixth grid sample (0.24 m at 1 kHz): a screen's σ
+        mad = _mad_rows(sub)
+        sigma = np.where(mad > 0, 1.4826 * mad, np.inf)
+        span = C[:, :, g0 + o0 - g_begin:g0 + o1 - g_begin]
+        limit = c.screen_factor * c.threshold
+        # each rail and filter's best score: |c| / σ rounds monotonically, so the largest |c|
+        # gives the largest score, to the last bit
+        up = np.abs(span).max(axis=-1) / sigma[..., 0] >= limit
+        hit = up[:, ~f.squat].any(axis=1)
+        check = ~hit & up[:, f.squat].any(axis=1)                   # squats alone: their depths decide
+        if check.any():
+            score = (np.abs(span[check][:, f.squat]) / sigma[check][:, f.squat]).max(axis=1)
+            k1 = self._depth_fir().size // 2 + 1                     # the depth FIR's reach (samples)
+            n0 = max(0, o0 - k1)
+            dep = np.array([self._sample_depths(z[n0:o1 + k1]) for z in Z[check]])[:, o0 - n0:o1 - n0]
+            # no deeper than reportable: none
+            hit[check] = ((score >= limit) & (np.abs(dep) * 1e3 >= c.min_amplitude_mm)).any(axis=1)
         return list(hit)
 
     def _screen(self, Z: np.ndarray, judged: np.ndarray) -> list[list[dict]]:
@@ -536,7 +573,7 @@ class DefectDetector:
             zb = np.array([bank.whiten(r) for r in zbp])
             corr = bank.correlate(zb)
             sub = corr[:, :, ::3]              # every third sample: as good, 3x cheaper
-            mad = _median_rows(np.abs(sub - _median_rows(sub)))
+            mad = _mad_rows(sub)
             sigma = np.where(mad > 0, 1.4826 * mad, np.inf)
             # the best score where judged, over the judged span only (one contiguous range a row)
             on = on[rows]
@@ -592,9 +629,9 @@ class DefectDetector:
             if a0 < 0 or a1 > zw.size:
                 seg = np.pad(seg, (max(0, -a0), max(0, a1 - zw.size)))
             C = np.ascontiguousarray(np.lib.stride_tricks.sliding_window_view(seg, G.shape[1])) @ G.T  # BLAS
-            e = C * C / E
-            shift = np.arange(-s, s + 1)[:, None]
-            e[np.abs(shift) > reach[None, :]] = 0.0          # centres within ±½ of each length
+            e = C * C
+            e /= E
+            e[_far(s, reach)] = 0.0                          # centres within ±½ of each length
             if kind == "dipped_joint":                       # a joint dips (c > 0: a positive depth)
                 e[C <= 0] = 0.0                              # welds may be raised
             k, j = np.unravel_index(int(np.argmax(e)), e.shape)
@@ -687,6 +724,7 @@ class DefectDetector:
             bank = self.banks[b]
             sigma = var_w = seen = w_ar = zw = score_of = None
             long_band = bank.templates[0].kind != "squat"
+            energy = np.array([t.energy for t in bank.templates])[:, None]
             ar_bank: dict = {}                      # whitened templates of this window
             for _ in range(3 * c.max_per_window):
                 if sum(d["bank"] == b for d in taken) >= c.max_per_window:
@@ -694,6 +732,7 @@ class DefectDetector:
                 if seen is None and resid is z and "zbp" in pre[b]:     # the window as it came: screened
                     p = pre[b]
                     zbp, zb, corr, shallow, seen = p["zbp"], p["zb"], p["corr"], p["shallow"], resid
+                    self._memo.put(bank.filtfilt, (z,), zbp)   # the refit band-passes z again: this
                     zw = None
                     sigma = p["sigma"]
                     var_w = None if long_band else _robust_var(zb)
@@ -708,7 +747,7 @@ class DefectDetector:
                                if bank.templates[0].kind == "squat" else np.zeros(x.size, bool))
                 if sigma is None:                   # the noise level of the window as it came
                     sub = corr[:, ::3]              # every third sample: as good, 3x cheaper
-                    mad = _median_rows(np.abs(sub - _median_rows(sub)))
+                    mad = _mad_rows(sub)
                     sigma = np.where(mad > 0, 1.4826 * mad, np.inf)
                     var_w = None if long_band else _robust_var(zb)
                 if score_of is not corr:            # |c| / σ_c of this correlation (kept while it lasts)
@@ -724,7 +763,6 @@ class DefectDetector:
                 # unknown depth), among those that detect it; its own peak gives the centre
                 w = slice(max(0, i0 - sep // 2), min(x.size, i0 + sep // 2 + 1))
                 ok = S[:, i0] >= 0.5 * c.threshold
-                energy = np.array([t.energy for t in bank.templates])[:, None]
                 P = np.where(ok[:, None], corr[:, w] ** 2 / energy, -np.inf)
                 j, di = np.unravel_index(int(np.argmax(P)), P.shape)
                 if long_band:                       # shape, length, centre and kind by GLS
@@ -858,11 +896,15 @@ class DefectDetector:
         return np.convolve(own, self._depth_fir(), mode="same")
 
     def _depth_fir(self) -> np.ndarray:
-        """``_sample_depths``' FIR: the neighbours' mean less the sample."""
+        """``_sample_depths``' FIR: the neighbours' mean less the sample (made once)."""
+        if self._depth_h is not None:
+            return self._depth_h
         k0, k1 = (2, 5) if not self.squats_resolved else (int(0.04 / self.dx), int(0.06 / self.dx) + 1)
         h = np.zeros(2 * k1 - 1)
         h[k1 - 1 + np.r_[-np.arange(k0, k1), np.arange(k0, k1)]] = 1.0 / (2 * (k1 - k0))
         h[k1 - 1] -= 1.0
+        h.flags.writeable = False
+        self._depth_h = h
         return h
 
     def _sample_depth(self, own: np.ndarray, i: int) -> float:
@@ -998,6 +1040,52 @@ def _envelope_table(radius_m: float, step_m: float = 5e-4, half_m: float = 0.1
     return depth, length, u, table
 
 
+def _far(s: int, reach: np.ndarray) -> np.ndarray:
+    """Shifts −s … s (rows) beyond each length's half-reach (columns): the GLS search's excluded
+    centres (one mask per kind, made once)."""
+    key = (s, reach.tobytes())
+    m = _FAR.get(key)
+    if m is None:
+        m = _FAR[key] = np.abs(np.arange(-s, s + 1)[:, None]) > reach[None, :]
+    return m
+
+
+_FAR: dict = {}
+
+
+class _Kept:
+    """The stream screen's correlations (rows, filters, samples) from grid index ``g_begin`` on,
+    in a buffer with room to append: the samples a window no longer needs are dropped by moving
+    a start, and the kept ones are moved to a new buffer only when it is full (every few
+    windows), not concatenated anew at every window."""
+
+    def __init__(self, g_begin: int, C: np.ndarray):
+        self.g_begin, self.buf, self.i0, self.i1 = g_begin, C, 0, C.shape[-1]
+
+    @property
+    def C(self) -> np.ndarray:
+        return self.buf[:, :, self.i0:self.i1]
+
+    @property
+    def g_end(self) -> int:
+        return self.g_begin + self.i1 - self.i0
+
+    def drop_before(self, g: int) -> None:
+        k = min(max(0, g - self.g_begin), self.i1 - self.i0)
+        self.i0 += k
+        self.g_begin += k
+
+    def append(self, new: np.ndarray) -> None:
+        n = new.shape[-1]
+        if self.i1 + n > self.buf.shape[-1]:
+            kept = self.i1 - self.i0
+            buf = np.empty(self.buf.shape[:2] + (4 * (kept + n),), self.buf.dtype)
+            buf[:, :, :kept] = self.buf[:, :, self.i0:self.i1]
+            self.buf, self.i0, self.i1 = buf, 0, kept
+        self.buf[:, :, self.i1:self.i1 + n] = new
+        self.i1 += n
+
+
 class _Memo:
     """A function's results on one window, reused when it is called again with arguments equal to
     earlier ones (arrays: the same object or equal bit for bit; the rest: equal): the matching
@@ -1013,6 +1101,11 @@ class _Memo:
             r = fn(*args)
             self._items.append((fn, args, r))
         return r
+
+    def put(self, fn, args: tuple, result) -> None:
+        """fn(*args) is result (computed elsewhere, equal bit for bit)."""
+        if self.get(fn, *args) is None:
+            self._items.append((fn, args, result))
 
     def get(self, fn, *args):
         """fn's result on these arguments if it was computed, else None."""
@@ -1038,6 +1131,16 @@ def _fir_part(z: np.ndarray, w: np.ndarray, a0: int, a1: int) -> np.ndarray:
     return np.convolve(z, w, mode="same")[a0:a1]
 
 
+@lru_cache(maxsize=64)
+def _whitener_grid(nfft: int, half: int) -> tuple[np.ndarray, np.ndarray]:
+    """The whitener's frequency grid (cycles per sample, nfft) and its Hann taper (2·half + 1),
+    read-only."""
+    freq, taper = np.fft.rfftfreq(nfft), np.hanning(2 * half + 3)[1:-1]
+    freq.flags.writeable = taper.flags.writeable = False
+    return freq, taper
+
+
+@lru_cache(maxsize=4096)
 def _fft_length(n: int) -> int:
     """The smallest 2^a · 3^b ≥ n: an FFT length pocketfft does fast (a power of two
     alone can be nearly twice n)."""
@@ -1050,21 +1153,32 @@ def _fft_length(n: int) -> int:
     return best
 
 
-def _median_rows(a: np.ndarray) -> np.ndarray:
+def _median_rows(a: np.ndarray, scratch: bool = False) -> np.ndarray:
     """``np.median(a, axis=-1, keepdims=True)`` to the last bit (the middle element, or the
     mean of the two middle ones, of one partition), without np.median's overhead: the
-    detector takes four medians of short windows per window and rail."""
+    detector takes four medians of short windows per window and rail. One partition at the
+    upper middle; the lower middle is the largest element below it. ``scratch``: a is a
+    C-contiguous array of the caller's own, partitioned in place."""
     n = a.shape[-1]
     k = n // 2
+    p = a if scratch else np.array(a, order="C")
+    p.partition(k, axis=-1)
     if n % 2:
-        return np.partition(a, k, axis=-1)[..., k:k + 1]
-    p = np.partition(a, (k - 1, k), axis=-1)
-    return (p[..., k - 1:k] + p[..., k:k + 1]) / 2
+        return p[..., k:k + 1]
+    return (p[..., :k].max(axis=-1, keepdims=True) + p[..., k:k + 1]) / 2
+
+
+def _mad_rows(a: np.ndarray) -> np.ndarray:
+    """MAD along the last axis, keepdims: ``_median_rows(np.abs(a - _median_rows(a)))``, the
+    deviations made and partitioned in one scratch array."""
+    d = a - _median_rows(a)
+    np.abs(d, out=d)
+    return _median_rows(d, scratch=True)
 
 
 def _robust_var(z: np.ndarray) -> float:
     """(1.4826 · MAD)²: the variance of z's bulk, untouched by a few defects."""
-    return float((1.4826 * _median_rows(np.abs(z - _median_rows(z)))[0]) ** 2)
+    return float((1.4826 * _mad_rows(z)[0]) ** 2)
 
 
 def _fit(zb: np.ndarray, t: _Template, i: int) -> float:
