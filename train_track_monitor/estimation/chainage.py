@@ -200,9 +200,9 @@ class ChainageFusion:
         self._sr = np.zeros((0, self.n_wheels))
         self._sv = np.zeros((0, self.n_wheels), bool)
         # each pair's track: whether its last search found the peak, that lag (samples) and its drift rate
-        self._trk_has = np.zeros(len(self.pairs), bool)
-        self._trk_lag = np.zeros(len(self.pairs))
-        self._trk_rate = np.zeros(len(self.pairs))
+        self._trk_has = [False] * len(self.pairs)
+        self._trk_lag = [0.0] * len(self.pairs)
+        self._trk_rate = [0.0] * len(self.pairs)
 
     def add_odometry(self, stamp_ns: int, chainage_m: float, speed_mps: float, variance_m2: float = 0.0
                      ) -> list[tuple[int, float, float]]:
@@ -454,62 +454,66 @@ class ChainageFusion:
         valid; ``rear_ok`` whether each wheel is valid over the window), all pairs in one pass; the
         measurements found (``_add_measurements``' rows), None if none."""
         c = self.cfg
-        h = c.diff_samples
+        h, ts, n_max_lag = c.diff_samples, c.track_samples, self.n_maxlag
         p_c = 0.5 * (a + end)                                  # window centre (sample index)
-        has, lag0, rate0 = self._trk_has.tolist(), self._trk_lag.tolist(), self._trk_rate.tolist()
-        self._trk_has[:] = False                               # every track is taken: kept where found again
+        has, lag0, rate0 = self._trk_has, self._trk_lag, self._trk_rate
+        self._trk_has = [False] * len(has)                     # every track is taken: kept where found again
         slow = bool(v_odo < c.min_speed_mps)
         v_odo, st, t0, n_sig, ok_rear = float(v_odo), self._st, self.t0, sig.shape[0], rear_ok.tolist()
         # each pair's search: lags lo…hi (d / v_odo ± search the first time, then ± track_samples around
         # its last lag), and the rear window on the warped time u = p − rate·(p − p_c) (the delay drifts
         # across the window when the speed changes, braking: the rear sample p meets the front at
         # p − L − rate·(p − p_c); resampled once on u, the lags L are whole samples again)
-        jobs = []
+        jobs, rates = [], []
         for q, (i, j, d) in enumerate(self.pairs):
             if has[q]:
                 r0 = round(lag0[q])
-                lo_lag, hi_lag, rate = r0 - c.track_samples, r0 + c.track_samples, rate0[q]
+                lo_lag, hi_lag, rate = r0 - ts, r0 + ts, rate0[q]
             elif slow:
                 continue
             else:
                 lo_lag = math.floor(d / (v_odo * (1 + c.search)) / dt)
                 hi_lag = math.ceil(d / (v_odo * max(1 - c.search, 0.1)) / dt)
                 rate = 0.0
-            lo_lag, hi_lag = max(lo_lag, 1), min(hi_lag, self.n_maxlag)
-            if hi_lag <= lo_lag:                               # no window (standstill, a gap): nothing to measure
+            if lo_lag < 1:
+                lo_lag = 1
+            if hi_lag > n_max_lag:
+                hi_lag = n_max_lag
+            if hi_lag - lo_lag < 2 or not ok_rear[j]:          # no window (standstill, a gap), an invalid rear
                 continue
             k0, k1 = math.ceil(a - rate * (a - p_c)), math.floor(end - rate * (end - p_c))
-            if k1 - k0 + 1 < 2:
-                continue
             f0, f1 = k0 - hi_lag, k1 - lo_lag + 1
-            if hi_lag - lo_lag < 2 or f0 - h < 0 or f1 - h > n_sig or st[f0 - h] < t0:
+            if k1 - k0 + 1 < 2 or f0 - h < 0 or f1 - h > n_sig or st[f0 - h] < t0:
                 continue
-            if not (ok_rear[j] and (bad is None or bad[f1 - h, i] - bad[f0 - h, i] == 0)):
+            if bad is not None and bad[f1 - h, i] - bad[f0 - h, i] != 0:
                 continue
-            jobs.append((q, i, j, k0, k1, f0, hi_lag, hi_lag - lo_lag, rate, has[q], lag0[q]))
+            jobs.append((q, i, j, k0, k1, f0, hi_lag, hi_lag - lo_lag))
+            rates.append(rate)
         if not jobs:
             return None
-        spans = [jb[7] for jb in jobs]
-        groups = [jobs] if min(spans) == max(spans) else \
-            [[jb for jb in jobs if jb[7] == s_] for s_ in sorted(set(spans))]
-        rows = []
-        for grp in groups:                                     # as many lags: one batch (the tracked pairs)
-            rows += self._correlate(grp, sig, a, end, p_c, dt)
+        if all(jb[7] == jobs[0][7] for jb in jobs):
+            rows = self._correlate(jobs, rates, has, lag0, sig, a, end, p_c, dt)
+        else:                                                  # as many lags: one batch (the tracked pairs)
+            rows = []
+            for s_ in sorted({jb[7] for jb in jobs}):
+                sel = [n for n, jb in enumerate(jobs) if jb[7] == s_]
+                rows += self._correlate([jobs[n] for n in sel], [rates[n] for n in sel], has, lag0, sig, a, end,
+                                        p_c, dt)
+            rows.sort(key=lambda r: r[0])
         if not rows:
             return None
-        if len(groups) > 1:
-            rows.sort(key=lambda r: r[0])
         t_a, t_b = (self._st[a] - self.t0) * 1e-9, (self._st[end] - self.t0) * 1e-9
         return np.array([(t_a, t_b, tau, rate, d) for _, tau, rate, d in rows])
 
-    def _correlate(self, grp: list, sig: np.ndarray, a: int, end: int, p_c: float, dt: float) -> list:
+    def _correlate(self, grp: list, rates: list, had: list, lags: list, sig: np.ndarray, a: int, end: int,
+                   p_c: float, dt: float) -> list:
         """Pearson correlation of a batch of pairs (``_measure``'s jobs: pair q, front wheel i, rear j,
-        the rear sampled at k0…k1 warped by ``rate``, the front from sample f0 on, lags hi…hi − span)
-        over as many lags: the peak, refined by a parabola, tracked and kept where it is clear
-        (module docstring). The peaks kept as (pair, τ s, rate, baseline m)."""
-        cols = np.array([g[:9] for g in grp])
-        q, i, j, k0, k1, f0, hi = cols[:, :7].T.astype(np.int64)
-        rate = cols[:, 8]
+        the rear sampled at k0…k1 warped by ``rates``, the front from sample f0 on, lags hi…hi − span;
+        ``had``, ``lags``: the tracks before) over as many lags: the peak, refined by a parabola,
+        tracked and kept where it is clear (module docstring). The peaks kept as (pair, τ s, rate,
+        baseline m)."""
+        q, i, j, k0, k1, f0, hi, _ = np.array(grp, np.int64).T
+        rate = np.array(rates)
         span = grp[0][7]
         c = self.cfg
         h = c.diff_samples
@@ -517,7 +521,7 @@ class ChainageFusion:
         n = k1 - k0 + 1
         n_max = int(n.max())
         # the rear at uk = k0…k1: sample position p = p_c + (uk − p_c) / (1 − rate), linear between samples
-        pos = np.add.outer(k0 - p_c, self._steps_f[:n_max])
+        pos = (k0 - p_c)[:, None] + self._steps_f[:n_max]
         pos /= (1.0 - rate)[:, None]
         pos += p_c
         pos -= a
@@ -534,7 +538,7 @@ class ChainageFusion:
         rear -= x0
         rear *= w
         rear += x0
-        if (n == n_max).all():
+        if n.min() == n_max:
             rear -= (rear.sum(axis=1) / n)[:, None]
         else:                                                  # shorter windows: zero beyond their end
             beyond = self._steps[:n_max] >= n[:, None]
@@ -542,13 +546,13 @@ class ChainageFusion:
             rear -= (rear.sum(axis=1) / n)[:, None]
             np.copyto(rear, 0.0, where=beyond)
         # the front from f0 on, and its sums and sums of squares over each lag's window (running sums)
-        s0 = f0 - h
-        at = s0[:, None] * nw + i[:, None] + self._steps_nw[:n_max + span]
+        base = (f0 - h) * nw + i
+        at = base[:, None] + self._steps_nw[:n_max + span]
         np.minimum(at, sig.size - 1, out=at)
         front = sig.reshape(-1).take(at)
         view = np.ndarray((q.size, span + 1, n_max), float, front, 0, (front.strides[0], 8, 8))
         num = np.einsum("pkn,pn->pk", view, rear)                                  # index k ↔ lag hi − k
-        lo_at = (s0[:, None] + self._steps[:span + 1]) * nw + i[:, None]
+        lo_at = base[:, None] + self._steps_nw[:span + 1]
         hi_at = lo_at + (n * nw)[:, None]
         c1, c2 = self._csum
         f1 = c1.take(hi_at) - c1.take(lo_at)
@@ -556,18 +560,19 @@ class ChainageFusion:
         rho = num / np.sqrt(np.maximum(var_f * np.einsum("pn,pn->p", rear, rear)[:, None], 1e-300))
         out = []
         c_rate = self._every * c.cell_s * self.fs                 # samples between two measurement points
-        for (q_, _, _, _, _, _, hi_, _, rate_, had, lag0), rr, k in zip(grp, rho.tolist(), rho.argmax(axis=1).tolist()):
+        min_corr, has, lag_now, rate_now, pairs = c.min_corr, self._trk_has, self._trk_lag, self._trk_rate, self.pairs
+        for (q_, _, _, _, _, _, hi_, _), rate_, rr, k in zip(grp, rates, rho.tolist(), rho.argmax(axis=1).tolist()):
             y1 = rr[k]
-            if y1 < c.min_corr or k == 0 or k == span:
+            if y1 < min_corr or k == 0 or k == span:
                 self.rejected += 1
                 continue
             y0, y2 = rr[k - 1], rr[k + 1]
             den = y0 - 2 * y1 + y2
             frac = 0.5 * (y0 - y2) / den if den < 0 else 0.0
             lag = hi_ - k - frac
-            self._trk_has[q_], self._trk_lag[q_] = True, lag
-            self._trk_rate[q_] = min(max((lag - lag0) / c_rate, -0.1), 0.1) if had else 0.0
-            out.append((q_, lag * dt, rate_, self.pairs[q_][2]))
+            rate_now[q_] = min(max((lag - lags[q_]) / c_rate, -0.1), 0.1) if had[q_] else 0.0
+            has[q_], lag_now[q_] = True, lag
+            out.append((q_, lag * dt, rate_, pairs[q_][2]))
         return out
 
     def _add_measurements(self, rows: np.ndarray) -> None:
@@ -615,17 +620,17 @@ class ChainageFusion:
         v = np.diff(q) / (np.diff(edges) * 1e-9)
         return np.where((edges[1:] <= self._odo.t[-1]) & (edges[:-1] >= self._odo.t[0]), v, np.nan)
 
-    def _smoothness(self, n: int, n_prev: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _smoothness(self, n: int, n_prev: int) -> tuple:
         """The speed's second differences over n_prev final cells and n open ones: their
         information matrix on the open cells, and the maps from the final cells' speeds to the
-        right-hand side (the same for every fit of that size: kept)."""
+        right-hand side, and the diagonal's flat indices (the same for every fit of that size: kept)."""
         key = (n, n_prev)
         if key not in self._smooth:
             rows = n + n_prev
             D = (np.eye(rows, k=0) - 2 * np.eye(rows, k=1) + np.eye(rows, k=2))[:max(rows - 2, 0)]
             D_open = D[:, n_prev:]
             ws = np.full(D.shape[0], self.cfg.smooth_mps ** -2)
-            self._smooth[key] = (D_open.T @ (D_open * ws[:, None]), D[:, :n_prev], D_open.T, ws)
+            self._smooth[key] = (D_open.T @ (D_open * ws[:, None]), D[:, :n_prev], D_open.T, ws, np.arange(n) * (n + 1))
         return self._smooth[key]
 
     def _solve(self, final_upto: int | None) -> None:
@@ -652,26 +657,30 @@ class ChainageFusion:
         prior = v_odo / k_hat                                  # the odometry, scaled
         sp = np.maximum(c.odom_sigma_rel * np.abs(prior), 0.05) ** -2
         known = np.isfinite(prior)                             # beyond the odometry: a faint pull to the last speed
-        fill = self.cell_v_mps[-1] if first else float(np.nanmean(prior)) if known.any() else 0.0
-        prior, sp = np.where(known, prior, fill), np.where(known, sp, 1e-6)
+        if not known.all():
+            fill = self.cell_v_mps[-1] if first else float(np.nanmean(prior)) if known.any() else 0.0
+            prior, sp = np.where(known, prior, fill), np.where(known, sp, 1e-6)
         # smoothness: second differences, the first ones against the last final cells
         prev = self.cell_v_mps[-2:].tolist()
-        S, D_prev, D_open_T, ws = self._smoothness(n, len(prev))
+        S, D_prev, D_open_T, ws, diag = self._smoothness(n, len(prev))
         dz = -D_prev @ np.array(prev) if prev else np.zeros(D_prev.shape[0])
         lam_S = self._lam[:n, :n] + S
         rhs = self._eta[:n] + D_open_T @ (ws * dz)
-        hub = np.ones(n)
-        diag = np.arange(n) * (n + 1)
+        lam_diag = lam_S.flat[diag]
+        M, wp, hub = lam_S, sp, None                           # the first pass: every Huber weight 1 (sp · 1)
         for _ in range(8):                                     # IRLS: Huber on the odometry residuals
-            wp = sp * hub
-            M = lam_S.copy()
-            M.flat[diag] += wp
+            M.flat[diag] = lam_diag + wp
             v = np.linalg.solve(M, rhs + wp * prior)
             res = np.abs(v - prior) * np.sqrt(sp)
+            if hub is None:
+                if not (res > c.huber).any():                  # every weight stays 1: converged
+                    break
+                hub = np.ones(n)
             new = np.where(res > c.huber, c.huber / np.maximum(res, 1e-12), 1.0)
             if np.all(np.abs(new - hub) <= 1e-6 + 1e-3 * np.abs(hub)):     # np.allclose(new, hub, 1e-3, 1e-6)
                 break
             hub = new
+            wp = sp * hub
         k = n if final_upto is None else final_upto - first + 1
         cum = self._cum[-1]
         for vi, vo, nm in zip(v[:k].tolist(), v_odo[:k].tolist(), self._cnt[:k].tolist()):
