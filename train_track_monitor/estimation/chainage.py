@@ -89,12 +89,14 @@ def _after(first, x: np.ndarray) -> np.ndarray:
 
 
 class _Columns:
-    """Parallel 1-D arrays appended at the end and dropped from the front, amortised O(1) a
-    message (the odometry and the queue of messages to release); each column is an attribute."""
+    """Parallel arrays appended at the end and dropped from the front, amortised O(1) a message
+    (the odometry, the queue of messages to release, the wheels' signals); each column is an
+    attribute. A column is a dtype, or (dtype, width) for rows of that many."""
 
     def __init__(self, **dtypes):
         self._names = list(dtypes)
-        self._a = {k: np.zeros(64, dt) for k, dt in dtypes.items()}
+        self._a = {k: np.zeros((64, *dt[1:]) if isinstance(dt, tuple) else 64, dt[0] if isinstance(dt, tuple) else dt)
+                   for k, dt in dtypes.items()}
         self._lo = self._hi = 0
         self._views()
 
@@ -106,10 +108,10 @@ class _Columns:
         return self._hi - self._lo
 
     def _room(self, n: int) -> None:
-        if self._hi + n > self._a[self._names[0]].size:
+        if self._hi + n > self._a[self._names[0]].shape[0]:
             live = self._hi - self._lo
             for k, a in self._a.items():
-                new = np.zeros(max(64, 2 * (live + n)), a.dtype)
+                new = np.zeros((max(64, 2 * (live + n)), *a.shape[1:]), a.dtype)
                 new[:live] = a[self._lo:self._hi]
                 self._a[k] = new
             self._lo, self._hi = 0, live
@@ -183,7 +185,12 @@ class ChainageFusion:
         self._wpts = np.arange(WINDOW_POINTS) + 0.5
         self._steps = np.arange(self.n_win + self.n_maxlag + 1)
         self._steps_f, self._steps_nw = self._steps.astype(float), self._steps * self.n_wheels
-        self._csum = (np.zeros(0), np.zeros(0))          # running sums of the signals and their squares
+        # the running sums of the signals and their squares: of the front wheels only (column _fcol[i])
+        self._fronts = np.unique(self._pi)
+        self._fcol = np.zeros(self.n_wheels, np.int64)
+        self._fcol[self._fronts] = np.arange(self._fronts.size)
+        self._steps_nf = self._steps * self._fronts.size
+        self._csum = (np.zeros(0), np.zeros(0))
         self.measurements = 0
         self.rejected = 0
         self.fixes = 0
@@ -196,9 +203,8 @@ class ChainageFusion:
     # ------------------------------------------------------------- inputs
     def reset_signals(self) -> None:
         """Forget the wheels' signals (a filter restart); odometry, cells and scale stay."""
-        self._st = np.zeros(0, np.int64)
-        self._sr = np.zeros((0, self.n_wheels))
-        self._sv = np.zeros((0, self.n_wheels), bool)
+        self._sig = _Columns(t=np.int64, r=(float, self.n_wheels), v=(bool, self.n_wheels))
+        self._st, self._sr, self._sv = self._sig.t, self._sig.r, self._sig.v
         # each pair's track: whether its last search found the peak, that lag (samples) and its drift rate
         self._trk_has = [False] * len(self.pairs)
         self._trk_lag = [0.0] * len(self.pairs)
@@ -280,9 +286,8 @@ class ChainageFusion:
                     ) -> list[tuple[int, float, float]]:
         """Per-wheel roughness estimates (L × wheels, m) at their stamps; returns corrected odometry now final."""
         if np.size(stamps_ns):
-            self._st = np.concatenate([self._st, np.asarray(stamps_ns, np.int64)])
-            self._sr = np.vstack([self._sr, r_m])
-            self._sv = np.vstack([self._sv, valid])
+            self._sig.extend(stamps_ns, r_m, valid)
+            self._st, self._sr, self._sv = self._sig.t, self._sig.r, self._sig.v
             self._advance()
             if self.t0 is None:
                 self._trim()
@@ -415,27 +420,29 @@ class ChainageFusion:
         sig = self._sr[h:] - self._sr[:-h]                 # r(t) − r(t − h); sig[k] belongs to sample k + h
         ok = self._sv[h:] & self._sv[:-h]
         bad = None if ok.all() else np.vstack([np.zeros((1, ok.shape[1]), np.int64), np.cumsum(~ok, axis=0)])
-        csum = np.zeros((2, sig.shape[0] + 1, sig.shape[1]))
-        np.cumsum(sig, axis=0, out=csum[0, 1:])
-        np.cumsum(sig * sig, axis=0, out=csum[1, 1:])
+        front = sig[:, self._fronts] if self._fronts.size < self.n_wheels else sig
+        csum = np.zeros((2, sig.shape[0] + 1, front.shape[1]))
+        np.cumsum(front, axis=0, out=csum[0, 1:])
+        np.cumsum(front * front, axis=0, out=csum[1, 1:])
         self._csum = (csum[0].reshape(-1), csum[1].reshape(-1))
         end = np.searchsorted(st, t_end, side="right") - 1
         a = end - self.n_win + 1
         full = (a >= 0) & (end > a) & (end < st.size)       # no full window: a slow rate, the start
-        ai, ei = np.clip(a, 0, st.size - 1), np.clip(end, 0, st.size - 1)
+        ai, ei = np.minimum(np.maximum(a, 0), st.size - 1), np.minimum(np.maximum(end, 0), st.size - 1)
         dt = (st[ei] - st[ai]) * 1e-9 / (end - a)
         full &= ~(np.abs(dt * self.fs - 1.0) > 0.01)       # a hole inside the window
         xi = self._xi(np.concatenate([st[ai], st[ei]]))
         with np.errstate(divide="ignore", invalid="ignore"):     # the points without a full window: unused
             v_odo = (xi[ms.size:] - xi[:ms.size]) / ((end - a) * dt)
         if bad is None:
-            rear_ok = np.ones((ms.size, self.n_wheels), bool)
+            rear_ok = [[True] * self.n_wheels] * ms.size
         else:
-            rear_ok = bad[np.clip(end + 1 - h, 0, None)] - bad[np.where(full, a - h, 0)] == 0
+            rear_ok = (bad[np.maximum(end + 1 - h, 0)] - bad[np.where(full, a - h, 0)] == 0).tolist()
         found = []                                         # measurements not yet in the normal equations
-        for p, m in enumerate(ms.tolist()):
-            if full[p]:
-                rows = self._measure(int(a[p]), int(end[p]), float(dt[p]), v_odo[p], rear_ok[p], sig, bad)
+        for p, (m, full_p, a_p, end_p, dt_p, v_p) in enumerate(zip(ms.tolist(), full.tolist(), a.tolist(),
+                                                                   end.tolist(), dt.tolist(), v_odo.tolist())):
+            if full_p:
+                rows = self._measure(a_p, end_p, dt_p, v_p, rear_ok[p], sig, bad)
                 if rows is not None:
                     found.append(rows)
             self._next_point = m + self._every
@@ -447,7 +454,7 @@ class ChainageFusion:
         if found:
             self._add_measurements(np.concatenate(found) if len(found) > 1 else found[0])
 
-    def _measure(self, a: int, end: int, dt: float, v_odo: float, rear_ok: np.ndarray, sig: np.ndarray,
+    def _measure(self, a: int, end: int, dt: float, v_odo: float, rear_ok: list, sig: np.ndarray,
                  bad: np.ndarray | None) -> np.ndarray | None:
         """Correlate every pair over the rear window a…end (sample indices; ``sig``: the differenced
         signals, ``bad`` the running count of their invalid samples per wheel, None when all are
@@ -459,7 +466,7 @@ class ChainageFusion:
         has, lag0, rate0 = self._trk_has, self._trk_lag, self._trk_rate
         self._trk_has = [False] * len(has)                     # every track is taken: kept where found again
         slow = bool(v_odo < c.min_speed_mps)
-        v_odo, st, t0, n_sig, ok_rear = float(v_odo), self._st, self.t0, sig.shape[0], rear_ok.tolist()
+        st, t0, n_sig, ok_rear = self._st, self.t0, sig.shape[0], rear_ok
         # each pair's search: lags lo…hi (d / v_odo ± search the first time, then ± track_samples around
         # its last lag), and the rear window on the warped time u = p − rate·(p − p_c) (the delay drifts
         # across the window when the speed changes, braking: the rear sample p meets the front at
@@ -552,8 +559,8 @@ class ChainageFusion:
         front = sig.reshape(-1).take(at)
         view = np.ndarray((q.size, span + 1, n_max), float, front, 0, (front.strides[0], 8, 8))
         num = np.einsum("pkn,pn->pk", view, rear)                                  # index k ↔ lag hi − k
-        lo_at = base[:, None] + self._steps_nw[:span + 1]
-        hi_at = lo_at + (n * nw)[:, None]
+        lo_at = ((f0 - h) * self._fronts.size + self._fcol[i])[:, None] + self._steps_nf[:span + 1]
+        hi_at = lo_at + (n * self._fronts.size)[:, None]
         c1, c2 = self._csum
         f1 = c1.take(hi_at) - c1.take(lo_at)
         var_f = (c2.take(hi_at) - c2.take(lo_at)) - f1 ** 2 / n[:, None]
@@ -592,7 +599,9 @@ class ChainageFusion:
         first = len(self.cell_v_mps)
         if c0 < first:                                    # final cells are known: to the right-hand side
             k = min(first - c0, A.shape[1])
-            known = np.array([self.cell_v_mps[i] if i >= 0 else 0.0 for i in range(c0, c0 + k)])
+            known = np.frombuffer(self.cell_v_mps[max(c0, 0):max(c0 + k, 0)])
+            if known.size < k:                            # before cell 0: no speed
+                known = np.concatenate([np.zeros(k - known.size), known])
             d = d - A[:, :k] @ known
             A, c0 = A[:, k:], c0 + k
             if not A.shape[1]:
@@ -818,7 +827,8 @@ class ChainageFusion:
         if self.t0 is None:                              # no odometry yet: only the newest can ever be used
             keep = self.n_win + self.n_maxlag + self.cfg.diff_samples + 8
             if self._st.size > keep:
-                self._st, self._sr, self._sv = self._st[-keep:], self._sr[-keep:], self._sv[-keep:]
+                self._sig.drop(self._st.size - keep)
+                self._st, self._sr, self._sv = self._sig.t, self._sig.r, self._sig.v
             return
         if self._next_point is None:
             return
@@ -828,7 +838,8 @@ class ChainageFusion:
         first = int(self._st.searchsorted(self._cell_start(self._next_point), side="right")) - need
         drop = min(first, self._st.size)
         if drop > 0:
-            self._st, self._sr, self._sv = self._st[drop:], self._sr[drop:], self._sv[drop:]
+            self._sig.drop(drop)
+            self._st, self._sr, self._sv = self._sig.t, self._sig.r, self._sig.v
         ot = self._odo.t
         if ot.size > 4:
             last = int(ot[-1])
