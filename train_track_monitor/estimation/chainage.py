@@ -190,6 +190,7 @@ class ChainageFusion:
         self._fcol = np.zeros(self.n_wheels, np.int64)
         self._fcol[self._fronts] = np.arange(self._fronts.size)
         self._steps_nf = self._steps * self._fronts.size
+        self._fcol_l = self._fcol.tolist()
         self._csum = (np.zeros(0), np.zeros(0))
         self.measurements = 0
         self.rejected = 0
@@ -472,6 +473,7 @@ class ChainageFusion:
         # across the window when the speed changes, braking: the rear sample p meets the front at
         # p − L − rate·(p − p_c); resampled once on u, the lags L are whole samples again)
         jobs, rates = [], []
+        nw, nf, fcol = self.n_wheels, self._fronts.size, self._fcol_l
         for q, (i, j, d) in enumerate(self.pairs):
             if has[q]:
                 r0 = round(lag0[q])
@@ -490,20 +492,23 @@ class ChainageFusion:
                 continue
             k0, k1 = math.ceil(a - rate * (a - p_c)), math.floor(end - rate * (end - p_c))
             f0, f1 = k0 - hi_lag, k1 - lo_lag + 1
-            if k1 - k0 + 1 < 2 or f0 - h < 0 or f1 - h > n_sig or st[f0 - h] < t0:
+            s0, n = f0 - h, k1 - k0 + 1
+            if n < 2 or s0 < 0 or f1 - h > n_sig or st[s0] < t0:
                 continue
-            if bad is not None and bad[f1 - h, i] - bad[f0 - h, i] != 0:
+            if bad is not None and bad[f1 - h, i] - bad[s0, i] != 0:
                 continue
-            jobs.append((q, i, j, k0, k1, f0, hi_lag, hi_lag - lo_lag))
-            rates.append(rate)
+            # the batch's columns: pair, lags hi … hi − span, the rear's length and wheel, where the
+            # front starts in the signals and in their running sums; and the rear's start u − p_c, 1 − rate
+            jobs.append((q, hi_lag, hi_lag - lo_lag, n, j, s0 * nw + i, s0 * nf + fcol[i], n * nf))
+            rates.append((rate, k0 - p_c, 1.0 - rate))
         if not jobs:
             return None
-        if all(jb[7] == jobs[0][7] for jb in jobs):
+        if all(jb[2] == jobs[0][2] for jb in jobs):
             rows = self._correlate(jobs, rates, has, lag0, sig, a, end, p_c, dt)
         else:                                                  # as many lags: one batch (the tracked pairs)
             rows = []
-            for s_ in sorted({jb[7] for jb in jobs}):
-                sel = [n for n, jb in enumerate(jobs) if jb[7] == s_]
+            for s_ in sorted({jb[2] for jb in jobs}):
+                sel = [n for n, jb in enumerate(jobs) if jb[2] == s_]
                 rows += self._correlate([jobs[n] for n in sel], [rates[n] for n in sel], has, lag0, sig, a, end,
                                         p_c, dt)
             rows.sort(key=lambda r: r[0])
@@ -514,26 +519,25 @@ class ChainageFusion:
 
     def _correlate(self, grp: list, rates: list, had: list, lags: list, sig: np.ndarray, a: int, end: int,
                    p_c: float, dt: float) -> list:
-        """Pearson correlation of a batch of pairs (``_measure``'s jobs: pair q, front wheel i, rear j,
-        the rear sampled at k0…k1 warped by ``rates``, the front from sample f0 on, lags hi…hi − span;
-        ``had``, ``lags``: the tracks before) over as many lags: the peak, refined by a parabola,
-        tracked and kept where it is clear (module docstring). The peaks kept as (pair, τ s, rate,
-        baseline m)."""
-        q, i, j, k0, k1, f0, hi, _ = np.array(grp, np.int64).T
-        rate = np.array(rates)
-        span = grp[0][7]
+        """Pearson correlation of a batch of pairs (``_measure``'s jobs: pair q, lags hi … hi − span,
+        the rear's n samples of wheel j from k0 on warped by its rate, the front's start in the
+        signals and in their running sums; ``rates``: rate, k0 − p_c, 1 − rate; ``had``, ``lags``: the
+        tracks before) over as many lags: the peak, refined by a parabola, tracked and kept where
+        it is clear (module docstring). The peaks kept as (pair, τ s, rate, baseline m)."""
+        _, _, _, n, j, base, c_base, n_nf = np.array(grp, np.int64).T
+        geo = np.array(rates)
+        span = grp[0][2]
         c = self.cfg
         h = c.diff_samples
         nw = self.n_wheels
-        n = k1 - k0 + 1
         n_max = int(n.max())
-        # the rear at uk = k0…k1: sample position p = p_c + (uk − p_c) / (1 − rate), linear between samples
-        pos = (k0 - p_c)[:, None] + self._steps_f[:n_max]
-        pos /= (1.0 - rate)[:, None]
+        # the rear at uk = k0…k1: sample position p = p_c + (uk − p_c) / (1 − rate), linear between
+        # samples; p ≥ a up to rounding (k0 ≥ a − rate·(a − p_c)): the index truncated is ≥ 0
+        pos = geo[:, 1:2] + self._steps_f[:n_max]
+        pos /= geo[:, 2:3]
         pos += p_c
         pos -= a
-        i0 = pos.astype(np.int64)                              # floor where it matters (clipped at 0)
-        np.maximum(i0, 0, out=i0)
+        i0 = pos.astype(np.int64)
         np.minimum(i0, self.n_win - 2, out=i0)
         w = pos - i0
         i0 *= nw
@@ -552,15 +556,14 @@ class ChainageFusion:
             np.copyto(rear, 0.0, where=beyond)
             rear -= (rear.sum(axis=1) / n)[:, None]
             np.copyto(rear, 0.0, where=beyond)
-        # the front from f0 on, and its sums and sums of squares over each lag's window (running sums)
-        base = (f0 - h) * nw + i
+        # the front, and its sums and sums of squares over each lag's window (running sums)
         at = base[:, None] + self._steps_nw[:n_max + span]
         np.minimum(at, sig.size - 1, out=at)
         front = sig.reshape(-1).take(at)
-        view = np.ndarray((q.size, span + 1, n_max), float, front, 0, (front.strides[0], 8, 8))
+        view = np.ndarray((n.size, span + 1, n_max), float, front, 0, (front.strides[0], 8, 8))
         num = np.einsum("pkn,pn->pk", view, rear)                                  # index k ↔ lag hi − k
-        lo_at = ((f0 - h) * self._fronts.size + self._fcol[i])[:, None] + self._steps_nf[:span + 1]
-        hi_at = lo_at + (n * self._fronts.size)[:, None]
+        lo_at = c_base[:, None] + self._steps_nf[:span + 1]
+        hi_at = lo_at + n_nf[:, None]
         c1, c2 = self._csum
         f1 = c1.take(hi_at) - c1.take(lo_at)
         var_f = (c2.take(hi_at) - c2.take(lo_at)) - f1 ** 2 / n[:, None]
@@ -568,7 +571,7 @@ class ChainageFusion:
         out = []
         c_rate = self._every * c.cell_s * self.fs                 # samples between two measurement points
         min_corr, has, lag_now, rate_now, pairs = c.min_corr, self._trk_has, self._trk_lag, self._trk_rate, self.pairs
-        for (q_, _, _, _, _, _, hi_, _), rate_, rr, k in zip(grp, rates, rho.tolist(), rho.argmax(axis=1).tolist()):
+        for (q_, hi_, *_), (rate_, *_), rr, k in zip(grp, rates, rho.tolist(), rho.argmax(axis=1).tolist()):
             y1 = rr[k]
             if y1 < min_corr or k == 0 or k == span:
                 self.rejected += 1
@@ -695,7 +698,7 @@ class ChainageFusion:
         for vi, vo, nm in zip(v[:k].tolist(), v_odo[:k].tolist(), self._cnt[:k].tolist()):
             self.cell_v_mps.append(vi)
             self.cell_v_odo_mps.append(vo)
-            if nm > 0 and vi > c.min_speed_mps and np.isfinite(vo):
+            if nm > 0 and vi > c.min_speed_mps and math.isfinite(vo):
                 self._ratios.append(vo / vi)                   # scale(): kept as the cells freeze
                 self._keep_recent(vo / vi)
             cum = cum + vi * c.cell_s
