@@ -1,16 +1,17 @@
 """Benchmark: the cost of chainage from the data (estimation/chainage.py) per second of data (issue 15).
 
     python bench/chainage_speed.py [--scenario T2] [--duration 60] [--seed 2] [--repeat 3] [--measure-cells 1 2 4]
+    python bench/chainage_speed.py --bag BAG [--track YAML] [--repeat 3]
 
-Runs the scenario through ``estimate``'s driver once, recording what the ChainageFusion gets
+Runs the scenario (or a recorded bag, ``--bag``) through ``estimate``'s driver once, recording what the ChainageFusion gets
 (the odometry in the batches the offline driver gives, the wheels' roughness estimates as the
 filter releases them), then replays that into fresh ChainageFusions:
 
 - offline: the batches as recorded (``add_odometry_many``, ``add_signals`` of 500 samples);
 - node: one odometry message at a time and 50 samples at a time, as ``estimator_node`` feeds it.
 
-Prints the CPU time of each (best of ``--repeat``) in ms per second of data and as a real-time
-factor, the measurement points, and the largest difference between the two replays' corrected
+Prints the CPU time of each (best of ``--repeat``) in ms per second of data, in CPU-s per hour of
+data and as a real-time factor, the measurement points, and the largest difference between the two replays' corrected
 chainage (the node must equal ``estimate`` to 1e-9 m) and scale error. ``--measure-cells``: the
 offline replay's cost at other measurement cadences (ChainageConfig.measure_cells), the same data.
 """
@@ -26,17 +27,29 @@ from train_track_monitor.estimation.chainage import ChainageFusion
 from train_track_monitor.estimation.setup import build_estimator
 from train_track_monitor.model.modal import default_modes
 from train_track_monitor.pipeline.estimate import feed_recording
-from train_track_monitor.pipeline.recording import Recording
+from train_track_monitor.pipeline.recording import Recording, load_recording
 from train_track_monitor.sim.scenarios import SCENARIOS, simulate_scenario
 
 
 def record(name: str, seed: int, duration_s: float) -> tuple[tuple, list, float]:
-    """The fusion's constructor arguments and every call it got in one offline run."""
+    """The fusion's constructor arguments and every call it got in one offline run of a scenario."""
     scn = SCENARIOS[name]
     res = simulate_scenario(scn, seed=seed, duration_s=duration_s)
     track = scn.estimator_track or None
     _, est, _ = build_estimator(None, None if scn.estimator_model == "full" else default_modes(track), res.fs_Hz,
                                 track=track)
+    return record_run(est, Recording.from_run(res))
+
+
+def record_bag(bag: str, track: str | None) -> tuple[tuple, list, float]:
+    """The same for a recorded bag (the reference vehicle, the default model for the track)."""
+    rec = load_recording(bag)
+    _, est, _ = build_estimator(None, default_modes(track), rec.fs_Hz, track=track)
+    return record_run(est, rec)
+
+
+def record_run(est, rec: Recording) -> tuple[tuple, list, float]:
+    """Feed a recording to an estimator as ``estimate``'s driver does, keeping every call its fusion gets."""
     chain = est.chain
     calls: list = []
     many, signals = chain.add_odometry_many, chain.add_signals
@@ -51,10 +64,10 @@ def record(name: str, seed: int, duration_s: float) -> tuple[tuple, list, float]
         return signals(t, r, valid)
 
     chain.add_odometry_many, chain.add_signals = add_odometry_many, add_signals
-    feed_recording(Recording.from_run(res), est)
+    feed_recording(rec, est)
     args = (est.delay, ["left" if j in est.left else "right" for j in range(len(est.delay))], 1.0 / est.model.dt,
             est.cfg.chainage)
-    return args, calls, float(res.t_s[-1] - res.t_s[0])
+    return args, calls, float(rec.stamps_ns[-1] - rec.stamps_ns[0]) * 1e-9
 
 
 def replay(args: tuple, calls: list, node: bool) -> tuple[float, ChainageFusion]:
@@ -84,13 +97,16 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--measure-cells", type=int, nargs="*", default=[],
                     help="also replay offline with these measurement cadences (cells), to compare the cost")
+    ap.add_argument("--bag", help="a recorded bag in place of the scenario (e.g. /tmp/speed5/bags/s5_block_600s)")
+    ap.add_argument("--track", help="with --bag: the track YAML estimate is given (e.g. config/track_ballasted.yaml)")
     a = ap.parse_args()
-    args, calls, dur = record(a.scenario, a.seed, a.duration)
+    args, calls, dur = record_bag(a.bag, a.track) if a.bag else record(a.scenario, a.seed, a.duration)
+    label = a.bag.rstrip("/").split("/")[-1] if a.bag else a.scenario
     for n in a.measure_cells:
         alt = (*args[:3], dataclasses.replace(args[3], measure_cells=n))
         runs = [replay(alt, calls, False) for _ in range(a.repeat)]
         best = min(r[0] for r in runs)
-        print(f"{a.scenario} {dur:.0f} s, offline, measure_cells {n}: {1e3 * best / dur:6.2f} ms CPU per s of data "
+        print(f"{label} {dur:.0f} s, offline, measure_cells {n}: {1e3 * best / dur:6.2f} ms CPU per s of data "
               f"(RTF {dur / best:6.0f}), {runs[0][1].measurements} measurements, "
               f"scale error {runs[0][1].scale_error():+.6%}")
     out = {}
@@ -98,8 +114,9 @@ def main() -> None:
         runs = [replay(args, calls, mode == "node") for _ in range(a.repeat)]
         best = min(r[0] for r in runs)
         out[mode] = runs[0][1]
-        print(f"{a.scenario} {dur:.0f} s, {mode:7s}: {1e3 * best / dur:6.2f} ms CPU per s of data "
-              f"(RTF {dur / best:6.0f}), {out[mode].measurements} measurements, {out[mode].rejected} rejected")
+        print(f"{label} {dur:.0f} s, {mode:7s}: {1e3 * best / dur:6.2f} ms CPU per s of data "
+              f"({3600 * best / dur:5.2f} CPU-s per data hour, RTF {dur / best:6.0f}), "
+              f"{out[mode].measurements} measurements, {out[mode].rejected} rejected")
     ro, rn = (np.array(c.released_log, float) for c in (out["offline"], out["node"]))
     same = ro.shape == rn.shape and np.array_equal(ro[:, 0], rn[:, 0])
     diff = float(np.max(np.abs(ro[:, 1] - rn[:, 1]))) if same else float("nan")
