@@ -503,27 +503,26 @@ class ChainageFusion:
             rates.append((rate, k0 - p_c, 1.0 - rate))
         if not jobs:
             return None
+        t_ab = ((st[a] - t0) * 1e-9, (st[end] - t0) * 1e-9)   # the rear window's ends, s
         if all(jb[2] == jobs[0][2] for jb in jobs):
-            rows = self._correlate(jobs, rates, has, lag0, sig, a, end, p_c, dt)
+            rows = self._correlate(jobs, rates, has, lag0, sig, a, end, p_c, dt, t_ab)
         else:                                                  # as many lags: one batch (the tracked pairs)
             rows = []
             for s_ in sorted({jb[2] for jb in jobs}):
                 sel = [n for n, jb in enumerate(jobs) if jb[2] == s_]
                 rows += self._correlate([jobs[n] for n in sel], [rates[n] for n in sel], has, lag0, sig, a, end,
-                                        p_c, dt)
+                                        p_c, dt, t_ab)
             rows.sort(key=lambda r: r[0])
-        if not rows:
-            return None
-        t_a, t_b = (self._st[a] - self.t0) * 1e-9, (self._st[end] - self.t0) * 1e-9
-        return np.array([(t_a, t_b, tau, rate, d) for _, tau, rate, d in rows])
+        return np.array(rows)[:, 1:] if rows else None
 
     def _correlate(self, grp: list, rates: list, had: list, lags: list, sig: np.ndarray, a: int, end: int,
-                   p_c: float, dt: float) -> list:
+                   p_c: float, dt: float, t_ab: tuple) -> list:
         """Pearson correlation of a batch of pairs (``_measure``'s jobs: pair q, lags hi … hi − span,
         the rear's n samples of wheel j from k0 on warped by its rate, the front's start in the
         signals and in their running sums; ``rates``: rate, k0 − p_c, 1 − rate; ``had``, ``lags``: the
         tracks before) over as many lags: the peak, refined by a parabola, tracked and kept where
-        it is clear (module docstring). The peaks kept as (pair, τ s, rate, baseline m)."""
+        it is clear (module docstring). The peaks kept as (pair, then ``_add_measurements``' row:
+        the rear window's ends ``t_ab``, τ s, rate, baseline m)."""
         _, _, _, n, j, base, c_base, n_nf = np.array(grp, np.int64).T
         geo = np.array(rates)
         span = grp[0][2]
@@ -582,7 +581,7 @@ class ChainageFusion:
             lag = hi_ - k - frac
             rate_now[q_] = min(max((lag - lags[q_]) / c_rate, -0.1), 0.1) if had[q_] else 0.0
             has[q_], lag_now[q_] = True, lag
-            out.append((q_, lag * dt, rate_, pairs[q_][2]))
+            out.append((q_, *t_ab, lag * dt, rate_, pairs[q_][2]))
         return out
 
     def _add_measurements(self, rows: np.ndarray) -> None:
