@@ -162,8 +162,9 @@ class ChainageFusion:
         self._every = max(1, int(c.measure_cells))           # cells between two measurement points
         self._fit_points = max(1, SOLVE_EVERY // self._every)  # measurement points between two fits
         self.t0: int | None = None        # stamp of cell 0's start: the first odometry message
-        # raw odometry: stamps and ξ, the odometry distance, continuous across fixes
-        self._odo = _Columns(t=np.int64, q=float)
+        # raw odometry: stamps (also as s·1e9 since t0, exact: ``_xi``'s abscissa) and ξ, the odometry
+        # distance, continuous across fixes
+        self._odo = _Columns(t=np.int64, tf=float, q=float)
         self._last_sv = (0.0, 0.0)
         # messages not yet released: stamp, chainage, speed, whether a fix
         self._queue = _Columns(t=np.int64, s=float, v=float, fix=bool)
@@ -231,7 +232,7 @@ class ChainageFusion:
         self._last_sv = (float(chainage_m), float(speed_mps))
         if fix and (not self.fix_log or variance_m2 > 0 or self.fix_log[-1][1] > 0):
             self.fix_log.append((float(chainage_m), max(float(variance_m2), 0.0)))
-        odo.append(int(stamp_ns), q)
+        odo.append(int(stamp_ns), float(int(stamp_ns) - self.t0), q)
         self._queue.append(int(stamp_ns), float(chainage_m), float(speed_mps), fix)
         self._advance()
         return self._release(final=False)
@@ -361,12 +362,13 @@ class ChainageFusion:
         return self.t0 + np.rint(c * self.cfg.cell_s * 1e9).astype(np.int64)
 
     def _xi(self, t_ns) -> np.ndarray:
-        ot = self._odo.t
-        return np.interp((np.asarray(t_ns, np.int64) - ot[0]).astype(float), (ot - ot[0]).astype(float), self._odo.q)
+        """ξ at the stamps, linear between messages (the stamps since t0 are whole in float64, so the
+        interpolation is the same whatever the origin)."""
+        return np.interp((np.asarray(t_ns, np.int64) - self.t0).astype(float), self._odo.tf, self._odo.q)
 
     def _append(self, st: np.ndarray, q: np.ndarray, s: np.ndarray, v: np.ndarray, fix: np.ndarray) -> None:
         """Messages kept: the raw odometry and the queue of those to release."""
-        self._odo.extend(st, q)
+        self._odo.extend(st, (st - self.t0).astype(float), q)
         self._queue.extend(st, s, v, fix)
 
     def _log_fixes(self, s: np.ndarray, var: np.ndarray) -> None:
@@ -626,10 +628,11 @@ class ChainageFusion:
 
     def _odom_speed(self, c0: int, n: int) -> np.ndarray:
         """The odometry's mean speed over cells c0 … c0 + n − 1 (m/s)."""
-        edges = self._cell_starts(np.arange(c0, c0 + n + 1))
-        q = self._xi(edges)
+        edges = np.rint(np.arange(c0, c0 + n + 1) * self.cfg.cell_s * 1e9)    # _cell_starts − t0 (ns)
+        tf = self._odo.tf
+        q = np.interp(edges, tf, self._odo.q)
         v = np.diff(q) / (np.diff(edges) * 1e-9)
-        return np.where((edges[1:] <= self._odo.t[-1]) & (edges[:-1] >= self._odo.t[0]), v, np.nan)
+        return np.where((edges[1:] <= tf[-1]) & (edges[:-1] >= tf[0]), v, np.nan)
 
     def _smoothness(self, n: int, n_prev: int) -> tuple:
         """The speed's second differences over n_prev final cells and n open ones: their
