@@ -3,9 +3,9 @@
     python bench/chainage_speed.py [--scenario T2] [--duration 60] [--seed 2] [--repeat 3] [--measure-cells 1 2 4]
     python bench/chainage_speed.py --bag BAG [--track YAML] [--repeat 3]
 
-Runs the scenario (or a recorded bag, ``--bag``) through ``estimate``'s driver once, recording what the ChainageFusion gets
-(the odometry in the batches the offline driver gives, the wheels' roughness estimates as the
-filter releases them), then replays that into fresh ChainageFusions:
+Runs the scenario (or a recorded bag, ``--bag``) through ``estimate``'s driver once, recording what
+the ChainageFusion gets (the odometry in the batches the offline driver gives, the wheels'
+roughness estimates as the filter releases them), then replays that into fresh ChainageFusions:
 
 - offline: the batches as recorded (``add_odometry_many``, ``add_signals`` of 500 samples);
 - node: one odometry message at a time and 50 samples at a time, as ``estimator_node`` feeds it.
