@@ -89,12 +89,14 @@ def _after(first, x: np.ndarray) -> np.ndarray:
 
 
 class _Columns:
-    """Parallel 1-D arrays appended at the end and dropped from the front, amortised O(1) a
-    message (the odometry and the queue of messages to release); each column is an attribute."""
+    """Parallel arrays appended at the end and dropped from the front, amortised O(1) a message
+    (the odometry, the queue of messages to release, the wheels' signals); each column is an
+    attribute. A column is a dtype, or (dtype, width) for rows of that many."""
 
     def __init__(self, **dtypes):
         self._names = list(dtypes)
-        self._a = {k: np.zeros(64, dt) for k, dt in dtypes.items()}
+        self._a = {k: np.zeros((64, *dt[1:]) if isinstance(dt, tuple) else 64, dt[0] if isinstance(dt, tuple) else dt)
+                   for k, dt in dtypes.items()}
         self._lo = self._hi = 0
         self._views()
 
@@ -106,10 +108,10 @@ class _Columns:
         return self._hi - self._lo
 
     def _room(self, n: int) -> None:
-        if self._hi + n > self._a[self._names[0]].size:
+        if self._hi + n > self._a[self._names[0]].shape[0]:
             live = self._hi - self._lo
             for k, a in self._a.items():
-                new = np.zeros(max(64, 2 * (live + n)), a.dtype)
+                new = np.zeros((max(64, 2 * (live + n)), *a.shape[1:]), a.dtype)
                 new[:live] = a[self._lo:self._hi]
                 self._a[k] = new
             self._lo, self._hi = 0, live
@@ -160,8 +162,9 @@ class ChainageFusion:
         self._every = max(1, int(c.measure_cells))           # cells between two measurement points
         self._fit_points = max(1, SOLVE_EVERY // self._every)  # measurement points between two fits
         self.t0: int | None = None        # stamp of cell 0's start: the first odometry message
-        # raw odometry: stamps and ξ, the odometry distance, continuous across fixes
-        self._odo = _Columns(t=np.int64, q=float)
+        # raw odometry: stamps (also as s·1e9 since t0, exact: ``_xi``'s abscissa) and ξ, the odometry
+        # distance, continuous across fixes
+        self._odo = _Columns(t=np.int64, tf=float, q=float)
         self._last_sv = (0.0, 0.0)
         # messages not yet released: stamp, chainage, speed, whether a fix
         self._queue = _Columns(t=np.int64, s=float, v=float, fix=bool)
@@ -183,7 +186,13 @@ class ChainageFusion:
         self._wpts = np.arange(WINDOW_POINTS) + 0.5
         self._steps = np.arange(self.n_win + self.n_maxlag + 1)
         self._steps_f, self._steps_nw = self._steps.astype(float), self._steps * self.n_wheels
-        self._csum = (np.zeros(0), np.zeros(0))          # running sums of the signals and their squares
+        # the running sums of the signals and their squares: of the front wheels only (column _fcol[i])
+        self._fronts = np.unique(self._pi)
+        self._fcol = np.zeros(self.n_wheels, np.int64)
+        self._fcol[self._fronts] = np.arange(self._fronts.size)
+        self._steps_nf = self._steps * self._fronts.size
+        self._fcol_l = self._fcol.tolist()
+        self._csum = (np.zeros(0), np.zeros(0))
         self.measurements = 0
         self.rejected = 0
         self.fixes = 0
@@ -196,13 +205,12 @@ class ChainageFusion:
     # ------------------------------------------------------------- inputs
     def reset_signals(self) -> None:
         """Forget the wheels' signals (a filter restart); odometry, cells and scale stay."""
-        self._st = np.zeros(0, np.int64)
-        self._sr = np.zeros((0, self.n_wheels))
-        self._sv = np.zeros((0, self.n_wheels), bool)
+        self._sig = _Columns(t=np.int64, r=(float, self.n_wheels), v=(bool, self.n_wheels))
+        self._st, self._sr, self._sv = self._sig.t, self._sig.r, self._sig.v
         # each pair's track: whether its last search found the peak, that lag (samples) and its drift rate
-        self._trk_has = np.zeros(len(self.pairs), bool)
-        self._trk_lag = np.zeros(len(self.pairs))
-        self._trk_rate = np.zeros(len(self.pairs))
+        self._trk_has = [False] * len(self.pairs)
+        self._trk_lag = [0.0] * len(self.pairs)
+        self._trk_rate = [0.0] * len(self.pairs)
 
     def add_odometry(self, stamp_ns: int, chainage_m: float, speed_mps: float, variance_m2: float = 0.0
                      ) -> list[tuple[int, float, float]]:
@@ -224,7 +232,7 @@ class ChainageFusion:
         self._last_sv = (float(chainage_m), float(speed_mps))
         if fix and (not self.fix_log or variance_m2 > 0 or self.fix_log[-1][1] > 0):
             self.fix_log.append((float(chainage_m), max(float(variance_m2), 0.0)))
-        odo.append(int(stamp_ns), q)
+        odo.append(int(stamp_ns), float(int(stamp_ns) - self.t0), q)
         self._queue.append(int(stamp_ns), float(chainage_m), float(speed_mps), fix)
         self._advance()
         return self._release(final=False)
@@ -280,9 +288,8 @@ class ChainageFusion:
                     ) -> list[tuple[int, float, float]]:
         """Per-wheel roughness estimates (L × wheels, m) at their stamps; returns corrected odometry now final."""
         if np.size(stamps_ns):
-            self._st = np.concatenate([self._st, np.asarray(stamps_ns, np.int64)])
-            self._sr = np.vstack([self._sr, r_m])
-            self._sv = np.vstack([self._sv, valid])
+            self._sig.extend(stamps_ns, r_m, valid)
+            self._st, self._sr, self._sv = self._sig.t, self._sig.r, self._sig.v
             self._advance()
             if self.t0 is None:
                 self._trim()
@@ -355,12 +362,13 @@ class ChainageFusion:
         return self.t0 + np.rint(c * self.cfg.cell_s * 1e9).astype(np.int64)
 
     def _xi(self, t_ns) -> np.ndarray:
-        ot = self._odo.t
-        return np.interp((np.asarray(t_ns, np.int64) - ot[0]).astype(float), (ot - ot[0]).astype(float), self._odo.q)
+        """ξ at the stamps, linear between messages (the stamps since t0 are whole in float64, so the
+        interpolation is the same whatever the origin)."""
+        return np.interp((np.asarray(t_ns, np.int64) - self.t0).astype(float), self._odo.tf, self._odo.q)
 
     def _append(self, st: np.ndarray, q: np.ndarray, s: np.ndarray, v: np.ndarray, fix: np.ndarray) -> None:
         """Messages kept: the raw odometry and the queue of those to release."""
-        self._odo.extend(st, q)
+        self._odo.extend(st, (st - self.t0).astype(float), q)
         self._queue.extend(st, s, v, fix)
 
     def _log_fixes(self, s: np.ndarray, var: np.ndarray) -> None:
@@ -415,27 +423,29 @@ class ChainageFusion:
         sig = self._sr[h:] - self._sr[:-h]                 # r(t) − r(t − h); sig[k] belongs to sample k + h
         ok = self._sv[h:] & self._sv[:-h]
         bad = None if ok.all() else np.vstack([np.zeros((1, ok.shape[1]), np.int64), np.cumsum(~ok, axis=0)])
-        csum = np.zeros((2, sig.shape[0] + 1, sig.shape[1]))
-        np.cumsum(sig, axis=0, out=csum[0, 1:])
-        np.cumsum(sig * sig, axis=0, out=csum[1, 1:])
+        front = sig[:, self._fronts] if self._fronts.size < self.n_wheels else sig
+        csum = np.zeros((2, sig.shape[0] + 1, front.shape[1]))
+        np.cumsum(front, axis=0, out=csum[0, 1:])
+        np.cumsum(front * front, axis=0, out=csum[1, 1:])
         self._csum = (csum[0].reshape(-1), csum[1].reshape(-1))
         end = np.searchsorted(st, t_end, side="right") - 1
         a = end - self.n_win + 1
         full = (a >= 0) & (end > a) & (end < st.size)       # no full window: a slow rate, the start
-        ai, ei = np.clip(a, 0, st.size - 1), np.clip(end, 0, st.size - 1)
+        ai, ei = np.minimum(np.maximum(a, 0), st.size - 1), np.minimum(np.maximum(end, 0), st.size - 1)
         dt = (st[ei] - st[ai]) * 1e-9 / (end - a)
         full &= ~(np.abs(dt * self.fs - 1.0) > 0.01)       # a hole inside the window
         xi = self._xi(np.concatenate([st[ai], st[ei]]))
         with np.errstate(divide="ignore", invalid="ignore"):     # the points without a full window: unused
             v_odo = (xi[ms.size:] - xi[:ms.size]) / ((end - a) * dt)
         if bad is None:
-            rear_ok = np.ones((ms.size, self.n_wheels), bool)
+            rear_ok = [[True] * self.n_wheels] * ms.size
         else:
-            rear_ok = bad[np.clip(end + 1 - h, 0, None)] - bad[np.where(full, a - h, 0)] == 0
+            rear_ok = (bad[np.maximum(end + 1 - h, 0)] - bad[np.where(full, a - h, 0)] == 0).tolist()
         found = []                                         # measurements not yet in the normal equations
-        for p, m in enumerate(ms.tolist()):
-            if full[p]:
-                rows = self._measure(int(a[p]), int(end[p]), float(dt[p]), v_odo[p], rear_ok[p], sig, bad)
+        for p, (m, full_p, a_p, end_p, dt_p, v_p) in enumerate(zip(ms.tolist(), full.tolist(), a.tolist(),
+                                                                   end.tolist(), dt.tolist(), v_odo.tolist())):
+            if full_p:
+                rows = self._measure(a_p, end_p, dt_p, v_p, rear_ok[p], sig, bad)
                 if rows is not None:
                     found.append(rows)
             self._next_point = m + self._every
@@ -447,82 +457,88 @@ class ChainageFusion:
         if found:
             self._add_measurements(np.concatenate(found) if len(found) > 1 else found[0])
 
-    def _measure(self, a: int, end: int, dt: float, v_odo: float, rear_ok: np.ndarray, sig: np.ndarray,
+    def _measure(self, a: int, end: int, dt: float, v_odo: float, rear_ok: list, sig: np.ndarray,
                  bad: np.ndarray | None) -> np.ndarray | None:
         """Correlate every pair over the rear window a…end (sample indices; ``sig``: the differenced
         signals, ``bad`` the running count of their invalid samples per wheel, None when all are
         valid; ``rear_ok`` whether each wheel is valid over the window), all pairs in one pass; the
         measurements found (``_add_measurements``' rows), None if none."""
         c = self.cfg
-        h = c.diff_samples
+        h, ts, n_max_lag = c.diff_samples, c.track_samples, self.n_maxlag
         p_c = 0.5 * (a + end)                                  # window centre (sample index)
-        has, lag0, rate0 = self._trk_has.tolist(), self._trk_lag.tolist(), self._trk_rate.tolist()
-        self._trk_has[:] = False                               # every track is taken: kept where found again
+        has, lag0, rate0 = self._trk_has, self._trk_lag, self._trk_rate
+        self._trk_has = [False] * len(has)                     # every track is taken: kept where found again
         slow = bool(v_odo < c.min_speed_mps)
-        v_odo, st, t0, n_sig, ok_rear = float(v_odo), self._st, self.t0, sig.shape[0], rear_ok.tolist()
+        st, t0, n_sig, ok_rear = self._st, self.t0, sig.shape[0], rear_ok
         # each pair's search: lags lo…hi (d / v_odo ± search the first time, then ± track_samples around
         # its last lag), and the rear window on the warped time u = p − rate·(p − p_c) (the delay drifts
         # across the window when the speed changes, braking: the rear sample p meets the front at
         # p − L − rate·(p − p_c); resampled once on u, the lags L are whole samples again)
-        jobs = []
+        jobs, rates = [], []
+        nw, nf, fcol = self.n_wheels, self._fronts.size, self._fcol_l
         for q, (i, j, d) in enumerate(self.pairs):
             if has[q]:
                 r0 = round(lag0[q])
-                lo_lag, hi_lag, rate = r0 - c.track_samples, r0 + c.track_samples, rate0[q]
+                lo_lag, hi_lag, rate = r0 - ts, r0 + ts, rate0[q]
             elif slow:
                 continue
             else:
                 lo_lag = math.floor(d / (v_odo * (1 + c.search)) / dt)
                 hi_lag = math.ceil(d / (v_odo * max(1 - c.search, 0.1)) / dt)
                 rate = 0.0
-            lo_lag, hi_lag = max(lo_lag, 1), min(hi_lag, self.n_maxlag)
-            if hi_lag <= lo_lag:                               # no window (standstill, a gap): nothing to measure
+            if lo_lag < 1:
+                lo_lag = 1
+            if hi_lag > n_max_lag:
+                hi_lag = n_max_lag
+            if hi_lag - lo_lag < 2 or not ok_rear[j]:          # no window (standstill, a gap), an invalid rear
                 continue
             k0, k1 = math.ceil(a - rate * (a - p_c)), math.floor(end - rate * (end - p_c))
-            if k1 - k0 + 1 < 2:
-                continue
             f0, f1 = k0 - hi_lag, k1 - lo_lag + 1
-            if hi_lag - lo_lag < 2 or f0 - h < 0 or f1 - h > n_sig or st[f0 - h] < t0:
+            s0, n = f0 - h, k1 - k0 + 1
+            if n < 2 or s0 < 0 or f1 - h > n_sig or st[s0] < t0:
                 continue
-            if not (ok_rear[j] and (bad is None or bad[f1 - h, i] - bad[f0 - h, i] == 0)):
+            if bad is not None and bad[f1 - h, i] - bad[s0, i] != 0:
                 continue
-            jobs.append((q, i, j, k0, k1, f0, hi_lag, hi_lag - lo_lag, rate, has[q], lag0[q]))
+            # the batch's columns: pair, lags hi … hi − span, the rear's length and wheel, where the
+            # front starts in the signals and in their running sums; and the rear's start u − p_c, 1 − rate
+            jobs.append((q, hi_lag, hi_lag - lo_lag, n, j, s0 * nw + i, s0 * nf + fcol[i], n * nf))
+            rates.append((rate, k0 - p_c, 1.0 - rate))
         if not jobs:
             return None
-        spans = [jb[7] for jb in jobs]
-        groups = [jobs] if min(spans) == max(spans) else \
-            [[jb for jb in jobs if jb[7] == s_] for s_ in sorted(set(spans))]
-        rows = []
-        for grp in groups:                                     # as many lags: one batch (the tracked pairs)
-            rows += self._correlate(grp, sig, a, end, p_c, dt)
-        if not rows:
-            return None
-        if len(groups) > 1:
+        t_ab = ((st[a] - t0) * 1e-9, (st[end] - t0) * 1e-9)   # the rear window's ends, s
+        if all(jb[2] == jobs[0][2] for jb in jobs):
+            rows = self._correlate(jobs, rates, has, lag0, sig, a, end, p_c, dt, t_ab)
+        else:                                                  # as many lags: one batch (the tracked pairs)
+            rows = []
+            for s_ in sorted({jb[2] for jb in jobs}):
+                sel = [n for n, jb in enumerate(jobs) if jb[2] == s_]
+                rows += self._correlate([jobs[n] for n in sel], [rates[n] for n in sel], has, lag0, sig, a, end,
+                                        p_c, dt, t_ab)
             rows.sort(key=lambda r: r[0])
-        t_a, t_b = (self._st[a] - self.t0) * 1e-9, (self._st[end] - self.t0) * 1e-9
-        return np.array([(t_a, t_b, tau, rate, d) for _, tau, rate, d in rows])
+        return np.array(rows)[:, 1:] if rows else None
 
-    def _correlate(self, grp: list, sig: np.ndarray, a: int, end: int, p_c: float, dt: float) -> list:
-        """Pearson correlation of a batch of pairs (``_measure``'s jobs: pair q, front wheel i, rear j,
-        the rear sampled at k0…k1 warped by ``rate``, the front from sample f0 on, lags hi…hi − span)
-        over as many lags: the peak, refined by a parabola, tracked and kept where it is clear
-        (module docstring). The peaks kept as (pair, τ s, rate, baseline m)."""
-        cols = np.array([g[:9] for g in grp])
-        q, i, j, k0, k1, f0, hi = cols[:, :7].T.astype(np.int64)
-        rate = cols[:, 8]
-        span = grp[0][7]
+    def _correlate(self, grp: list, rates: list, had: list, lags: list, sig: np.ndarray, a: int, end: int,
+                   p_c: float, dt: float, t_ab: tuple) -> list:
+        """Pearson correlation of a batch of pairs (``_measure``'s jobs: pair q, lags hi … hi − span,
+        the rear's n samples of wheel j from k0 on warped by its rate, the front's start in the
+        signals and in their running sums; ``rates``: rate, k0 − p_c, 1 − rate; ``had``, ``lags``: the
+        tracks before) over as many lags: the peak, refined by a parabola, tracked and kept where
+        it is clear (module docstring). The peaks kept as (pair, then ``_add_measurements``' row:
+        the rear window's ends ``t_ab``, τ s, rate, baseline m)."""
+        _, _, _, n, j, base, c_base, n_nf = np.array(grp, np.int64).T
+        geo = np.array(rates)
+        span = grp[0][2]
         c = self.cfg
         h = c.diff_samples
         nw = self.n_wheels
-        n = k1 - k0 + 1
         n_max = int(n.max())
-        # the rear at uk = k0…k1: sample position p = p_c + (uk − p_c) / (1 − rate), linear between samples
-        pos = np.add.outer(k0 - p_c, self._steps_f[:n_max])
-        pos /= (1.0 - rate)[:, None]
+        # the rear at uk = k0…k1: sample position p = p_c + (uk − p_c) / (1 − rate), linear between
+        # samples; p ≥ a up to rounding (k0 ≥ a − rate·(a − p_c)): the index truncated is ≥ 0
+        pos = geo[:, 1:2] + self._steps_f[:n_max]
+        pos /= geo[:, 2:3]
         pos += p_c
         pos -= a
-        i0 = pos.astype(np.int64)                              # floor where it matters (clipped at 0)
-        np.maximum(i0, 0, out=i0)
+        i0 = pos.astype(np.int64)
         np.minimum(i0, self.n_win - 2, out=i0)
         w = pos - i0
         i0 *= nw
@@ -534,40 +550,40 @@ class ChainageFusion:
         rear -= x0
         rear *= w
         rear += x0
-        if (n == n_max).all():
+        if n.min() == n_max:
             rear -= (rear.sum(axis=1) / n)[:, None]
         else:                                                  # shorter windows: zero beyond their end
             beyond = self._steps[:n_max] >= n[:, None]
             np.copyto(rear, 0.0, where=beyond)
             rear -= (rear.sum(axis=1) / n)[:, None]
             np.copyto(rear, 0.0, where=beyond)
-        # the front from f0 on, and its sums and sums of squares over each lag's window (running sums)
-        s0 = f0 - h
-        at = s0[:, None] * nw + i[:, None] + self._steps_nw[:n_max + span]
+        # the front, and its sums and sums of squares over each lag's window (running sums)
+        at = base[:, None] + self._steps_nw[:n_max + span]
         np.minimum(at, sig.size - 1, out=at)
         front = sig.reshape(-1).take(at)
-        view = np.ndarray((q.size, span + 1, n_max), float, front, 0, (front.strides[0], 8, 8))
+        view = np.ndarray((n.size, span + 1, n_max), float, front, 0, (front.strides[0], 8, 8))
         num = np.einsum("pkn,pn->pk", view, rear)                                  # index k ↔ lag hi − k
-        lo_at = (s0[:, None] + self._steps[:span + 1]) * nw + i[:, None]
-        hi_at = lo_at + (n * nw)[:, None]
+        lo_at = c_base[:, None] + self._steps_nf[:span + 1]
+        hi_at = lo_at + n_nf[:, None]
         c1, c2 = self._csum
         f1 = c1.take(hi_at) - c1.take(lo_at)
         var_f = (c2.take(hi_at) - c2.take(lo_at)) - f1 ** 2 / n[:, None]
         rho = num / np.sqrt(np.maximum(var_f * np.einsum("pn,pn->p", rear, rear)[:, None], 1e-300))
         out = []
         c_rate = self._every * c.cell_s * self.fs                 # samples between two measurement points
-        for (q_, _, _, _, _, _, hi_, _, rate_, had, lag0), rr, k in zip(grp, rho.tolist(), rho.argmax(axis=1).tolist()):
+        min_corr, has, lag_now, rate_now, pairs = c.min_corr, self._trk_has, self._trk_lag, self._trk_rate, self.pairs
+        for (q_, hi_, *_), (rate_, *_), rr, k in zip(grp, rates, rho.tolist(), rho.argmax(axis=1).tolist()):
             y1 = rr[k]
-            if y1 < c.min_corr or k == 0 or k == span:
+            if y1 < min_corr or k == 0 or k == span:
                 self.rejected += 1
                 continue
             y0, y2 = rr[k - 1], rr[k + 1]
             den = y0 - 2 * y1 + y2
             frac = 0.5 * (y0 - y2) / den if den < 0 else 0.0
             lag = hi_ - k - frac
-            self._trk_has[q_], self._trk_lag[q_] = True, lag
-            self._trk_rate[q_] = min(max((lag - lag0) / c_rate, -0.1), 0.1) if had else 0.0
-            out.append((q_, lag * dt, rate_, self.pairs[q_][2]))
+            rate_now[q_] = min(max((lag - lags[q_]) / c_rate, -0.1), 0.1) if had[q_] else 0.0
+            has[q_], lag_now[q_] = True, lag
+            out.append((q_, *t_ab, lag * dt, rate_, pairs[q_][2]))
         return out
 
     def _add_measurements(self, rows: np.ndarray) -> None:
@@ -587,7 +603,9 @@ class ChainageFusion:
         first = len(self.cell_v_mps)
         if c0 < first:                                    # final cells are known: to the right-hand side
             k = min(first - c0, A.shape[1])
-            known = np.array([self.cell_v_mps[i] if i >= 0 else 0.0 for i in range(c0, c0 + k)])
+            known = np.frombuffer(self.cell_v_mps[max(c0, 0):max(c0 + k, 0)])
+            if known.size < k:                            # before cell 0: no speed
+                known = np.concatenate([np.zeros(k - known.size), known])
             d = d - A[:, :k] @ known
             A, c0 = A[:, k:], c0 + k
             if not A.shape[1]:
@@ -610,22 +628,23 @@ class ChainageFusion:
 
     def _odom_speed(self, c0: int, n: int) -> np.ndarray:
         """The odometry's mean speed over cells c0 … c0 + n − 1 (m/s)."""
-        edges = self._cell_starts(np.arange(c0, c0 + n + 1))
-        q = self._xi(edges)
+        edges = np.rint(np.arange(c0, c0 + n + 1) * self.cfg.cell_s * 1e9)    # _cell_starts − t0 (ns)
+        tf = self._odo.tf
+        q = np.interp(edges, tf, self._odo.q)
         v = np.diff(q) / (np.diff(edges) * 1e-9)
-        return np.where((edges[1:] <= self._odo.t[-1]) & (edges[:-1] >= self._odo.t[0]), v, np.nan)
+        return np.where((edges[1:] <= tf[-1]) & (edges[:-1] >= tf[0]), v, np.nan)
 
-    def _smoothness(self, n: int, n_prev: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _smoothness(self, n: int, n_prev: int) -> tuple:
         """The speed's second differences over n_prev final cells and n open ones: their
         information matrix on the open cells, and the maps from the final cells' speeds to the
-        right-hand side (the same for every fit of that size: kept)."""
+        right-hand side, and the diagonal's flat indices (the same for every fit of that size: kept)."""
         key = (n, n_prev)
         if key not in self._smooth:
             rows = n + n_prev
             D = (np.eye(rows, k=0) - 2 * np.eye(rows, k=1) + np.eye(rows, k=2))[:max(rows - 2, 0)]
             D_open = D[:, n_prev:]
             ws = np.full(D.shape[0], self.cfg.smooth_mps ** -2)
-            self._smooth[key] = (D_open.T @ (D_open * ws[:, None]), D[:, :n_prev], D_open.T, ws)
+            self._smooth[key] = (D_open.T @ (D_open * ws[:, None]), D[:, :n_prev], D_open.T, ws, np.arange(n) * (n + 1))
         return self._smooth[key]
 
     def _solve(self, final_upto: int | None) -> None:
@@ -652,32 +671,36 @@ class ChainageFusion:
         prior = v_odo / k_hat                                  # the odometry, scaled
         sp = np.maximum(c.odom_sigma_rel * np.abs(prior), 0.05) ** -2
         known = np.isfinite(prior)                             # beyond the odometry: a faint pull to the last speed
-        fill = self.cell_v_mps[-1] if first else float(np.nanmean(prior)) if known.any() else 0.0
-        prior, sp = np.where(known, prior, fill), np.where(known, sp, 1e-6)
+        if not known.all():
+            fill = self.cell_v_mps[-1] if first else float(np.nanmean(prior)) if known.any() else 0.0
+            prior, sp = np.where(known, prior, fill), np.where(known, sp, 1e-6)
         # smoothness: second differences, the first ones against the last final cells
         prev = self.cell_v_mps[-2:].tolist()
-        S, D_prev, D_open_T, ws = self._smoothness(n, len(prev))
+        S, D_prev, D_open_T, ws, diag = self._smoothness(n, len(prev))
         dz = -D_prev @ np.array(prev) if prev else np.zeros(D_prev.shape[0])
         lam_S = self._lam[:n, :n] + S
         rhs = self._eta[:n] + D_open_T @ (ws * dz)
-        hub = np.ones(n)
-        diag = np.arange(n) * (n + 1)
+        lam_diag = lam_S.flat[diag]
+        M, wp, hub = lam_S, sp, None                           # the first pass: every Huber weight 1 (sp · 1)
         for _ in range(8):                                     # IRLS: Huber on the odometry residuals
-            wp = sp * hub
-            M = lam_S.copy()
-            M.flat[diag] += wp
+            M.flat[diag] = lam_diag + wp
             v = np.linalg.solve(M, rhs + wp * prior)
             res = np.abs(v - prior) * np.sqrt(sp)
+            if hub is None:
+                if not (res > c.huber).any():                  # every weight stays 1: converged
+                    break
+                hub = np.ones(n)
             new = np.where(res > c.huber, c.huber / np.maximum(res, 1e-12), 1.0)
             if np.all(np.abs(new - hub) <= 1e-6 + 1e-3 * np.abs(hub)):     # np.allclose(new, hub, 1e-3, 1e-6)
                 break
             hub = new
+            wp = sp * hub
         k = n if final_upto is None else final_upto - first + 1
         cum = self._cum[-1]
         for vi, vo, nm in zip(v[:k].tolist(), v_odo[:k].tolist(), self._cnt[:k].tolist()):
             self.cell_v_mps.append(vi)
             self.cell_v_odo_mps.append(vo)
-            if nm > 0 and vi > c.min_speed_mps and np.isfinite(vo):
+            if nm > 0 and vi > c.min_speed_mps and math.isfinite(vo):
                 self._ratios.append(vo / vi)                   # scale(): kept as the cells freeze
                 self._keep_recent(vo / vi)
             cum = cum + vi * c.cell_s
@@ -809,7 +832,8 @@ class ChainageFusion:
         if self.t0 is None:                              # no odometry yet: only the newest can ever be used
             keep = self.n_win + self.n_maxlag + self.cfg.diff_samples + 8
             if self._st.size > keep:
-                self._st, self._sr, self._sv = self._st[-keep:], self._sr[-keep:], self._sv[-keep:]
+                self._sig.drop(self._st.size - keep)
+                self._st, self._sr, self._sv = self._sig.t, self._sig.r, self._sig.v
             return
         if self._next_point is None:
             return
@@ -819,7 +843,8 @@ class ChainageFusion:
         first = int(self._st.searchsorted(self._cell_start(self._next_point), side="right")) - need
         drop = min(first, self._st.size)
         if drop > 0:
-            self._st, self._sr, self._sv = self._st[drop:], self._sr[drop:], self._sv[drop:]
+            self._sig.drop(drop)
+            self._st, self._sr, self._sv = self._sig.t, self._sig.r, self._sig.v
         ot = self._odo.t
         if ot.size > 4:
             last = int(ot[-1])
