@@ -254,3 +254,57 @@ def test_the_small_type_store_is_rosbags_jazzy_for_our_messages():
     d = m.encode_odometry(1_700_000_000_000_000_001, 12.5, 40.0, 0.25)
     assert bytes(jazzy.serialize_cdr(jazzy.deserialize_cdr(d, m.ODOMETRY), m.ODOMETRY)) == d
     assert m.typestore_for("std_msgs/msg/String") is jazzy and m.typestore_for(m.IMU) is small
+
+
+def test_columnar_chunk_reading_gives_rosbags_messages(bag):
+    """``read_bag`` (chunks read as runs of equal records, ``mcap_scan.Records``) gives every
+    message rosbags' own reader gives, in file order, byte for byte."""
+    from rosbags.rosbag2 import Reader
+    from train_track_monitor.io.bags import read_bag
+    _, path = bag
+    with Reader(path) as reader:
+        ref = [(c.topic, t, bytes(d)) for c, t, d in reader.messages()]
+    got = [(r.topic, r.log_time_ns, r.data) for r in read_bag(path).messages]
+    assert sorted(got, key=lambda x: x[1]) == sorted(ref, key=lambda x: x[1]) and len(got) == len(ref)
+    for topic in {t for t, _, _ in ref}:                      # each topic in its file order
+        assert [g for g in got if g[0] == topic] == [r for r in ref if r[0] == topic]
+
+
+def test_odd_imu_messages_stream_as_the_whole_reading(tmp_path):
+    """Imu messages of other lengths (another frame id), big-endian ones and a repeated stamp
+    amid runs of plain ones: the streamed reading (all channels decoded at once, in batches
+    that cut the runs) gives the whole reading's samples, NaN where a channel lacks an instant."""
+    from train_track_monitor.io.bags import BagWriter
+    from train_track_monitor.pipeline.recording import BagStream, run_topics
+    rng = np.random.default_rng(7)
+    t0, n = 1_700_000_000_000_000_000, 400
+    with BagWriter(tmp_path / "imu") as bw:
+        for topic, msgtype, q in run_topics("imu")[:-2]:
+            bw.add_topic(topic, msgtype, q)
+        for k in range(n):
+            st = t0 + k * 1_000_000
+            if k % 10 == 0:
+                bw.write(m.ODOM_TOPIC, st, m.encode_odometry(st, 0.04 * k, 40.0))
+            for j, c in enumerate(m.CHANNELS):
+                if (k, j) == (50, 3):
+                    continue                                  # a hole
+                d = m.encode_imu(st, c, float(rng.normal()), 0.01)
+                if j == 2 and 100 <= k < 130:                 # another frame id: another length
+                    msg = m.deserialize(d, m.IMU)
+                    msg.header.frame_id = "imu_w2l_mount_b"
+                    d = m.serialize(msg)
+                elif j == 5 and k % 37 == 0:                  # big-endian CDR
+                    msg = m.deserialize(d, m.IMU)
+                    d = bytes(m.typestore().serialize_cdr(msg, m.IMU, little_endian=False))
+                bw.write(m.imu_topic(c), st, d)
+                if (k, j) == (200, 6):                        # the same stamp again: its later value counts
+                    bw.write(m.imu_topic(c), st, m.encode_imu(st, c, 99.0, 0.01))
+    whole = load_recording(tmp_path / "imu")
+    bs = BagStream(tmp_path / "imu", batch_bytes=60_000)
+    parts = list(bs.batches())
+    assert not bs.inexact and len(parts) > 3
+    st = np.concatenate([p.stamps_ns for p in parts])
+    acc = np.concatenate([p.accel for p in parts])
+    np.testing.assert_array_equal(st, whole.stamps_ns)
+    np.testing.assert_array_equal(acc, whole.accel)
+    assert np.isnan(acc[50, 3]) and acc[200, 6] == 99.0 and bs.imu_holes == 1

@@ -27,6 +27,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
 
+import numpy as np
+
 from . import mcap_scan
 from .messages import is_latched, typestore_for
 
@@ -273,6 +275,14 @@ def iter_bag_records(path: str | Path, out: BagContents
                      ) -> Iterator[tuple[dict[int, tuple[str, str]], list[tuple[int, int, bytes]]]]:
     """``iter_bag`` without a record per message: (the file's channels {id: (topic, type)},
     [(channel id, log time, data)]) per chunk."""
+    for names, recs in iter_bag_chunks(path, out):
+        yield names, recs.tuples()
+
+
+def iter_bag_chunks(path: str | Path, out: BagContents
+                    ) -> Iterator[tuple[dict[int, tuple[str, str]], mcap_scan.Records]]:
+    """``iter_bag_records`` with each chunk's messages as ``mcap_scan.Records`` (columnar,
+    their bytes as views of the chunk's, no object per message)."""
     for f in mcap_files(path, out.notes):
         res = mcap_scan.ScanResult()
         got = False
@@ -281,13 +291,13 @@ def iter_bag_records(path: str | Path, out: BagContents
         try:
             out.file_size += len(mapped.buf)
             try:
-                for raw in mcap_scan.scan_iter(mapped.buf, f.name, res, release=mapped.release):
+                for recs in mcap_scan.scan_iter(mapped.buf, f.name, res, release=mapped.release, columns=True):
                     names = res.channels
                     for ch in names.values():
                         out.topics.setdefault(ch[0], ch[1])
                     got = True
                     out.bytes_done = done + res.position
-                    yield names, raw
+                    yield names, recs
             except mcap_scan.FormatError as exc:
                 raise BagError(str(exc)) from exc
         finally:
@@ -302,6 +312,93 @@ def iter_bag_records(path: str | Path, out: BagContents
         out.bytes_done = out.file_size
         if res.truncated:
             out.truncated, out.truncation_reason = True, res.truncation_reason
+
+
+class MessageBatch:
+    """The messages of some chunks (``add``), by topic, in the form ``cdr``'s decoders take:
+    ``get(topic)`` gives a topic's messages in file order as a ``cdr.Grouped`` (per length,
+    their indices and one 2-D uint8 array of their bytes); ``by_length`` gives the arrays
+    of all topics at once with each row's topic id (``index_of`` maps them). ``size``: data bytes added."""
+
+    def __init__(self):
+        self.size = 0
+        self._count = 0
+        self._tid: dict[str, int] = {}
+        self._luts: dict[int, tuple[int, np.ndarray]] = {}      # id(names) → (len(names), cid → topic id)
+        self._pieces: dict[int, list[tuple[np.ndarray, np.ndarray, int]]] = {}   # length → [(rows, topic ids, seq)]
+        self._done: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
+        self._present: set[int] = set()
+
+    def add(self, names: dict[int, tuple[str, str]], recs: mcap_scan.Records) -> None:
+        got = self._luts.get(id(names))
+        if got is None or got[0] != len(names):
+            lut = np.full(max(names, default=0) + 1, -1, np.int64)
+            for cid, (topic, _) in names.items():
+                lut[cid] = self._tid.setdefault(topic, len(self._tid))
+            got = self._luts[id(names)] = (len(names), lut)
+        tids = got[1][recs.cid]
+        i = 0
+        for run in recs.runs:
+            k = run[4]
+            self._pieces.setdefault(run[3], []).append((recs.rows(run), tids[i:i + k], self._count + i))
+            i += k
+        self._count += i
+        self.size += recs.data_bytes
+        self._done = None
+
+    def index_of(self, topics: list[str]) -> np.ndarray:
+        """Topic id → the index of its topic in ``topics`` (-1 for any other topic)."""
+        out = np.full(len(self._tid), -1, np.int64)
+        for j, t in enumerate(topics):
+            if t in self._tid:
+                out[self._tid[t]] = j
+        return out
+
+    def __contains__(self, topic: str) -> bool:
+        self.by_length()
+        return self._tid.get(topic, -1) in self._present
+
+    def __iter__(self):
+        self.by_length()
+        return iter([t for t, i in self._tid.items() if i in self._present])
+
+    def by_length(self) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """{data length: (rows, topic id per row, file-order number per row)}."""
+        if self._done is None:
+            self._done = {}
+            for length, pieces in self._pieces.items():
+                rows = pieces[0][0] if len(pieces) == 1 else np.concatenate([p[0] for p in pieces])
+                tids = np.concatenate([p[1] for p in pieces])
+                k = np.array([p[1].size for p in pieces])
+                first = np.array([p[2] for p in pieces])           # each piece's first number, then one by one
+                seq = np.arange(tids.size) + np.repeat(first - (np.cumsum(k) - k), k)
+                self._done[length] = (rows, tids, seq)
+            self._present = set(np.flatnonzero(np.bincount(np.concatenate([d[1] for d in self._done.values()]),
+                                                            minlength=len(self._tid))).tolist()) \
+                if self._done else set()
+        return self._done
+
+    def get(self, topic: str, default=()):
+        """A topic's messages as a ``cdr.Grouped`` (``default`` where it has none)."""
+        from .cdr import Grouped
+        by_length = self.by_length()
+        t = self._tid.get(topic, -1)
+        if t not in self._present:
+            return default
+        groups, seqs = [], []
+        for rows, tids, seq in by_length.values():
+            sel = tids == t
+            if sel.all():
+                groups.append(rows)
+                seqs.append(seq)
+            elif sel.any():
+                groups.append(rows[sel])
+                seqs.append(seq[sel])
+        if len(groups) == 1:
+            return Grouped(seqs[0].size, [(np.arange(seqs[0].size), groups[0])])
+        rank = np.argsort(np.argsort(np.concatenate(seqs), kind="stable"), kind="stable")
+        cuts = np.cumsum([s.size for s in seqs])[:-1]
+        return Grouped(rank.size, list(zip(np.split(rank, cuts), groups)))
 
 
 class _Mapped:

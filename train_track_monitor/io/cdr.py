@@ -18,8 +18,35 @@ from .messages import (CHANNELS, IMU, ODOMETRY, POINTCLOUD2, AccelBlock, decode_
                        deserialize, stamp_ns)
 
 
-def _by_length(datas: list[bytes | memoryview]):
+@dataclass
+class Grouped:
+    """Messages already grouped by length (``bags.MessageBatch``): ``n`` in all, and per length
+    their indices (in the order they came) and a 2-D uint8 array of their bytes, one row each.
+    The batch decoders here take it in place of a list of bytes."""
+
+    n: int
+    groups: list[tuple[np.ndarray, np.ndarray]]
+
+    def __len__(self) -> int:
+        return self.n
+
+    def datas(self) -> list[bytes]:
+        """The messages as bytes, in order."""
+        out = [b""] * self.n
+        for idx, raw in self.groups:
+            for i, row in zip(np.asarray(idx).tolist(), raw):
+                out[i] = row.tobytes()
+        return out
+
+    def __iter__(self):
+        return iter(self.datas())
+
+
+def _by_length(datas: "list[bytes | memoryview] | Grouped"):
     """Messages grouped by byte length: (indices, 2-D uint8 array of their bytes) per length."""
+    if isinstance(datas, Grouped):
+        yield from datas.groups
+        return
     lengths = np.fromiter(map(len, datas), np.int64, len(datas))
     if lengths.size and np.all(lengths == lengths[0]):   # the usual batch: one layout, one join
         yield range(len(datas)), np.frombuffer(b"".join(datas), np.uint8).reshape(len(datas), int(lengths[0]))
@@ -138,39 +165,53 @@ class AccelBlockLayout:
                           np.stack([rec[c] for c in self.channels], axis=-1))
 
 
-def decode_imu_batch(datas: list[bytes | memoryview]) -> tuple[np.ndarray, np.ndarray, list[str]]:
-    """Stamps (ns), ``linear_acceleration.z`` (m/s²) and frame ids of many Imu messages at once.
+def decode_imu_rows(raw: np.ndarray, frames: bool = False):
+    """Stamps (ns) and ``linear_acceleration.z`` (m/s²) of Imu messages of one length, one
+    row of CDR bytes each (and with ``frames`` their frame ids). Each row of the plain
+    little-endian layout (once the frame id's length is known, sensor_msgs/Imu is fixed)
+    is read from its bytes, all at once; any other row goes through the deserialiser."""
+    n, length = raw.shape
+    stamps, az, names = np.zeros(n, np.int64), np.zeros(n), [""] * n if frames else None
+    if length >= 16:
+        flen = raw[:, 12:16].copy().view("<u4")[:, 0].astype(np.int64)
+        base = 4 + ((12 + flen + 7) // 8) * 8           # orientation, 8-aligned after the frame id
+        ok = (raw[:, 1] == 1) & (base + 8 * 37 == length)
+        off = length - 8 * 10                             # after orientation 4, its cov 9, ω 3, cov 9, a.x, a.y
+        stamps[ok] = _stamps(raw)[ok]
+        az[ok] = raw[:, off:off + 8].copy().view("<f8")[ok, 0]
+    else:
+        ok = np.zeros(n, bool)
+    for k in np.flatnonzero(~ok).tolist():                 # not the plain little-endian layout
+        msg = deserialize(raw[k], IMU)
+        stamps[k], az[k] = stamp_ns(msg.header), msg.linear_acceleration.z
+        if frames:
+            names[k] = msg.header.frame_id
+    if frames:
+        for fl in np.unique(flen[ok]).tolist() if ok.any() else ():
+            sel = np.flatnonzero(ok & (flen == fl))
+            col = raw[sel, 16:16 + fl - 1]                  # the frame id without its NUL
+            if np.all(col == col[0]):                       # the usual case: one frame per topic
+                name = col[0].tobytes().decode(errors="replace")
+                for i in sel.tolist():
+                    names[i] = name
+            else:
+                name_of = {u.tobytes(): u.tobytes().decode(errors="replace") for u in np.unique(col, axis=0)}
+                for k, i in enumerate(sel.tolist()):
+                    names[i] = name_of[col[k].tobytes()]
+    return (stamps, az, names) if frames else (stamps, az)
 
-    The CDR layout of sensor_msgs/Imu is fixed once the frame id's length is
-    known; messages of one length are decoded together as a 2-D byte array
-    (one ``numpy.frombuffer``), about 50× faster than one deserialisation per
-    message. Big-endian payloads or odd lengths fall back to the deserialiser.
-    """
+
+def decode_imu_batch(datas: "list[bytes | memoryview] | Grouped") -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Stamps (ns), ``linear_acceleration.z`` (m/s²) and frame ids of many Imu messages at once:
+    ``decode_imu_rows`` of each length's messages as one 2-D byte array (one
+    ``numpy.frombuffer``), about 50× faster than one deserialisation per message."""
     n = len(datas)
     stamps, az, frames = np.zeros(n, np.int64), np.zeros(n), [""] * n
     for idx, raw in _by_length(datas):
-        length = raw.shape[1]
-        flen = int(raw[0, 12:16].view("<u4")[0]) if length >= 16 else -1
-        base = 4 + ((12 + flen + 7) // 8) * 8           # orientation, 8-aligned after the frame id
-        if (length < 16 or raw[0, 1] != 1 or base + 8 * 37 != length
-                or not np.all(raw[:, 12:16].view("<u4")[:, 0] == flen)):
-            for i in idx:                              # not the plain little-endian layout
-                msg = deserialize(datas[i], IMU)
-                stamps[i], az[i], frames[i] = stamp_ns(msg.header), msg.linear_acceleration.z, msg.header.frame_id
-            continue
-        off = base + 8 * 27                               # after orientation 4, its cov 9, ω 3, cov 9, a.x, a.y
         sel = np.asarray(idx)
-        stamps[sel] = _stamps(raw)
-        az[sel] = raw[:, off:off + 8].copy().view("<f8")[:, 0]
-        col = raw[:, 16:16 + flen - 1]                  # the frame id without its NUL
-        if np.all(col == col[0]):                       # the usual case: one frame per topic
-            name = col[0].tobytes().decode(errors="replace")
-            for i in idx:
-                frames[i] = name
-        else:
-            name_of = {u.tobytes(): u.tobytes().decode(errors="replace") for u in np.unique(col, axis=0)}
-            for k, i in enumerate(idx):
-                frames[i] = name_of[col[k].tobytes()]
+        stamps[sel], az[sel], names = decode_imu_rows(raw, frames=True)
+        for k, i in enumerate(sel.tolist()):
+            frames[i] = names[k]
     return stamps, az, frames
 
 
@@ -187,7 +228,7 @@ class AccelBatch:
     accel: np.ndarray
 
 
-def decode_accel_batch(datas: list[bytes | memoryview], channels: Sequence[str] = CHANNELS) -> list[AccelBatch]:
+def decode_accel_batch(datas: "list[bytes | memoryview] | Grouped", channels: Sequence[str] = CHANNELS) -> list[AccelBatch]:
     """Many ``axle_box/accel`` blocks at once: those laid out like the first one of their
     length (``AccelLayout``; the same bytes from the frame id to the data: only the stamp
     and the samples differ) are read as one strided view of their joined bytes; any other
@@ -195,12 +236,12 @@ def decode_accel_batch(datas: list[bytes | memoryview], channels: Sequence[str] 
     out: list[AccelBatch] = []
     for idx, raw in _by_length(datas):
         length = raw.shape[1]
-        first = deserialize(datas[idx[0]], POINTCLOUD2)
+        first = deserialize(raw[0], POINTCLOUD2)
         blk0 = decode_accel_block(first, channels)         # raises for a message not of interfaces.md
-        lay = AccelLayout.of(bytes(datas[idx[0]]), first, channels) if len(idx) > 1 else None
+        lay = AccelLayout.of(raw[0].tobytes(), first, channels) if len(idx) > 1 else None
         if lay is None or not bool(np.all(raw[:, 12:lay.offset] == raw[0, 12:lay.offset])):
             for k, i in enumerate(idx):
-                b = blk0 if k == 0 else decode_accel_block(deserialize(datas[i], POINTCLOUD2), channels)
+                b = blk0 if k == 0 else decode_accel_block(deserialize(raw[k], POINTCLOUD2), channels)
                 out.append(AccelBatch(np.array([i]), np.array([b.stamp_ns], np.int64), b.frame_id, b.t_s[None],
                                       b.accel[None]))
             continue
@@ -257,7 +298,7 @@ def read_odometry(data: bytes, frame_id: bytes = b"track") -> tuple[int, float, 
     return sec * 1_000_000_000 + nsec, f64(data, pos)[0], f64(data, twist)[0], f64(data, cov)[0]
 
 
-def decode_odometry_batch(datas: list[bytes | memoryview], variance: bool = False) -> tuple[np.ndarray, ...]:
+def decode_odometry_batch(datas: "list[bytes | memoryview] | Grouped", variance: bool = False) -> tuple[np.ndarray, ...]:
     """Stamps (ns), chainage (m) and speed (m/s) of many Odometry messages at once;
     with ``variance`` also pose.covariance[0] (m², the chainage's variance).
 
@@ -280,8 +321,8 @@ def decode_odometry_batch(datas: list[bytes | memoryview], variance: bool = Fals
             ok = (full == length and np.all(raw[:, 12:16].view("<u4")[:, 0] == f1)
                   and np.all(raw[:, c0:c0 + 4].copy().view("<u4")[:, 0] == f2))
         if not ok:
-            for i in idx:
-                msg = deserialize(datas[i], ODOMETRY)
+            for k, i in enumerate(idx):
+                msg = deserialize(raw[k], ODOMETRY)
                 st[i], s[i], v[i] = decode_odometry(msg)
                 var[i] = float(msg.pose.covariance[0])
             continue

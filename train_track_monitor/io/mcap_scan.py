@@ -27,6 +27,8 @@ import struct
 import zlib
 from dataclasses import dataclass, field
 
+import numpy as np
+
 MAGIC = b"\x89MCAP0\r\n"
 MAX_CHUNK_BYTES = 1 << 30
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
@@ -79,6 +81,8 @@ class ScanResult:
     chunks: int = 0
     summary_message_count: int | None = None
     position: int = 0           # bytes read so far (scan_iter)
+    _known: np.ndarray | None = field(default=None, repr=False, compare=False)   # _known_table
+    _known_n: int = field(default=0, repr=False, compare=False)
 
 
 class _Cursor:
@@ -127,14 +131,18 @@ def _channel(c: _Cursor) -> tuple[int, int, str]:
     return cid, sid, topic
 
 
-def _decompress(compression: str, data, size: int) -> bytes:
+def _decompress(compression: str, data, size: int, unzstd: list | None = None) -> bytes:
     if compression == "":
         return bytes(data)
     if compression == "zstd":
         import zstandard
+        unzstd = [] if unzstd is None else unzstd
+        if not unzstd:
+            unzstd.append(zstandard.ZstdDecompressor())
         try:
-            return zstandard.ZstdDecompressor().decompress(bytes(data), max_output_size=size)
+            return unzstd[0].decompress(bytes(data), max_output_size=size)
         except zstandard.ZstdError as exc:
+            unzstd.clear()                                # a fresh one for the next chunk
             raise FormatError(f"zstd data do not decompress ({exc})") from exc
     import lz4.frame
     try:
@@ -241,12 +249,14 @@ def scan(buf, name: str) -> ScanResult:
 CRC_STEP = 16 << 20          # the data-section CRC is taken this many bytes at a time (no copy of the file)
 
 
-def scan_iter(buf, name: str, out: ScanResult, release=None):
+def scan_iter(buf, name: str, out: ScanResult, release=None, columns: bool = False):
     """``scan`` as a generator: the intact messages of each chunk (or top-level record) as
     they are read, in file order; ``out`` gets everything else (channels, damage, notes,
     truncation) as the reading finds it (a damage's end is set when the next good message
     comes). ``buf`` may be an mmap; ``release(upto)`` is called with the offset below which
-    the bytes are no longer needed (a caller may drop them from memory)."""
+    the bytes are no longer needed (a caller may drop them from memory). Each chunk's
+    messages come as [(channel id, log time, data)], or with ``columns`` as ``Records``
+    (whose views hold the chunk's decompressed bytes, never the mmap)."""
     if bytes(buf[:8]) != MAGIC:
         raise FormatError(f"{name} is not an MCAP file (no magic)")
     summary = _summary(buf, name, out.notes)
@@ -261,6 +271,7 @@ def scan_iter(buf, name: str, out: ScanResult, release=None):
     last_good: int | None = None
     pos, ended = 8, False
     crc = [0, 0]                        # running CRC of buf[:crc[1]]
+    unzstd: list = []                   # one zstd decompressor for the file, made at the first zstd chunk
 
     def damaged(offset: int, reason: str, span: tuple[int, int] | None) -> None:
         d = Damage(name, offset, reason)
@@ -271,15 +282,13 @@ def scan_iter(buf, name: str, out: ScanResult, release=None):
             pending.append(d)
         out.damage.append(d)
 
-    def commit(msgs: list[tuple[int, int, bytes]]) -> list[tuple[int, int, bytes]]:
+    def commit(msgs: Records):
         nonlocal last_good
-        if not msgs:
-            return msgs
         for d in pending:
-            d.end_ns = msgs[0][1]
+            d.end_ns = int(msgs.log_ns[0])
         pending.clear()
-        last_good = msgs[-1][1]
-        return msgs
+        last_good = int(msgs.log_ns[-1])
+        return msgs if columns else msgs.tuples()
 
     def crc_to(upto: int) -> int:
         while crc[1] < upto:
@@ -318,7 +327,7 @@ def scan_iter(buf, name: str, out: ScanResult, release=None):
             out.chunks += 1
             span = summary.chunk_spans.get(pos) if summary is not None else None
             try:
-                msgs, checked = _chunk(buf, pos + 9, end, out)
+                msgs, checked = _chunk(buf, pos + 9, end, out, unzstd)
                 out.crc_checked_chunks += checked
                 if msgs:
                     yield commit(msgs)
@@ -326,7 +335,7 @@ def scan_iter(buf, name: str, out: ScanResult, release=None):
                 damaged(pos, f"chunk damaged ({exc})", span[1:] if span is not None else None)
         elif op in (OP_SCHEMA, OP_CHANNEL, OP_MESSAGE):
             try:
-                msgs = _records(buf, pos, end, out, None)
+                msgs = _records(bytes(buf[pos:end]), 0, end - pos, out, None)
                 if msgs:
                     yield commit(msgs)
             except FormatError as exc:
@@ -354,10 +363,11 @@ def scan_iter(buf, name: str, out: ScanResult, release=None):
     # damage still pending: lost from its start to the end
 
 
-def _chunk(buf, start: int, end: int, out: ScanResult) -> tuple[list[tuple[int, int, bytes]], int]:
-    """The messages of one chunk, all or nothing; and 1 if its CRC was checked."""
+def _chunk(buf, start: int, end: int, out: ScanResult, unzstd: list | None = None) -> tuple[Records, int]:
+    """The messages of one chunk, all or nothing; and 1 if its CRC was checked. ``unzstd``: a
+    list holding the reading's zstd decompressor (made here at the first zstd chunk)."""
     c = _Cursor(buf, start, end)
-    t0, t1, usize, crc = c.u64(), c.u64(), c.u64(), c.u32()
+    t0, t1, usize, crc = _CHUNK_HEAD.unpack(c.take(28))
     comp = c.text()
     if comp not in COMPRESSIONS:
         raise FormatError(f"unknown compression {comp[:16]!r}")
@@ -366,7 +376,7 @@ def _chunk(buf, start: int, end: int, out: ScanResult) -> tuple[list[tuple[int, 
     data = c.take(c.u64())
     if c.pos != end:
         raise FormatError("sizes in the chunk header disagree with its length")
-    raw = _decompress(comp, data, usize)
+    raw = _decompress(comp, data, usize, unzstd)
     if len(raw) != usize:
         raise FormatError(f"decompresses to {len(raw)} bytes, the header says {usize}")
     if crc and zlib.crc32(raw) != crc:
@@ -374,31 +384,119 @@ def _chunk(buf, start: int, end: int, out: ScanResult) -> tuple[list[tuple[int, 
     return _records(raw, 0, len(raw), out, (t0, t1)), int(crc != 0)
 
 
+_CHUNK_HEAD = struct.Struct("<QQQI")       # message start and end time, uncompressed size and CRC
 _MESSAGE_HEAD = struct.Struct("<BQHIQ")    # opcode, length, channel id, sequence, log time (publish time follows)
+_LENGTH = struct.Struct("<Q")
+RUN_PROBE = 8               # records of one length read as one view from this many on (shorter runs: one by one)
+# a message record's head (opcode, length, channel id, sequence, log time), read at a stride over many records
+_RECORD = np.dtype({"names": ["op", "length", "cid", "log"], "formats": ["u1", "<u8", "<u2", "<u8"],
+                    "offsets": [0, 1, 9, 15], "itemsize": 31})
 
 
-def _records(buf, pos: int, end: int, out: ScanResult, window: tuple[int, int] | None
-             ) -> list[tuple[int, int, bytes]]:
+class Records:
+    """The message records of one chunk (or top-level record) in file order, columnar: the
+    channel id and log time of each (``cid``, ``log_ns``), and where their bytes lie as
+    ``runs`` (buffer, offset of the first message's data, record stride, data bytes, count):
+    records of one length back to back are one run, read as one strided view (``rows``)."""
+
+    __slots__ = ("cid", "log_ns", "runs")
+
+    def __init__(self, cid: np.ndarray, log_ns: np.ndarray, runs: list[tuple]):
+        self.cid, self.log_ns, self.runs = cid, log_ns, runs
+
+    def __len__(self) -> int:
+        return int(self.cid.size)
+
+    @staticmethod
+    def rows(run: tuple) -> np.ndarray:
+        """A run's messages as a (count, data bytes) uint8 view of its buffer (no copy)."""
+        buf, off, stride, size, k = run
+        return np.ndarray((k, size), np.uint8, buf, off, (stride, 1))
+
+    @property
+    def data_bytes(self) -> int:
+        return sum(r[3] * r[4] for r in self.runs)
+
+    def tuples(self) -> list[tuple[int, int, bytes]]:
+        """(channel id, log time, data) per message."""
+        datas: list[bytes] = []
+        for buf, off, stride, size, k in self.runs:
+            if k == 1:
+                datas.append(bytes(buf[off:off + size]))
+            else:
+                datas.extend(bytes(buf[o:o + size]) for o in range(off, off + k * stride, stride))
+        return list(zip(self.cid.tolist(), self.log_ns.tolist(), datas))
+
+
+def _known_table(out: ScanResult) -> np.ndarray:
+    """A lookup table of the channel ids ``out`` knows (rebuilt when a channel is added)."""
+    if out._known is None or out._known_n != len(out.channels):
+        out._known = np.zeros(1 << 16, bool)
+        out._known[list(out.channels)] = True
+        out._known_n = len(out.channels)
+    return out._known
+
+
+def _run_length(buf, pos: int, end: int, stride: int, length: int) -> np.ndarray:
+    """The heads of the message records of ``length`` back to back from ``pos`` (the first
+    is one): by induction each is a record as long as the ones before are of that length."""
+    view = np.ndarray(((end - pos) // stride,), _RECORD, buf, pos, (stride,))
+    same = (view["op"] == OP_MESSAGE) & (view["length"] == length)
+    return view if same.all() else view[:int(same.argmin())]
+
+
+def _single(cids: list, logs: list, cid: int, log_time: int) -> None:
+    """One message's id and log time onto ``_records``' pieces (consecutive ones in one list)."""
+    if cids and type(cids[-1]) is list:
+        cids[-1].append(cid)
+        logs[-1].append(log_time)
+    else:
+        cids.append([cid])
+        logs.append([log_time])
+
+
+def _records(buf, pos: int, end: int, out: ScanResult, window: tuple[int, int] | None) -> Records:
     """Schema, channel and message records in buf[pos:end]. Schemas and channels are
-    committed at once (a later chunk needs them); messages are returned. Message
-    records are read with one ``struct`` call each; anything else (and any record that
-    does not fit) goes through ``_records_checked``, which says what is wrong."""
-    msgs: list[tuple[int, int, bytes]] = []
+    committed at once (a later chunk needs them); messages are returned. A message record
+    is read with one ``struct`` call, and records of its length that follow it with one
+    strided ``numpy`` view; anything else (and any record that does not fit) goes through
+    ``_records_checked``, which says what is wrong."""
+    cids: list = []                     # per message an int, per run an array
+    logs: list = []
+    runs: list[tuple] = []
     head = _MESSAGE_HEAD.unpack_from
     known = out.channels
-    lo, hi = window if window is not None else (None, None)
+    lo, hi = window if window is not None else (0, (1 << 64) - 1)
     while pos < end:
         if buf[pos] != OP_MESSAGE or pos + 31 > end:
             break
         _, length, cid, _, log_time = head(buf, pos)
-        stop = pos + 9 + length
-        if length < 22 or stop > end or cid not in known or (lo is not None and not lo <= log_time <= hi):
+        stride = 9 + length
+        stop = pos + stride
+        if length < 22 or stop > end or cid not in known or not lo <= log_time <= hi:
             break
-        msgs.append((cid, log_time, bytes(buf[pos + 31:stop])))
+        probe = pos + RUN_PROBE * stride                  # a run worth a view: the record that far on alike
+        if probe + 31 <= end and buf[probe] == OP_MESSAGE and _LENGTH.unpack_from(buf, probe + 1)[0] == length:
+            view = _run_length(buf, pos, end, stride, length)
+            cid_a, log_a = view["cid"], view["log"]
+            if not (_known_table(out)[cid_a].all() and lo <= int(log_a.min()) and int(log_a.max()) <= hi):
+                break                                     # the checked reading says which record and why
+            cids.append(cid_a)
+            logs.append(log_a)
+            runs.append((buf, pos + 31, stride, length - 22, view.size))
+            pos += view.size * stride
+            continue
+        _single(cids, logs, cid, log_time)
+        runs.append((buf, pos + 31, stride, length - 22, 1))
         pos = stop
     if pos < end:
-        msgs += _records_checked(buf, pos, end, out, window)
-    return msgs
+        for cid, log_time, data in _records_checked(buf, pos, end, out, window):
+            _single(cids, logs, cid, log_time)
+            runs.append((data, 0, len(data), len(data), 1))
+    if not runs:
+        return Records(np.zeros(0, np.int64), np.zeros(0, np.uint64), runs)
+    return Records(np.concatenate(cids, dtype=np.int64, casting="unsafe"),
+                   np.concatenate(logs, dtype=np.uint64, casting="unsafe"), runs)
 
 
 def _records_checked(buf, pos: int, end: int, out: ScanResult, window: tuple[int, int] | None

@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Iterator
 import numpy as np
 
 from ..io import cdr, messages as m
-from ..io.bags import BagContents, BagError, BagWriter, iter_bag_records, qos, read_bag
+from ..io.bags import BagContents, BagError, BagWriter, MessageBatch, iter_bag_chunks, qos, read_bag
 
 if TYPE_CHECKING:                      # the simulator (scipy.interpolate, scipy.signal) only for writing runs
     from ..sim.simulation import SimResult
@@ -330,6 +330,19 @@ def _imu_samples(raw: BagContents, notes: list[str]) -> tuple[np.ndarray, np.nda
     return stamps, accel
 
 
+def _instants(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.unique(s)`` and where each of ``s`` is in it (``searchsorted``); for stamps in
+    order (the Imu messages of a bag: instant by instant) without a sort."""
+    step = np.diff(s)
+    if not (step >= 0).all():
+        stamps = np.unique(s)
+        return stamps, np.searchsorted(stamps, s)
+    new = np.empty(s.size, bool)
+    new[:1] = True
+    new[1:] = step > 0
+    return s[new], np.cumsum(new) - 1
+
+
 def read_profile_topic(raw: BagContents, topic: str = m.PROFILE_TOPIC) -> dict[str, np.ndarray]:
     """A profile topic of a bag (the estimator's, or the truth) as x, left, right, left_sigma, right_sigma
     and valid (False while the filter settled; all True without the field) on the left rail's chainage
@@ -412,7 +425,8 @@ class BagStream:
         self.truth_last_x: float | None = None
         self.min_log_ns: int | None = None
         self.bytes_read = 0
-        self._imu: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self._imu_left: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None   # Imu (stamp, value, column) not yet aligned
+        self._imu_seen: set[int] = set()                 # the columns of the channels seen so far
         self._imu_latest: dict[str, int] = {}
         self._imu_released: int | None = None
         self.notes: list[str] = []
@@ -421,26 +435,17 @@ class BagStream:
     def batches(self) -> Iterator[StreamBatch]:
         """Decoded ``StreamBatch``es, each from about ``batch_bytes`` of messages; raises
         BagError as ``load_recording`` (some only at the end)."""
-        pending: dict[str, list[bytes]] = {}
-        size = 0
-        for names, raw in iter_bag_records(self.path, self.raw):
-            lo = min(r[1] for r in raw)
+        batch = MessageBatch()
+        for names, recs in iter_bag_chunks(self.path, self.raw):
+            lo = int(recs.log_ns.min())
             self.min_log_ns = lo if self.min_log_ns is None else min(self.min_log_ns, lo)
-            by_cid: dict[int, list[bytes]] = {}
-            for cid, _, data in raw:
-                lst = by_cid.get(cid)
-                if lst is None:
-                    lst = by_cid[cid] = []
-                lst.append(data)
-            for cid, datas in by_cid.items():
-                pending.setdefault(names[cid][0], []).extend(datas)
-                size += sum(map(len, datas))
-            if size >= self.batch_bytes:
-                self.bytes_read += size
-                yield self._decode(pending, final=False)
-                pending, size = {}, 0
-        self.bytes_read += size
-        yield self._decode(pending, final=True)
+            batch.add(names, recs)
+            if batch.size >= self.batch_bytes:
+                self.bytes_read += batch.size
+                yield self._decode(batch, final=False)
+                batch = MessageBatch()
+        self.bytes_read += batch.size
+        yield self._decode(batch, final=True)
         self._finish()
 
     def _finish(self) -> None:
@@ -479,7 +484,7 @@ class BagStream:
         self.notes = notes
 
     # ------------------------------------------------------------- decoding
-    def _decode(self, msgs: dict[str, list[bytes]], final: bool) -> StreamBatch:
+    def _decode(self, msgs: MessageBatch, final: bool) -> StreamBatch:
         out = _empty_batch()
         if self.input_form is None and (m.ACCEL_TOPIC in msgs or any(t.endswith("/imu") for t in msgs)):
             self.input_form = "block" if m.ACCEL_TOPIC in self.raw.topics else "imu"
@@ -560,31 +565,48 @@ class BagStream:
         self.block_good += good
         return stamps, accel
 
-    def _imu_rows(self, msgs: dict[str, list[bytes]], final: bool) -> tuple[np.ndarray, np.ndarray]:
-        """``_imu_samples`` of the instants every channel has passed (all at the end)."""
-        for c in m.CHANNELS:
-            datas = msgs.get(m.imu_topic(c))
-            if datas:
-                st, az, _ = cdr.decode_imu_batch(datas)
-                if self._imu_released is not None and np.any(st <= self._imu_released):
+    def _imu_rows(self, msgs: MessageBatch, final: bool) -> tuple[np.ndarray, np.ndarray]:
+        """``_imu_samples`` of the instants every channel has passed (all at the end): the Imu
+        messages of all channels decoded together (``cdr.decode_imu_rows`` of each length),
+        each value kept with its channel's column, in each channel's file order."""
+        n_ch = len(m.CHANNELS)
+        col_of = msgs.index_of([m.imu_topic(c) for c in m.CHANNELS])
+        parts = []
+        for rows, tids, seq in msgs.by_length().values():
+            col = col_of[tids]
+            sel = col >= 0
+            if not sel.any():
+                continue
+            if not sel.all():
+                rows, col, seq = rows[sel], col[sel], seq[sel]
+            parts.append((*cdr.decode_imu_rows(rows), col, seq))
+        if parts:
+            st, az, col, seq = (np.concatenate([p[i] for p in parts]) for i in range(4))
+            if len(parts) > 1:                              # lengths apart: back into file order
+                o = np.argsort(seq, kind="stable")
+                st, az, col = st[o], az[o], col[o]
+            present = np.flatnonzero(np.bincount(col, minlength=n_ch)).tolist()
+            if self._imu_released is not None:
+                for j in np.unique(col[st <= self._imu_released]).tolist():
                     self.inexact.append("an Imu value came after its instant had been aligned")
-                old = self._imu.get(c)
-                self._imu[c] = (st, az) if old is None else (np.r_[old[0], st], np.r_[old[1], az])
-                self._imu_latest[c] = max(self._imu_latest.get(c, int(st.max())), int(st.max()))
-        if not self._imu:
-            return np.zeros(0, np.int64), np.zeros((0, len(m.CHANNELS)))
+            for j in present:
+                top = int(st[col == j].max())
+                self._imu_latest[m.CHANNELS[j]] = max(self._imu_latest.get(m.CHANNELS[j], top), top)
+            self._imu_seen.update(present)
+            old = self._imu_left
+            self._imu_left = (st, az, col) if old is None else \
+                (np.concatenate((old[0], st)), np.concatenate((old[1], az)), np.concatenate((old[2], col)))
+        if not self._imu_seen:
+            return np.zeros(0, np.int64), np.zeros((0, n_ch))
         limit = np.iinfo(np.int64).max if final else \
             min(self._imu_latest.get(c, np.iinfo(np.int64).min) for c in m.CHANNELS)
-        parts = {}
-        for c, (s, z) in self._imu.items():
-            keep = s <= limit
-            parts[c], self._imu[c] = (s[keep], z[keep]), (s[~keep], z[~keep])
-        stamps = np.unique(np.concatenate([s for s, _ in parts.values()]))
-        accel = np.full((stamps.size, len(m.CHANNELS)), np.nan)
-        for j, c in enumerate(m.CHANNELS):
-            if c in parts:
-                s, z = parts[c]
-                accel[np.searchsorted(stamps, s), j] = z
+        s, z, col = self._imu_left
+        keep = s <= limit
+        self._imu_left = (s[~keep], z[~keep], col[~keep])
+        s, z, col = s[keep], z[keep], col[keep]
+        stamps, at = _instants(s)
+        accel = np.full((stamps.size, n_ch), np.nan)
+        accel[at, col] = z                                  # a repeated stamp: the channel's last value
         self.imu_holes += int(np.isnan(accel).any(axis=1).sum())
         if stamps.size:
             self._imu_released = int(stamps[-1])
