@@ -308,3 +308,21 @@ def test_odd_imu_messages_stream_as_the_whole_reading(tmp_path):
     np.testing.assert_array_equal(st, whole.stamps_ns)
     np.testing.assert_array_equal(acc, whole.accel)
     assert np.isnan(acc[50, 3]) and acc[200, 6] == 99.0 and bs.imu_holes == 1
+
+
+def test_profile_batch_decoding_equals_the_deserialiser():
+    """Profile messages (with and without ``valid``, blocks of other lengths) decoded together:
+    each message's points as ``decode_profile`` gives them, joined in message order."""
+    rng = np.random.default_rng(2)
+    datas = []
+    for k in range(7):
+        n = 30 if k != 4 else 11
+        x = 20.0 + 0.04 * (np.arange(n) + 30 * k)
+        valid = rng.random(n) > 0.2 if k % 3 else None
+        datas.append(m.encode_rails(1_700_000_000_000_000_000 + k, x, rng.normal(size=n), rng.normal(size=n), 0.75,
+                                    np.abs(rng.normal(size=n)), np.abs(rng.normal(size=n)), valid))
+    got = cdr.decode_profile_batch(datas)
+    refs = [m.decode_profile(m.deserialize(d, m.POINTCLOUD2)) for d in datas]
+    for key in ("x", "y", "z", "sigma", "valid"):
+        np.testing.assert_array_equal(got[key], np.concatenate([r[key] for r in refs]))
+        assert got[key].dtype == refs[0][key].dtype

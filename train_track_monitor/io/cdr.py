@@ -15,7 +15,7 @@ from typing import Sequence
 import numpy as np
 
 from .messages import (CHANNELS, IMU, ODOMETRY, POINTCLOUD2, AccelBlock, decode_accel_block, decode_odometry,
-                       deserialize, stamp_ns)
+                       decode_profile, deserialize, stamp_ns)
 
 
 @dataclass
@@ -112,9 +112,11 @@ class AccelLayout:
         self.offset, self.n_bytes, self.count, self.dtype = offset, n_bytes, count, dtype
 
     @classmethod
-    def of(cls, data, msg, channels: Sequence[str] = CHANNELS) -> "AccelLayout | None":
+    def of(cls, data, msg, channels: Sequence[str] = CHANNELS, names: Sequence[str] | None = None
+           ) -> "AccelLayout | None":
+        """``names``: the fields of another cloud of float64 fields (default t and the channels)."""
         by_name = {f.name: f for f in msg.fields}
-        names = ["t", *channels]
+        names = ["t", *channels] if names is None else list(names)
         step = int(msg.point_step)
         f64 = all(k in by_name and by_name[k].datatype == 8 and by_name[k].count == 1
                   and by_name[k].offset + 8 <= step for k in names)
@@ -250,6 +252,35 @@ def decode_accel_batch(datas: "list[bytes | memoryview] | Grouped", channels: Se
         out.append(AccelBatch(np.asarray(idx), _stamps(raw), blk0.frame_id, rec["t"].copy(),
                               np.stack([rec[c] for c in channels], axis=-1)))
     return out
+
+
+PROFILE_FIELDS = ("x", "y", "z", "sigma")
+
+
+def decode_profile_batch(datas: "list[bytes | memoryview] | Grouped") -> dict[str, np.ndarray]:
+    """``messages.decode_profile`` of many profile messages (``roughness/profile``,
+    ``ground_truth/profile``), their points joined in message order. Messages laid out like
+    the first one of their length (the same bytes from the frame id to the data) are read
+    as one strided view; any other is deserialised."""
+    per: list[dict | None] = [None] * len(datas)
+    for idx, raw in _by_length(datas):
+        first = deserialize(raw[0], POINTCLOUD2)
+        names = [*PROFILE_FIELDS, *(["valid"] if any(f.name == "valid" for f in first.fields) else [])]
+        lay = AccelLayout.of(raw[0].tobytes(), first, names=names) if len(idx) > 1 else None
+        if lay is None or not bool(np.all(raw[:, 12:lay.offset] == raw[0, 12:lay.offset])):
+            for k, i in enumerate(idx):
+                per[i] = decode_profile(first if k == 0 else deserialize(raw[k], POINTCLOUD2))
+            continue
+        rec = np.ndarray((len(idx), lay.count), lay.dtype, buffer=raw, offset=lay.offset,
+                         strides=(raw.shape[1], lay.dtype.itemsize))
+        for k, i in enumerate(np.asarray(idx).tolist()):
+            r = rec[k]
+            per[i] = {f: r[f] for f in names}
+            per[i]["valid"] = r["valid"] > 0.5 if "valid" in names else np.ones(lay.count, bool)
+    keys = (*PROFILE_FIELDS, "valid")
+    if not per:
+        return {k: np.zeros(0, bool if k == "valid" else float) for k in keys}
+    return {k: np.concatenate([p[k] for p in per]) for k in keys}
 
 
 def decode_accel_blocks(datas: list[bytes | memoryview], channels: Sequence[str] = CHANNELS) -> list[AccelBlock]:

@@ -487,7 +487,11 @@ def _records(buf, pos: int, end: int, out: ScanResult, window: tuple[int, int] |
             pos += view.size * stride
             continue
         _single(cids, logs, cid, log_time)
-        runs.append((buf, pos + 31, stride, length - 22, 1))
+        last = runs[-1] if runs else None
+        if last is not None and last[2] == stride and last[1] + last[4] * stride == pos + 31 and last[0] is buf:
+            runs[-1] = (buf, last[1], stride, last[3], last[4] + 1)     # the run before it goes on
+        else:
+            runs.append((buf, pos + 31, stride, length - 22, 1))
         pos = stop
     if pos < end:
         for cid, log_time, data in _records_checked(buf, pos, end, out, window):

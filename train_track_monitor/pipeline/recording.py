@@ -350,8 +350,8 @@ def read_profile_topic(raw: BagContents, topic: str = m.PROFILE_TOPIC) -> dict[s
     msgs = raw.of(topic)
     if not msgs:
         raise BagError(f"{raw.path}: no {topic} messages")
-    cols = [m.decode_profile(m.deserialize(r.data, m.POINTCLOUD2)) for r in msgs]
-    x, y, z, sg, ok = (np.concatenate([c[k] for c in cols]) for k in ("x", "y", "z", "sigma", "valid"))
+    cols = cdr.decode_profile_batch([r.data for r in msgs])
+    x, y, z, sg, ok = (cols[k] for k in ("x", "y", "z", "sigma", "valid"))
     out = {}
     for rail, side in (("left", y > 0), ("right", y < 0)):
         xs, o = np.unique(x[side], return_index=True)
@@ -615,8 +615,8 @@ class BagStream:
     def _truth(self, datas: list[bytes]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``read_profile_topic`` of one batch of truth messages (exact while the truth comes in
         increasing chainage, both rails on one grid)."""
-        cols = [m.decode_profile(m.deserialize(d, m.POINTCLOUD2)) for d in datas]
-        x, y, z = (np.concatenate([c[k] for c in cols]) for k in ("x", "y", "z"))
+        cols = cdr.decode_profile_batch(datas)
+        x, y, z = cols["x"], cols["y"], cols["z"]
         out = {}
         for rail, side in (("left", y > 0), ("right", y < 0)):
             xs, o = np.unique(x[side], return_index=True)
