@@ -186,3 +186,29 @@ def test_an_undecodable_odometry_message_is_dropped_with_its_variance():
     assert st.size == s.size == v.size == var.size == 4
     assert np.allclose(var, [0.0, 0.01, 0.03, 0.04]) and np.allclose(s, [100.0, 100.4, 101.2, 101.6])
     assert notes == [f"1 of 5 {m.ODOM_TOPIC} messages undecodable (damaged?): dropped"]
+
+
+def _message_records(cids, logs, size=40):
+    return b"".join(struct.pack("<BQHIQQ", 0x05, 22 + size, c, k, t, t) + bytes([k % 256]) * size
+                    for k, (c, t) in enumerate(zip(cids, logs)))
+
+
+@pytest.mark.parametrize("where", [0, 5, 17, 29])
+def test_a_foreign_record_inside_a_run_of_equal_records_damages_its_chunk(where):
+    """Records of one length are read as one strided view and checked together: a message on an
+    unknown channel or outside the chunk's time range anywhere among them fails the chunk with
+    the record-by-record reason, as when each was read alone; intact ones read back exactly."""
+    from train_track_monitor.io import mcap_scan
+    out = mcap_scan.ScanResult(channels={1: ("a", "t"), 2: ("b", "t")})
+    cids, logs = [1 + k % 2 for k in range(30)], [1000 + k for k in range(30)]
+    good = mcap_scan._records(_message_records(cids, logs), 0, len(_message_records(cids, logs)), out, (1000, 1029))
+    assert good.tuples() == [(c, t, bytes([k % 256]) * 40) for k, (c, t) in enumerate(zip(cids, logs))]
+    assert len(good.runs) == 1 and good.runs[0][4] == 30              # one view
+    for edit, reason in ((lambda: cids.__setitem__(where, 9), "unknown channel 9"),
+                         (lambda: logs.__setitem__(where, 5000), "outside the chunk's time range")):
+        c0, l0 = list(cids), list(logs)
+        edit()
+        buf = _message_records(cids, logs)
+        with pytest.raises(mcap_scan.FormatError, match=reason):
+            mcap_scan._records(buf, 0, len(buf), out, (1000, 1029))
+        cids[:], logs[:] = c0, l0

@@ -467,6 +467,7 @@ def _records(buf, pos: int, end: int, out: ScanResult, window: tuple[int, int] |
     head = _MESSAGE_HEAD.unpack_from
     known = out.channels
     lo, hi = window if window is not None else (0, (1 << 64) - 1)
+    start, viewed = pos, False
     while pos < end:
         if buf[pos] != OP_MESSAGE or pos + 31 > end:
             break
@@ -478,13 +479,11 @@ def _records(buf, pos: int, end: int, out: ScanResult, window: tuple[int, int] |
         probe = pos + RUN_PROBE * stride                  # a run worth a view: the record that far on alike
         if probe + 31 <= end and buf[probe] == OP_MESSAGE and _LENGTH.unpack_from(buf, probe + 1)[0] == length:
             view = _run_length(buf, pos, end, stride, length)
-            cid_a, log_a = view["cid"], view["log"]
-            if not (_known_table(out)[cid_a].all() and lo <= int(log_a.min()) and int(log_a.max()) <= hi):
-                break                                     # the checked reading says which record and why
-            cids.append(cid_a)
-            logs.append(log_a)
+            cids.append(view["cid"])                      # channels and times: checked for all at the end
+            logs.append(view["log"])
             runs.append((buf, pos + 31, stride, length - 22, view.size))
             pos += view.size * stride
+            viewed = True
             continue
         _single(cids, logs, cid, log_time)
         last = runs[-1] if runs else None
@@ -499,8 +498,12 @@ def _records(buf, pos: int, end: int, out: ScanResult, window: tuple[int, int] |
             runs.append((data, 0, len(data), len(data), 1))
     if not runs:
         return Records(np.zeros(0, np.int64), np.zeros(0, np.uint64), runs)
-    return Records(np.concatenate(cids, dtype=np.int64, casting="unsafe"),
-                   np.concatenate(logs, dtype=np.uint64, casting="unsafe"), runs)
+    cid_a = np.concatenate(cids, dtype=np.int64, casting="unsafe")
+    log_a = np.concatenate(logs, dtype=np.uint64, casting="unsafe")
+    if viewed and not (_known_table(out)[cid_a].all() and lo <= int(log_a.min()) and int(log_a.max()) <= hi):
+        _records_checked(buf, start, end, out, window)    # raises, saying which record and why
+        raise FormatError("a message on an unknown channel or outside the chunk's time range")
+    return Records(cid_a, log_a, runs)
 
 
 def _records_checked(buf, pos: int, end: int, out: ScanResult, window: tuple[int, int] | None
