@@ -362,18 +362,11 @@ class MessageBatch:
         self.by_length()
         return iter([t for t, i in self._tid.items() if i in self._present])
 
-    def by_length(self) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
-        """{data length: (rows, topic id per row, file-order number per row)}."""
+    def by_length(self) -> dict[int, "SameLength"]:
+        """{data length: the messages of that length (``SameLength``)}."""
         if self._done is None:
-            self._done = {}
-            for length, pieces in self._pieces.items():
-                rows = pieces[0][0] if len(pieces) == 1 else np.concatenate([p[0] for p in pieces])
-                tids = np.concatenate([p[1] for p in pieces])
-                k = np.array([p[1].size for p in pieces])
-                first = np.array([p[2] for p in pieces])           # each piece's first number, then one by one
-                seq = np.arange(tids.size) + np.repeat(first - (np.cumsum(k) - k), k)
-                self._done[length] = (rows, tids, seq)
-            self._present = set(np.flatnonzero(np.bincount(np.concatenate([d[1] for d in self._done.values()]),
+            self._done = {length: SameLength(pieces) for length, pieces in self._pieces.items()}
+            self._present = set(np.flatnonzero(np.bincount(np.concatenate([d.tids for d in self._done.values()]),
                                                             minlength=len(self._tid))).tolist()) \
                 if self._done else set()
         return self._done
@@ -386,19 +379,46 @@ class MessageBatch:
         if t not in self._present:
             return default
         groups, seqs = [], []
-        for rows, tids, seq in by_length.values():
-            sel = tids == t
+        for same in by_length.values():
+            sel = same.tids == t
             if sel.all():
-                groups.append(rows)
-                seqs.append(seq)
+                groups.append(same.rows)
+                seqs.append(same.seq)
             elif sel.any():
-                groups.append(rows[sel])
-                seqs.append(seq[sel])
+                groups.append(same.rows[sel])
+                seqs.append(same.seq[sel])
         if len(groups) == 1:
             return Grouped(seqs[0].size, [(np.arange(seqs[0].size), groups[0])])
         rank = np.argsort(np.argsort(np.concatenate(seqs), kind="stable"), kind="stable")
         cuts = np.cumsum([s.size for s in seqs])[:-1]
         return Grouped(rank.size, list(zip(np.split(rank, cuts), groups)))
+
+
+class SameLength:
+    """The messages of one data length in a ``MessageBatch``: per row its topic id (``tids``)
+    and file-order number (``seq``); their bytes joined (``rows``, on first use), or only
+    some byte columns of them (``columns``, without joining whole messages)."""
+
+    def __init__(self, pieces: list[tuple[np.ndarray, np.ndarray, int]]):
+        self._pieces = pieces
+        self.tids = np.concatenate([p[1] for p in pieces])
+        k = np.array([p[1].size for p in pieces])
+        first = np.array([p[2] for p in pieces])           # each piece's first number, then one by one
+        self.seq = np.arange(self.tids.size) + np.repeat(first - (np.cumsum(k) - k), k)
+        self._rows: np.ndarray | None = None
+
+    @property
+    def rows(self) -> np.ndarray:
+        if self._rows is None:
+            p = self._pieces
+            self._rows = p[0][0] if len(p) == 1 else np.concatenate([q[0] for q in p])
+        return self._rows
+
+    def columns(self, start: int, stop: int) -> np.ndarray:
+        """Bytes start:stop of every row (rows × (stop - start))."""
+        if self._rows is not None:
+            return self._rows[:, start:stop]
+        return np.concatenate([q[0][:, start:stop] for q in self._pieces])
 
 
 class _Mapped:

@@ -167,27 +167,47 @@ class AccelBlockLayout:
                           np.stack([rec[c] for c in self.channels], axis=-1))
 
 
+def imu_columns(length: int) -> int:
+    """Where ``linear_acceleration.z`` lies in an Imu message of ``length`` bytes of the plain
+    little-endian layout (after orientation 4, its cov 9, ω 3, cov 9, a.x, a.y), 0 where no
+    message of that length is of it (too short for the fixed fields)."""
+    return length - 8 * 10 if length >= 16 + 8 * 37 else 0
+
+
+def imu_values(head: np.ndarray | None, az_bytes: np.ndarray | None, n: int, length: int, row, frames=None,
+               wanted: np.ndarray | None = None):
+    """Stamps (ns), ``linear_acceleration.z`` (m/s²), which were read from the bytes and the frame
+    ids' lengths of ``n`` Imu messages of ``length`` bytes, from their first 16 bytes (``head``)
+    and the 8 at ``imu_columns(length)``; a message not of the plain little-endian layout is
+    deserialised (``row(k)`` gives its bytes; its frame id into ``frames`` where given), only
+    where ``wanted`` (the rows that are Imu messages; default all)."""
+    stamps, az = np.zeros(n, np.int64), np.zeros(n)
+    if head is not None:
+        flen = head[:, 12:16].copy().view("<u4")[:, 0].astype(np.int64)
+        base = 4 + ((12 + flen + 7) // 8) * 8           # orientation, 8-aligned after the frame id
+        ok = (head[:, 1] == 1) & (base + 8 * 37 == length)
+        stamps[ok] = _stamps(head)[ok]
+        az[ok] = az_bytes.copy().view("<f8")[ok, 0]
+    else:
+        flen, ok = np.zeros(n, np.int64), np.zeros(n, bool)
+    for k in np.flatnonzero(~ok if wanted is None else ~ok & wanted).tolist():   # not the plain layout
+        msg = deserialize(row(k), IMU)
+        stamps[k], az[k] = stamp_ns(msg.header), msg.linear_acceleration.z
+        if frames is not None:
+            frames[k] = msg.header.frame_id
+    return stamps, az, ok, flen
+
+
 def decode_imu_rows(raw: np.ndarray, frames: bool = False):
     """Stamps (ns) and ``linear_acceleration.z`` (m/s²) of Imu messages of one length, one
     row of CDR bytes each (and with ``frames`` their frame ids). Each row of the plain
     little-endian layout (once the frame id's length is known, sensor_msgs/Imu is fixed)
     is read from its bytes, all at once; any other row goes through the deserialiser."""
     n, length = raw.shape
-    stamps, az, names = np.zeros(n, np.int64), np.zeros(n), [""] * n if frames else None
-    if length >= 16:
-        flen = raw[:, 12:16].copy().view("<u4")[:, 0].astype(np.int64)
-        base = 4 + ((12 + flen + 7) // 8) * 8           # orientation, 8-aligned after the frame id
-        ok = (raw[:, 1] == 1) & (base + 8 * 37 == length)
-        off = length - 8 * 10                             # after orientation 4, its cov 9, ω 3, cov 9, a.x, a.y
-        stamps[ok] = _stamps(raw)[ok]
-        az[ok] = raw[:, off:off + 8].copy().view("<f8")[ok, 0]
-    else:
-        ok = np.zeros(n, bool)
-    for k in np.flatnonzero(~ok).tolist():                 # not the plain little-endian layout
-        msg = deserialize(raw[k], IMU)
-        stamps[k], az[k] = stamp_ns(msg.header), msg.linear_acceleration.z
-        if frames:
-            names[k] = msg.header.frame_id
+    names = [""] * n if frames else None
+    at = imu_columns(length)
+    stamps, az, ok, flen = imu_values(raw[:, :16] if at else None, raw[:, at:at + 8] if at else None, n, length,
+                                      lambda k: raw[k], names)
     if frames:
         for fl in np.unique(flen[ok]).tolist() if ok.any() else ():
             sel = np.flatnonzero(ok & (flen == fl))

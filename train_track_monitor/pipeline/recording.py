@@ -567,19 +567,20 @@ class BagStream:
 
     def _imu_rows(self, msgs: MessageBatch, final: bool) -> tuple[np.ndarray, np.ndarray]:
         """``_imu_samples`` of the instants every channel has passed (all at the end): the Imu
-        messages of all channels decoded together (``cdr.decode_imu_rows`` of each length),
+        messages of all channels decoded together (``cdr.imu_values`` of each length),
         each value kept with its channel's column, in each channel's file order."""
         n_ch = len(m.CHANNELS)
         col_of = msgs.index_of([m.imu_topic(c) for c in m.CHANNELS])
         parts = []
-        for rows, tids, seq in msgs.by_length().values():
-            col = col_of[tids]
+        for length, same in msgs.by_length().items():
+            col = col_of[same.tids]
             sel = col >= 0
             if not sel.any():
                 continue
-            if not sel.all():
-                rows, col, seq = rows[sel], col[sel], seq[sel]
-            parts.append((*cdr.decode_imu_rows(rows), col, seq))
+            at = cdr.imu_columns(length)                    # only the bytes read, not whole messages joined
+            head, az_bytes = (same.columns(0, 16), same.columns(at, at + 8)) if at else (None, None)
+            st, az, _, _ = cdr.imu_values(head, az_bytes, col.size, length, lambda k: same.rows[k], wanted=sel)
+            parts.append((st[sel], az[sel], col[sel], same.seq[sel]) if not sel.all() else (st, az, col, same.seq))
         if parts:
             st, az, col, seq = (np.concatenate([p[i] for p in parts]) for i in range(4))
             if len(parts) > 1:                              # lengths apart: back into file order
