@@ -326,3 +326,22 @@ def test_profile_batch_decoding_equals_the_deserialiser():
     for key in ("x", "y", "z", "sigma", "valid"):
         np.testing.assert_array_equal(got[key], np.concatenate([r[key] for r in refs]))
         assert got[key].dtype == refs[0][key].dtype
+
+
+@pytest.mark.parametrize("frame_id", ["", "track", "base_link", "abcdefg"])
+def test_cloud_bytes_are_the_type_stores(frame_id):
+    """``encode_cloud`` lays a PointCloud2 out from a cached prefix: byte for byte what the
+    rosbags type store serialises for the same message, at any frame id, fields and size."""
+    rng = np.random.default_rng(0)
+    pf = m.T("sensor_msgs/msg/PointField")
+    for names in (("x",), ("x", "y", "z", "sigma", "valid"), ("t", *m.CHANNELS), ("ab", "c")):
+        for n in (0, 1, 3, 50):
+            cols = {k: rng.normal(size=n) for k in names}
+            arr = np.column_stack([cols[k] for k in names]).astype("<f8")
+            for stamp in (0, 1_700_000_000_123_456_789, -3):
+                msg = m.T(m.POINTCLOUD2)(
+                    header=m.header(stamp, frame_id), height=1, width=n, is_bigendian=False,
+                    fields=[pf(name=k, offset=8 * i, datatype=m.FLOAT64, count=1) for i, k in enumerate(names)],
+                    point_step=8 * len(names), row_step=8 * len(names) * n,
+                    data=np.frombuffer(arr.tobytes(), np.uint8), is_dense=True)
+                assert m.encode_cloud(stamp, frame_id, cols) == m.serialize(msg)

@@ -8,6 +8,7 @@ nanoseconds; every array is SI (s, m, m/s², m/s).
 """
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any, Sequence
@@ -103,15 +104,57 @@ def stamp_ns(hdr: Any) -> int:
 
 # ------------------------------------------------------------ PointCloud2
 def encode_cloud(stamp: int, frame_id: str, columns: dict[str, np.ndarray]) -> bytes:
-    """A PointCloud2 (height 1, little endian, dense) of float64 fields, in order."""
-    names = list(columns)
+    """A PointCloud2 (height 1, little endian, dense) of float64 fields, in order: the CDR bytes
+    ``serialize`` gives (a test holds them equal), laid out from a cached prefix."""
+    names = tuple(columns)
     arr = np.column_stack([np.asarray(columns[n], dtype="<f8") for n in names])
-    pf = T("sensor_msgs/msg/PointField")
-    fields = [pf(name=n, offset=8 * i, datatype=FLOAT64, count=1) for i, n in enumerate(names)]
-    msg = T(POINTCLOUD2)(header=header(stamp, frame_id), height=1, width=arr.shape[0], fields=fields,
-                         is_bigendian=False, point_step=8 * len(names), row_step=8 * len(names) * arr.shape[0],
-                         data=np.frombuffer(arr.tobytes(), dtype=np.uint8), is_dense=True)
-    return serialize(msg)
+    prefix, at_width, at_row = _cloud_prefix(frame_id, names)
+    sec, nsec = divmod(int(stamp), 1_000_000_000)
+    head = bytearray(prefix)
+    _STAMP.pack_into(head, 4, sec, nsec)
+    n_bytes = arr.shape[0] * 8 * len(names)
+    _U32.pack_into(head, at_width, arr.shape[0])
+    _U32X2.pack_into(head, at_row, n_bytes, n_bytes)         # row_step, then the data's length
+    return b"".join((head, arr.tobytes(), b"\x01"))          # the data, is_dense
+
+
+_STAMP, _U32, _U32X2 = struct.Struct("<iI"), struct.Struct("<I"), struct.Struct("<II")
+
+
+@lru_cache(maxsize=32)
+def _cloud_prefix(frame_id: str, names: tuple[str, ...]) -> tuple[bytes, int, int]:
+    """The CDR bytes of a ``encode_cloud`` message up to its data (stamp, width, row_step and
+    the data's length 0, filled in per message), where width and row_step lie. CDR: a 4-byte
+    encapsulation header, then each field aligned to its size from there; a string is a
+    uint32 length (with its NUL) and its bytes; a sequence a uint32 count and its elements."""
+    out = bytearray(b"\x00\x01\x00\x00")                # CDR, little endian
+
+    def u32(v: int) -> int:
+        out.extend(b"\0" * (-(len(out) - 4) % 4))
+        at = len(out)
+        out.extend(_U32.pack(v))
+        return at
+
+    def string(text: str) -> None:
+        raw = text.encode() + b"\0"
+        u32(len(raw))
+        out.extend(raw)
+
+    u32(0), u32(0)                                           # header.stamp (sec, nanosec)
+    string(frame_id)
+    u32(1)                                                   # height
+    at_width = u32(0)
+    u32(len(names))
+    for i, name in enumerate(names):                         # PointField: name, offset, datatype, count
+        string(name)
+        u32(8 * i)
+        out.append(FLOAT64)
+        u32(1)
+    out.append(0)                                            # is_bigendian
+    u32(8 * len(names))                                      # point_step
+    at_row = u32(0)                                          # row_step, then the data's length
+    u32(0)
+    return bytes(out), at_width, at_row
 
 
 def decode_cloud(msg: Any, required: Sequence[str]) -> dict[str, np.ndarray]:
