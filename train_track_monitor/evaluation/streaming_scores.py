@@ -351,8 +351,9 @@ class WorstWindow:
         k = (be.size - self.n_win - i) // self.step + 1 if i + self.n_win <= be.size else 0
         if k > 0:                                        # every complete window at once
             starts = i + self.step * np.arange(k)
-            e = np.lib.stride_tricks.sliding_window_view(be, self.n_win)[starts]
-            t = np.lib.stride_tricks.sliding_window_view(bt, self.n_win)[starts]
+            last = i + self.step * (k - 1) + 1                           # the windows as views, not copies
+            e = np.lib.stride_tricks.sliding_window_view(be, self.n_win)[i:last:self.step]
+            t = np.lib.stride_tricks.sliding_window_view(bt, self.n_win)[i:last:self.step]
             de, dt = e - e.mean(axis=1, keepdims=True), t - t.mean(axis=1, keepdims=True)
             with np.errstate(divide="ignore", invalid="ignore"):
                 corr = np.clip((de * dt).sum(axis=1) / np.sqrt((de * de).sum(axis=1) * (dt * dt).sum(axis=1)),
