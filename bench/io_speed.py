@@ -73,8 +73,8 @@ def main() -> None:
             bag.add_topic(m.PROFILE_TOPIC, m.POINTCLOUD2, qos())
             for i in range(0, prof.shape[0], PIECE):
                 p = prof[i:i + PIECE]
-                bag.write(m.PROFILE_TOPIC, i, m.encode_rails(i, p[:, 0], p[:, 1], p[:, 2], 0.75, p[:, 3], p[:, 4],
-                                                              p[:, 5] > 0.5))
+                data = m.encode_rails(i, p[:, 0], p[:, 1], p[:, 2], 0.75, p[:, 3], p[:, 4], p[:, 5] > 0.5)
+                bag.write(m.PROFILE_TOPIC, i, data)
 
     def score() -> None:
         for j, rail in ((1, "left"), (2, "right")):
@@ -85,8 +85,8 @@ def main() -> None:
                 rs.add(prof[sl, 0], prof[sl, j], t[sl], prof[sl, 5] > 0.5)
             rs.result()
 
-    times = {name: best(fn, args.repeat) for name, fn in (("reading", read), ("CSV", csv),
-                                                         ("bag writing", write), ("truth scoring", score))}
+    parts = (("reading", read), ("CSV", csv), ("bag writing", write), ("truth scoring", score))
+    times = {name: best(fn, args.repeat) for name, fn in parts}
     hour = 3600.0 / holder["duration_s"]
     print(f"{Path(args.bag).name} ({holder['form']} form, {holder['duration_s']:.0f} s), CPU s, best of "
           f"{args.repeat}: " + ", ".join(f"{k} {v:.2f} ({v * hour:.1f} per data hour)" for k, v in times.items())

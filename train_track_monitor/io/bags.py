@@ -366,9 +366,9 @@ class MessageBatch:
         """{data length: the messages of that length (``SameLength``)}."""
         if self._done is None:
             self._done = {length: SameLength(pieces) for length, pieces in self._pieces.items()}
-            self._present = set(np.flatnonzero(np.bincount(np.concatenate([d.tids for d in self._done.values()]),
-                                                            minlength=len(self._tid))).tolist()) \
-                if self._done else set()
+            tids = [d.tids for d in self._done.values()]
+            self._present = set(np.flatnonzero(np.bincount(np.concatenate(tids), minlength=len(self._tid))).tolist()) \
+                if tids else set()
         return self._done
 
     def get(self, topic: str, default=()):

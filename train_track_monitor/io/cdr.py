@@ -250,7 +250,8 @@ class AccelBatch:
     accel: np.ndarray
 
 
-def decode_accel_batch(datas: "list[bytes | memoryview] | Grouped", channels: Sequence[str] = CHANNELS) -> list[AccelBatch]:
+def decode_accel_batch(datas: "list[bytes | memoryview] | Grouped",
+                       channels: Sequence[str] = CHANNELS) -> list[AccelBatch]:
     """Many ``axle_box/accel`` blocks at once: those laid out like the first one of their
     length (``AccelLayout``; the same bytes from the frame id to the data: only the stamp
     and the samples differ) are read as one strided view of their joined bytes; any other
@@ -349,7 +350,8 @@ def read_odometry(data: bytes, frame_id: bytes = b"track") -> tuple[int, float, 
     return sec * 1_000_000_000 + nsec, f64(data, pos)[0], f64(data, twist)[0], f64(data, cov)[0]
 
 
-def decode_odometry_batch(datas: "list[bytes | memoryview] | Grouped", variance: bool = False) -> tuple[np.ndarray, ...]:
+def decode_odometry_batch(datas: "list[bytes | memoryview] | Grouped",
+                          variance: bool = False) -> tuple[np.ndarray, ...]:
     """Stamps (ns), chainage (m) and speed (m/s) of many Odometry messages at once;
     with ``variance`` also pose.covariance[0] (m², the chainage's variance).
 

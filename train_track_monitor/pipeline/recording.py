@@ -425,7 +425,7 @@ class BagStream:
         self.truth_last_x: float | None = None
         self.min_log_ns: int | None = None
         self.bytes_read = 0
-        self._imu_left: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None   # Imu (stamp, value, column) not yet aligned
+        self._imu_left: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None   # (stamp, value, column): unaligned
         self._imu_seen: set[int] = set()                 # the columns of the channels seen so far
         self._imu_latest: dict[str, int] = {}
         self._imu_released: int | None = None
