@@ -142,7 +142,7 @@ def _same_run(tmp_path, bag, name, batch_bytes=20_000):
         [(r.topic, r.log_time_ns, r.data) for r in eb.messages]
     read = a["timing"].pop("read")
     for s in (a, b):
-        for k in ("build_s", "estimate_s", "real_time_factor", "read"):
+        for k in ("build_s", "estimate_s", "real_time_factor", "read", "peak_rss_MB"):
             s["timing"].pop(k, None)
         s["run"].pop("estimated_utc")
     assert _close(a, b) <= 1e-9
@@ -228,3 +228,104 @@ def test_input_lag_grows_only_when_processing_falls_behind(monkeypatch):
         now[0] += 20_000_000
         lag.update(now[0] - 30_000_000 - (k + 1) * 10_000_000)
     assert lag.lag_s == pytest.approx(1.0) and lag.overloaded and lag.max_s == pytest.approx(1.0)
+
+
+# ------------------------------------------------------------------ estimate on two processes
+def _outputs(folder):
+    """Every output file's bytes, the estimate bag's messages and the summary but its timing figures."""
+    import json
+    from train_track_monitor.io.bags import read_bag
+    files = {f.name: f.read_bytes() for f in sorted(folder.iterdir()) if f.is_file() and f.name != "summary.json"}
+    bag = [(r.topic, r.log_time_ns, r.data) for r in read_bag(folder / "estimate_bag").messages]
+    summary = json.loads((folder / "summary.json").read_text())
+    for k in ("build_s", "estimate_s", "real_time_factor", "processes", "peak_rss_MB"):
+        summary["timing"].pop(k)
+    summary["run"].pop("estimated_utc")
+    return files, bag, summary
+
+
+@pytest.fixture(scope="module")
+def s5_bag(tmp_path_factory):
+    from train_track_monitor.pipeline.recording import write_run_bag
+    from train_track_monitor.sim.scenarios import SCENARIOS, simulate_scenario
+    path = tmp_path_factory.mktemp("split") / "bag"
+    write_run_bag(simulate_scenario(SCENARIOS["S5"], seed=4, duration_s=12.0), path)
+    return path
+
+
+def _no_child_left():
+    import os
+    with pytest.raises(ChildProcessError):
+        os.waitpid(-1, os.WNOHANG)
+
+
+def test_two_processes_give_the_bytes_of_one(tmp_path, s5_bag):
+    """The outputs in a second process (pipeline/split.py): every file, the estimate bag and the
+    summary the same as in one process; the second process is reaped."""
+    from train_track_monitor.pipeline.estimate import run_estimate
+    from train_track_monitor.pipeline import recording
+    one = run_estimate(str(s5_bag), str(tmp_path / "one"), processes=1)
+    old = recording.STREAM_BATCH_BYTES
+    try:
+        recording.STREAM_BATCH_BYTES = 20_000             # hundreds of batches: many messages through the pipe
+        two = run_estimate(str(s5_bag), str(tmp_path / "two"), processes=2)
+    finally:
+        recording.STREAM_BATCH_BYTES = old
+    assert (one["timing"]["processes"], two["timing"]["processes"]) == (1, 2)
+    assert two["timing"]["read"] == "stream" and two["defects"] and "scores" in two
+    a, b = _outputs(tmp_path / "one"), _outputs(tmp_path / "two")
+    assert set(a[0]) >= {"profile.csv", "defects.csv", "quality.csv", "truth.csv", "truth_defects.csv"}
+    assert a == b
+    _no_child_left()
+
+
+def test_an_error_in_the_output_process_comes_back_as_itself(tmp_path, s5_bag, monkeypatch):
+    """An exception in the second process is raised in the first as the one-process run raises
+    it: the stream gives up, clears what it wrote and the bag is read whole (saying why)."""
+    from train_track_monitor.pipeline import estimate
+
+    def broken(self, *a):
+        raise ValueError("the disk said no")
+    monkeypatch.setattr(estimate.EstimateOutputs, "add_truth", broken)     # the forked process has it too
+    s = estimate.run_estimate(str(s5_bag), str(tmp_path / "two"), processes=2)
+    assert s["timing"]["read"] == "whole (the disk said no)"
+    assert not list((tmp_path / "two").glob(".*.partial"))
+    monkeypatch.undo()
+    estimate.run_estimate(str(s5_bag), str(tmp_path / "one"), processes=1)
+    assert _outputs(tmp_path / "one")[:2] == _outputs(tmp_path / "two")[:2]
+    _no_child_left()
+
+
+def test_a_killed_output_process_is_one_line_and_exit_2(tmp_path, s5_bag, monkeypatch, capsys):
+    """The second process killed mid-run: the command exits 2 with one line, leaves none of
+    its files (nor the estimate bag's partial folder) and no process behind."""
+    import os
+    import signal
+    from train_track_monitor.cli.main import main
+    from train_track_monitor.pipeline import estimate
+    n = [0]
+
+    def dies(self, blocks):
+        n[0] += 1
+        if n[0] == 3:
+            os.kill(os.getpid(), signal.SIGKILL)
+        return add(self, blocks)
+    add = estimate.EstimateOutputs.add
+    monkeypatch.setattr(estimate.EstimateOutputs, "add", dies)
+    out = tmp_path / "out"
+    assert main(["estimate", str(s5_bag), "--out", str(out), "--processes", "2"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["train-track-monitor estimate: error: the output process ended without a word (signal 9)"]
+    assert out.is_dir() and not list(out.iterdir())
+    _no_child_left()
+
+
+def test_processes_auto_is_two_only_on_a_long_recording():
+    import os
+    from train_track_monitor.pipeline.split import AUTO_MIN_DURATION_S, processes_for
+    many = len(os.sched_getaffinity(0)) >= 2
+    assert processes_for("auto", AUTO_MIN_DURATION_S) == (2 if many else 1)
+    assert processes_for("auto", AUTO_MIN_DURATION_S / 2) == processes_for("auto", None) == 1
+    assert processes_for("2", 1.0) == 2 and processes_for(1, 1e6) == 1
+    with pytest.raises(ValueError):
+        processes_for("3", 100.0)

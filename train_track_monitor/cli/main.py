@@ -222,6 +222,9 @@ def _add_estimate(sub) -> None:
     p.add_argument("--method", choices=BY_NAME["method"].choices, default=None,
                    help="dkf (default), or a rival: akf (augmented KF), dint (double integration, offline)")
     p.add_argument("--overwrite", action="store_true", help="write into a non-empty output folder")
+    p.add_argument("--processes", choices=("1", "2", "auto"), default=None,
+                   help="2: the outputs (CSV, estimate bag, scoring) in a second process, the same bytes; "
+                        "auto (default): 2 where two cores are free and the recording is long enough to pay")
     p.set_defaults(func=_cmd_estimate)
 
 
@@ -229,10 +232,12 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
     from ..io.bags import BagError
     from ..pipeline.estimate import run_estimate
     from ..pipeline.progress import Progress
+    from ..pipeline.split import OutputsProcessDied
     try:
         summary = run_estimate(args.bag, args.out, _modes(args), args.vehicle, args.params, args.overwrite,
-                               progress=Progress("estimating"), method=args.method, track=args.track)
-    except (ValueError, BagError) as exc:
+                               progress=Progress("estimating"), method=args.method, track=args.track,
+                               **({"processes": args.processes} if args.processes else {}))
+    except (ValueError, BagError, OutputsProcessDied) as exc:
         raise UsageError(str(exc)) from exc
     t = summary["timing"]
     method = summary["estimator"]["method"]

@@ -18,6 +18,7 @@ from .. import __version__
 from ..io import csvfmt, messages as m
 from ..io.bags import BagWriter, qos
 from .outputs import output_folder
+from .split import peak_rss_MB
 from ..estimation.intake import ODOM_ACCEPT, ODOM_ADOPT, InputConditioner, OdometryGate, drive
 from ..estimation.settings import MODEL
 from ..estimation.setup import build_estimator, load_params
@@ -27,6 +28,9 @@ from ..detection.quality import QualityConfig, QualityIndex, quality_of
 from ..detection.limits import load_limits
 from ..evaluation.defect_scoring import match_defects
 from ..evaluation.scoring import score_profile
+
+
+PROCESSES = "auto"       # estimate's processes: 1, 2 or auto (split.processes_for); the CLI's --processes
 
 
 def feed_recording(rec: Recording, est: StreamingEstimator, block: int = 500, progress=None) -> list[ProfileBlock]:
@@ -425,17 +429,25 @@ def _prepare(bag: str, modes, vehicle, params, method, track, fs_Hz: float, n_ch
 
 def run_estimate(bag: str, out: str, modes: int | None = 16, vehicle: str | None = None,
                  params: str | None = None, overwrite: bool = False, progress=None,
-                 method: str | None = None, track: str | None = None) -> dict:
+                 method: str | None = None, track: str | None = None, processes: str | int = PROCESSES) -> dict:
     """The whole command as a stream: read, estimate, detect, write and score as the data
     come (memory does not grow with the recording); returns the summary (also written to
     summary.json). Where the stream cannot give exactly what the whole-recording run
     gives (``BagStream.inexact``, ``Inexact``, a sample rate the first seconds misjudge)
     or the bag is refused, the bag is read whole (``run_estimate_whole``): the same
-    result, in memory that grows with the recording."""
+    result, in memory that grows with the recording.
+
+    ``processes``: 1, 2 (the outputs in a second process, ``split.py``: the same bytes) or
+    'auto' (``split.processes_for``: 2 on a long recording where >= 2 cores are free to use)."""
+    from .split import OutputsProcessDied, processes_for
     out_dir = output_folder(out, overwrite)
     args = (bag, modes, vehicle, params, method, track)
+    n_proc = processes_for(processes, _metadata_duration_s(Path(bag)))
     try:
-        return _run_stream(out_dir, *args, progress=progress)
+        return _run_stream(out_dir, *args, progress=progress, processes=n_proc)
+    except (OutputsProcessDied, KeyboardInterrupt):
+        _clear(out_dir)                                  # nothing half-written is left
+        raise
     except Exception as exc:  # noqa: BLE001 - a refused or odd bag: the whole reading decides (and says why)
         why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
     _clear(out_dir)
@@ -452,9 +464,12 @@ def _clear(out_dir: Path) -> None:
         (out_dir / f).unlink(missing_ok=True)
     if (out_dir / "estimate_bag").is_dir():
         shutil.rmtree(out_dir / "estimate_bag")
+    for d in out_dir.glob(".estimate_bag.*.partial"):   # a writer that was killed (io/bags.py BagWriter)
+        shutil.rmtree(d, ignore_errors=True)
 
 
-def _run_stream(out_dir: Path, bag, modes, vehicle, params, method, track, progress=None) -> dict:
+def _run_stream(out_dir: Path, bag, modes, vehicle, params, method, track, progress=None, processes: int = 1
+                ) -> dict:
     """``run_estimate`` over a ``BagStream``; raises (``Inexact`` or the bag's error) where it
     cannot give the whole run's result: as soon as a batch shows it (the first reason found
     in file order), else at the end (the sample rate, the steps back, the bag's own errors)."""
@@ -473,8 +488,14 @@ def _run_stream(out_dir: Path, bag, modes, vehicle, params, method, track, progr
     notes: list[str] = []
     cfg, veh, est, info, t_build = _prepare(bag, modes, vehicle, params, method, track, fs,
                                             head[-1].accel.shape[1], notes)
-    outs = EstimateOutputs(out_dir, veh.half_gauge_m, cfg,
-                           truth=m.TRUTH_PROFILE_TOPIC in stream.raw.topics or stream.raw.truncated)
+    truth = m.TRUTH_PROFILE_TOPIC in stream.raw.topics or stream.raw.truncated
+    def make_outputs() -> EstimateOutputs:
+        return EstimateOutputs(out_dir, veh.half_gauge_m, cfg, truth=truth)
+    if processes == 2:
+        from .split import OutputsProcess
+        outs = OutputsProcess(make_outputs)              # made in the second process
+    else:
+        outs = make_outputs()
     try:
         feed = StreamFeed(est, fs, head[-1].accel.shape[1], outs.add)
         for b in itertools.chain(head, batches):
@@ -485,6 +506,7 @@ def _run_stream(out_dir: Path, bag, modes, vehicle, params, method, track, progr
             if progress is not None:
                 progress(stream.raw.bytes_done, max(stream.raw.file_size, 1))
         feed.finish()
+        outs.drain()
         why = stream.inexact + outs.inexact
         if stream.fs_Hz() != fs:
             why.append(f"the sample rate is {stream.fs_Hz()!r} Hz, not {fs!r} as the first seconds said")
@@ -500,7 +522,8 @@ def _run_stream(out_dir: Path, bag, modes, vehicle, params, method, track, progr
     if progress is not None:
         progress(stream.raw.file_size, stream.raw.file_size)
     return _summary(out_dir, bag, run_in, est, info, params, cfg, veh, prof, outs.defects, outs.quality,
-                    t_build, t_run, truth_part, "stream")
+                    t_build, t_run, truth_part, "stream", rss_others_MB=getattr(outs, "peak_rss_MB", 0.0),
+                    processes=processes)
 
 
 def run_estimate_whole(out_dir: Path, bag: str, modes: int | None = 16, vehicle: str | None = None,
@@ -540,7 +563,7 @@ def run_estimate_whole(out_dir: Path, bag: str, modes: int | None = 16, vehicle:
 
 def _summary(out_dir: Path, bag, run_in: RunInput, est, info, params, cfg, veh, prof: ProfileFacts,
              defects: list[dict], quality: list[dict], t_build: float, t_run: float, truth_part: dict,
-             read: str) -> dict:
+             read: str, rss_others_MB: float = 0.0, processes: int = 1) -> dict:
     """summary.json (docs/interfaces.md), written and returned."""
     faults = _faults(est)
     notes = run_in.notes + poor_data_notes(run_in.fs_Hz, prof.points) + fault_notes(faults, run_in.fs_Hz)
@@ -560,7 +583,10 @@ def _summary(out_dir: Path, bag, run_in: RunInput, est, info, params, cfg, veh, 
         "timing": {"build_s": t_build, "estimate_s": t_run, "cores": _cores(),
                    # data seconds per wall second: > 1 is faster than real time (docs/interfaces.md)
                    "real_time_factor": run_in.duration_s / max(t_run, 1e-9),
-                   "read": read},                       # the bag as a stream, or whole (and why)
+                   "read": read,                        # the bag as a stream, or whole (and why)
+                   "processes": processes,              # 2: the outputs in a second process (split.py)
+                   # the peak resident set of each process, added (the second's from its rusage)
+                   "peak_rss_MB": peak_rss_MB() + rss_others_MB},
         "defects": defects,
         "track_quality": quality,
         "nis_mean": _nis(est),
@@ -698,6 +724,9 @@ class EstimateOutputs:
             self.truth_quality.finish()
             out["track_quality_truth"] = self.truth_quality.segments
         return facts, out
+
+    def drain(self) -> None:
+        """All that was added is done (``split.OutputsProcess`` waits for its second process here)."""
 
     def abort(self) -> None:
         self._profile.abort()
