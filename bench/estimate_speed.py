@@ -2,6 +2,7 @@
 
     python bench/estimate_speed.py [--duration 600] [--input block|imu|both] [--repeat 1] [--keep DIR]
                                    [--no-truth] [--dkf-check] [--startup] [--scenario F3]
+                                   [--processes 1,2] [--bag BAG [--track YAML]]
 
 1. Synthesises S5 (150 km/h, 8 x 1 kHz, 1 % noise, welds every ~250 m) for
    --duration s *as a stream* (``simulate_chunks`` → ``run_messages`` → the
@@ -11,7 +12,9 @@
    prints its wall time, CPU time (user + system: on a shared machine the
    honest figure), the real-time factors by both, and its peak RSS
    (``os.wait4``'s ``ru_maxrss`` of that process, what ``/usr/bin/time -v``
-   prints as "Maximum resident set size").
+   prints as "Maximum resident set size"); with ``--processes 2`` the sum of both
+   processes' peaks (``run_estimate_process``). ``--processes 1,2``: both, in turn, in one
+   sitting; ``--bag``: a kept bag instead of a synthesised one.
    ``--scenario F1..F6``: instead, that field scenario made by ``simulate --scenario``
    (the field simulator, not the estimator's model) and estimated with the track the
    scenario gives the estimator (issue 12: ``estimate`` >= 100x real time on 60 s of F3).
@@ -78,8 +81,12 @@ def field_bag(path: Path, scenario: str, duration_s: float) -> tuple[Path, list[
 
 
 def run_estimate_process(bag: Path, out: Path, extra: list[str] | None = None) -> dict:
-    """``estimate`` as its own process: wall, CPU and peak RSS of that process alone
-    (``os.wait4``: the rusage of that one child, not the largest of all children so far)."""
+    """``estimate`` as its own process: wall, CPU and peak RSS (``os.wait4``: the rusage of that
+    one child and of the second process it forked and reaped, ``--processes 2``: their CPU
+    added, but ru_maxrss the larger of the two peaks). The peak RSS is therefore the sum of
+    both processes' peaks: the command's own ru_maxrss and its second process's from its
+    wait4, as summary.json's ``timing.peak_rss_MB`` adds them; it must be at least the
+    outside view's."""
     t0 = time.perf_counter()
     proc = subprocess.Popen([sys.executable, "-m", "train_track_monitor.cli.main", "estimate", str(bag), "--out",
                              str(out), "--overwrite", *(extra or [])], stdout=subprocess.DEVNULL,
@@ -91,7 +98,12 @@ def run_estimate_process(bag: Path, out: Path, extra: list[str] | None = None) -
     if proc.returncode != 0:
         raise SystemExit(f"estimate failed ({proc.returncode}): {err.strip()}")
     summary = json.loads((out / "summary.json").read_text())
-    return {"wall_s": wall, "cpu_s": ru.ru_utime + ru.ru_stime, "rss_MB": ru.ru_maxrss / 1024, "summary": summary}
+    t = summary["timing"]
+    rss = t.get("peak_rss_MB", ru.ru_maxrss / 1024)
+    if rss < ru.ru_maxrss / 1024 - 1.0:
+        raise SystemExit(f"summary's peak RSS {rss:.0f} MB is below the process's own {ru.ru_maxrss / 1024:.0f} MB")
+    return {"wall_s": wall, "cpu_s": ru.ru_utime + ru.ru_stime, "rss_MB": rss, "processes": t.get("processes", 1),
+            "summary": summary}
 
 
 def main() -> None:
@@ -105,16 +117,28 @@ def main() -> None:
     ap.add_argument("--startup", action="store_true", help="also: the whole process on a 1 s bag")
     ap.add_argument("--scenario", choices=[n for n in SCENARIOS if n.startswith("F")],
                     help="a field scenario (simulate --scenario) instead of the synthesised S5")
+    ap.add_argument("--processes", default="auto",
+                    help="estimate --processes: 1, 2, auto, or several to compare in one sitting (1,2: runs "
+                         "in turn, 1 2 1 2 ...)")
+    ap.add_argument("--bag", help="an existing bag to estimate (e.g. /tmp/speed5/bags/s5_block_3600s) in place of "
+                                  "synthesising one; its duration from its metadata")
+    ap.add_argument("--track", help="with --bag: the estimator's track (estimate --track)")
     args = ap.parse_args()
+    args.processes = args.processes.split(",")
     forms = ("block", "imu") if args.input == "both" else (args.input,)
     tmp = tempfile.TemporaryDirectory(prefix="ttm_speed_")
     folder = Path(args.keep) if args.keep else Path(tmp.name)
     folder.mkdir(parents=True, exist_ok=True)
+    if args.bag:
+        forms = ()
+        from train_track_monitor.pipeline.estimate import _metadata_duration_s
+        args.duration = _metadata_duration_s(Path(args.bag)) or args.duration
+        compare(args, f"{Path(args.bag).name}", Path(args.bag), Path(tmp.name),
+                ["--track", args.track] if args.track else [])
     if args.scenario:
         forms = ()
         bag, extra = field_bag(folder / f"{args.scenario}_{args.duration:.0f}s", args.scenario, args.duration)
-        runs = [run_estimate_process(bag, Path(tmp.name) / "out", extra) for _ in range(args.repeat)]
-        report(args, f"{args.scenario}, block form", runs)
+        compare(args, f"{args.scenario}, block form", bag, Path(tmp.name), extra)
     for form in forms:
         bag = folder / f"s5_{form}_{args.duration:.0f}s{'_notruth' if args.no_truth else ''}"
         if not (bag / "metadata.yaml").is_file():
@@ -122,22 +146,31 @@ def main() -> None:
             synthesise_bag(bag, args.duration, form, truth=not args.no_truth)
             size = sum(f.stat().st_size for f in bag.iterdir()) / 1e6
             print(f"synthesised {bag.name}: {args.duration:.0f} s, {size:.0f} MB in {time.perf_counter() - t0:.0f} s")
-        report(args, f"{form} form", [run_estimate_process(bag, Path(tmp.name) / f"out_{form}")
-                                      for _ in range(args.repeat)])
+        compare(args, f"{form} form", bag, Path(tmp.name))
     if args.startup:
         startup(folder)
     if args.dkf_check:
         dkf_check()
 
 
-def report(args, what: str, runs: list[dict]) -> None:
+def compare(args, what: str, bag: Path, tmp: Path, extra: list[str] | None = None) -> None:
+    """``estimate`` on the bag with each of ``args.processes``, in turn (1 2 1 2 ...), one line each."""
+    runs: dict[str, list[dict]] = {p: [] for p in args.processes}
+    for _ in range(args.repeat):
+        for p in args.processes:
+            runs[p].append(run_estimate_process(bag, tmp / f"out_{p}", [*(extra or []), "--processes", p]))
+    for p, rs in runs.items():
+        report(args, what, rs, p)
+
+
+def report(args, what: str, runs: list[dict], processes: str = "auto") -> None:
     wall = float(np.median([r["wall_s"] for r in runs]))
     cpu = float(np.median([r["cpu_s"] for r in runs]))
     rss = max(r["rss_MB"] for r in runs)
     s = runs[-1]["summary"]
-    print(f"estimate, {what}, {args.duration:.0f} s of 8 x 1 kHz, {os.cpu_count()} cores, "
-          f"median of {len(runs)}: wall {wall:.2f} s = {args.duration / wall:.0f}x real time; "
-          f"CPU {cpu:.2f} s = {args.duration / cpu:.0f}x; peak RSS {rss:.0f} MB; "
+    print(f"estimate, {what}, {args.duration:.0f} s of 8 x 1 kHz, {os.cpu_count()} cores, --processes {processes} "
+          f"({runs[-1]['processes']}), median of {len(runs)}: wall {wall:.2f} s = {args.duration / wall:.0f}x real "
+          f"time; CPU {cpu:.2f} s = {args.duration / cpu:.0f}x; peak RSS {rss:.0f} MB (processes' peaks added); "
           f"in-process estimate {s['timing']['real_time_factor']:.0f}x; "
           f"profile points {s['profile_points']}, defects {len(s['defects'])}, read {s['timing'].get('read')}"
           + (f", D1 corr left {s['scores']['left']['D1']['corr']:.4f}" if "scores" in s and "left" in s["scores"]
