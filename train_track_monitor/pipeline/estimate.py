@@ -26,8 +26,6 @@ from ..estimation.streaming import ProfileBlock, StreamingEstimator
 from .recording import BagStream, Recording, StreamBatch, load_recording, simulation_config
 from ..detection.quality import QualityConfig, QualityIndex, quality_of
 from ..detection.limits import load_limits
-from ..evaluation.defect_scoring import match_defects
-from ..evaluation.scoring import score_profile
 
 
 PROCESSES = "auto"       # estimate's processes: 1, 2 or auto (split.processes_for); the CLI's --processes
@@ -356,6 +354,7 @@ def write_estimate_bag(path: Path, blocks: list[ProfileBlock], half_gauge_m: flo
 def score_defects(defects: list[dict], truth_defects: list[dict], x_ends: tuple[float, float],
                   margin_m: float) -> dict:
     """Defect matching (evaluation.md) over the judged chainage (the detector skips the ends)."""
+    from ..evaluation.defect_scoring import match_defects      # scoring only (--processes 2: the second's)
     lo, hi = x_ends[0] + margin_m, x_ends[1] - margin_m
     truth = [d for d in truth_defects if lo <= d["chainage_m"] <= hi]
     res = match_defects(defects, truth, length_km=(hi - lo) / 1000)
@@ -364,6 +363,7 @@ def score_defects(defects: list[dict], truth_defects: list[dict], x_ends: tuple[
 
 
 def score_recording(rec: Recording, prof: ProfileBlock) -> dict:
+    from ..evaluation.scoring import score_profile
     return {rail: score_profile(prof.x_m, getattr(prof, f"{rail}_m"), rec.truth_x_m,
                                 getattr(rec, f"truth_{rail}_m"), valid=prof.valid_mask) for rail in ("left", "right")}
 
