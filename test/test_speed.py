@@ -119,15 +119,15 @@ def test_streaming_scores_equal_score_profile(monkeypatch, gaps, invalid):
     assert _close(ref, got) <= 1e-8
 
 
-def _same_run(tmp_path, bag, name, batch_bytes=20_000):
-    """The bag estimated as a stream (read in small batches) and read whole: the same files and
-    summary (but the timing); returns how the stream read it."""
+def _same_run(tmp_path, bag, name, batch_bytes=20_000, processes=1):
+    """The bag estimated as a stream (read in small batches; ``processes``: estimate's) and read
+    whole: the same files and summary (but the timing); returns how the stream read it."""
     from train_track_monitor.pipeline import recording
     from train_track_monitor.pipeline.estimate import run_estimate, run_estimate_whole
     old = recording.STREAM_BATCH_BYTES
     try:
         recording.STREAM_BATCH_BYTES = batch_bytes
-        a = run_estimate(str(bag), str(tmp_path / f"{name}_stream"))
+        a = run_estimate(str(bag), str(tmp_path / f"{name}_stream"), processes=processes)
     finally:
         recording.STREAM_BATCH_BYTES = old
     (tmp_path / f"{name}_whole").mkdir()
@@ -142,7 +142,7 @@ def _same_run(tmp_path, bag, name, batch_bytes=20_000):
         [(r.topic, r.log_time_ns, r.data) for r in eb.messages]
     read = a["timing"].pop("read")
     for s in (a, b):
-        for k in ("build_s", "estimate_s", "real_time_factor", "read", "peak_rss_MB"):
+        for k in ("build_s", "estimate_s", "real_time_factor", "read", "peak_rss_MB", "processes"):
             s["timing"].pop(k, None)
         s["run"].pop("estimated_utc")
     assert _close(a, b) <= 1e-9
@@ -195,9 +195,11 @@ def _cut_chunk(path):
     ("relocalised_back", _relocalised_back, "whole"),      # the profile's chainage goes back
     ("damaged_chunk", None, "stream"),
 ])
-def test_faulty_bags_stream_as_the_whole_recording(tmp_path, name, edit, read):
+@pytest.mark.parametrize("processes", [1, 2])
+def test_faulty_bags_stream_as_the_whole_recording(tmp_path, name, edit, read, processes):
     """Clock steps, re-localisations, damaged chunks: the stream gives the whole reading's result,
-    reading the bag whole itself only where the stream cannot know (and saying why)."""
+    reading the bag whole itself only where the stream cannot know (and saying why); the same
+    where the outputs run in a second process (which finds the chainage going back itself)."""
     from faultdata import items, write_bag
     from train_track_monitor.sim.scenarios import SCENARIOS, simulate_scenario
     run = simulate_scenario(SCENARIOS["S5"], seed=4, duration_s=10.0)
@@ -207,7 +209,7 @@ def test_faulty_bags_stream_as_the_whole_recording(tmp_path, name, edit, read):
     bag = write_bag(its, tmp_path / name)
     if edit is None:
         _cut_chunk(bag)
-    got, s = _same_run(tmp_path, bag, name)
+    got, s = _same_run(tmp_path, bag, name, processes=processes)
     assert got.split(" ")[0] == read
     assert s["damaged"] == (edit is None)
     assert s["input_faults"]["relocalisations"] >= (name in ("clock_2s_back", "relocalised_back"))
@@ -329,3 +331,26 @@ def test_processes_auto_is_two_only_on_a_long_recording():
     assert processes_for("2", 1.0) == 2 and processes_for(1, 1e6) == 1
     with pytest.raises(ValueError):
         processes_for("3", 100.0)
+
+
+def test_ctrl_c_stops_both_processes_and_leaves_nothing(tmp_path, s5_bag, monkeypatch):
+    """Ctrl-C (SIGINT to both processes) mid-run: KeyboardInterrupt out of run_estimate (the
+    command prints 'interrupted', exit 130), none of the outputs left, the second reaped."""
+    import os
+    import signal
+    from train_track_monitor.pipeline import estimate
+    n = [0]
+
+    def interrupted(self, blocks):
+        n[0] += 1
+        if n[0] == 3:                                  # in the second process: as the terminal does
+            os.kill(os.getppid(), signal.SIGINT)
+            raise KeyboardInterrupt
+        return add(self, blocks)
+    add = estimate.EstimateOutputs.add
+    monkeypatch.setattr(estimate.EstimateOutputs, "add", interrupted)
+    out = tmp_path / "out"
+    with pytest.raises(KeyboardInterrupt):
+        estimate.run_estimate(str(s5_bag), str(out), processes=2)
+    assert out.is_dir() and not list(out.iterdir())
+    _no_child_left()

@@ -105,12 +105,13 @@ class OutputsProcess:
         return facts, truth_part
 
     def abort(self) -> None:
-        """Stop the second process (it closes what it wrote) and reap it."""
+        """Stop the second process now (SIGTERM: it closes what it wrote, not the backlog in the
+        pipe) and reap it."""
         if self.pid is None:
             return
         try:
-            self._conn.send_bytes(pickle.dumps(("abort",), protocol=pickle.HIGHEST_PROTOCOL))
-        except (OSError, ValueError):
+            os.kill(self.pid, signal.SIGTERM)
+        except ProcessLookupError:
             pass
         self._conn.close()
         self._reap(timeout_s=10.0)
@@ -153,18 +154,19 @@ class OutputsProcess:
 
     def _reap(self, timeout_s: float):
         """Wait for the second process (killed after ``timeout_s``): (wait status, rusage),
-        None where it was reaped already."""
-        pid, self.pid = self.pid, None
-        if pid is None:
+        None where it was reaped already. ``pid`` stays until it is reaped (an interrupt
+        meanwhile leaves it for ``abort``)."""
+        if self.pid is None:
             return None
         deadline = time.monotonic() + timeout_s
         while True:
-            got, status, ru = os.wait4(pid, os.WNOHANG)
+            got, status, ru = os.wait4(self.pid, os.WNOHANG)
+            if not got and time.monotonic() > deadline:
+                os.kill(self.pid, signal.SIGKILL)
+                got, status, ru = os.wait4(self.pid, 0)
             if got:
+                self.pid = None
                 return status, ru
-            if time.monotonic() > deadline:
-                os.kill(pid, signal.SIGKILL)
-                return os.wait4(pid, 0)[1:]
             time.sleep(0.002)
 
 
@@ -184,6 +186,7 @@ def _serve(conn: Connection, make_outputs) -> int:
     """The second process: ``make_outputs()`` driven by the messages; 0 when finished or aborted."""
     outs = None
     try:
+        signal.signal(signal.SIGTERM, _stop)
         outs = make_outputs()
         said = 0
         while True:
@@ -203,14 +206,11 @@ def _serve(conn: Connection, make_outputs) -> int:
                 facts, truth_part = outs.finish(None, msg[1])
                 conn.send(("finished", facts, truth_part, outs.defects, outs.quality))
                 return 0
-            elif kind == "abort":
-                outs.abort()
-                return 0
             if len(outs.inexact) != said:
                 said = len(outs.inexact)
                 conn.send(("inexact", list(outs.inexact)))
-    except KeyboardInterrupt:                             # Ctrl-C reaches both processes: the first reports it
-        if outs is not None:
+    except (KeyboardInterrupt, _Stopped):                 # Ctrl-C reaches both processes: the first reports it;
+        if outs is not None:                              # or the first gave up (abort)
             outs.abort()
         return 130
     except BaseException as exc:  # noqa: BLE001 - every error goes back to the first process
@@ -221,6 +221,14 @@ def _serve(conn: Connection, make_outputs) -> int:
         except OSError:
             pass
         return 1
+
+
+class _Stopped(BaseException):
+    """SIGTERM in the second process (``OutputsProcess.abort``)."""
+
+
+def _stop(signum, frame):
+    raise _Stopped
 
 
 def _portable(exc: BaseException) -> BaseException:
