@@ -40,10 +40,16 @@ class OutputsProcessDied(RuntimeError):
 def processes_for(setting: str | int, duration_s: float | None) -> int:
     """1 or 2: ``setting`` is 1, 2 or 'auto' (2 where this process may use >= 2 cores and the
     recording, by its metadata, lasts ``AUTO_MIN_DURATION_S`` or longer; unknown: 1)."""
-    if setting in (1, 2, "1", "2"):
-        return int(setting)
+    if setting in (1, "1"):
+        return 1
+    if setting in (2, "2"):
+        if not hasattr(os, "fork"):
+            raise ValueError("two processes need os.fork (not on this system): use --processes 1")
+        return 2
     if setting != "auto":
         raise ValueError(f"processes must be 1, 2 or auto, got {setting!r}")
+    if not hasattr(os, "fork"):                    # the second process is forked
+        return 1
     try:
         cores = len(os.sched_getaffinity(0))
     except (AttributeError, OSError):             # not Linux
