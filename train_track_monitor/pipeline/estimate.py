@@ -472,7 +472,21 @@ def _run_stream(out_dir: Path, bag, modes, vehicle, params, method, track, progr
                 ) -> dict:
     """``run_estimate`` over a ``BagStream``; raises (``Inexact`` or the bag's error) where it
     cannot give the whole run's result: as soon as a batch shows it (the first reason found
-    in file order), else at the end (the sample rate, the steps back, the bag's own errors)."""
+    in file order), else at the end (the sample rate, the steps back, the bag's own errors).
+    ``processes`` 2: the outputs in a second process (``split.py``), forked first, before the
+    bag and the model are in memory (its copy of this process is the smaller)."""
+    args = (out_dir, bag, modes, vehicle, params, method, track, progress)
+    if processes != 2:
+        return _stream(*args)
+    from .split import OutputsProcess
+    second = OutputsProcess(EstimateOutputs)
+    try:
+        return _stream(*args, second=second)
+    finally:
+        second.abort()                                   # (done already where it finished)
+
+
+def _stream(out_dir: Path, bag, modes, vehicle, params, method, track, progress=None, second=None) -> dict:
     t0 = time.perf_counter()
     stream = BagStream(bag)
     batches = stream.batches()
@@ -488,14 +502,8 @@ def _run_stream(out_dir: Path, bag, modes, vehicle, params, method, track, progr
     notes: list[str] = []
     cfg, veh, est, info, t_build = _prepare(bag, modes, vehicle, params, method, track, fs,
                                             head[-1].accel.shape[1], notes)
-    truth = m.TRUTH_PROFILE_TOPIC in stream.raw.topics or stream.raw.truncated
-    def make_outputs() -> EstimateOutputs:
-        return EstimateOutputs(out_dir, veh.half_gauge_m, cfg, truth=truth)
-    if processes == 2:
-        from .split import OutputsProcess
-        outs = OutputsProcess(make_outputs)              # made in the second process
-    else:
-        outs = make_outputs()
+    outs_args = (out_dir, veh.half_gauge_m, cfg, m.TRUTH_PROFILE_TOPIC in stream.raw.topics or stream.raw.truncated)
+    outs = EstimateOutputs(*outs_args) if second is None else second.start(*outs_args)
     try:
         feed = StreamFeed(est, fs, head[-1].accel.shape[1], outs.add)
         for b in itertools.chain(head, batches):
@@ -523,7 +531,7 @@ def _run_stream(out_dir: Path, bag, modes, vehicle, params, method, track, progr
         progress(stream.raw.file_size, stream.raw.file_size)
     return _summary(out_dir, bag, run_in, est, info, params, cfg, veh, prof, outs.defects, outs.quality,
                     t_build, t_run, truth_part, "stream", rss_others_MB=getattr(outs, "peak_rss_MB", 0.0),
-                    processes=processes)
+                    processes=1 if second is None else 2)
 
 
 def run_estimate_whole(out_dir: Path, bag: str, modes: int | None = 16, vehicle: str | None = None,

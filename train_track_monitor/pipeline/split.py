@@ -68,8 +68,9 @@ class OutputsProcess:
     until it has done all that was sent), ``finish``, ``abort``; after ``finish``, ``defects``,
     ``quality`` and ``peak_rss_MB`` (the second process's)."""
 
-    def __init__(self, make_outputs):
-        """``make_outputs()``: the ``EstimateOutputs``, made in the second process."""
+    def __init__(self, factory):
+        """Forks the second process; ``start(*args)`` then makes ``factory(*args)`` (the
+        ``EstimateOutputs``) there."""
         self.inexact: list[str] = []
         self.defects: list[dict] = []
         self.quality: list[dict] = []
@@ -85,12 +86,16 @@ class OutputsProcess:
             code = 1
             try:
                 self._conn.close()
-                code = _serve(child, make_outputs)
+                code = _serve(child, factory)
             finally:
                 os._exit(code)
         child.close()
 
     # ------------------------------------------------------------ the calls
+    def start(self, *args) -> "OutputsProcess":
+        self._send(("start", args))
+        return self
+
     def add(self, blocks) -> None:
         self._send(("add", blocks))
 
@@ -188,12 +193,15 @@ def _ending(status: int) -> str:
         f"exit code {os.waitstatus_to_exitcode(status)}"
 
 
-def _serve(conn: Connection, make_outputs) -> int:
-    """The second process: ``make_outputs()`` driven by the messages; 0 when finished or aborted."""
+def _serve(conn: Connection, factory) -> int:
+    """The second process: ``factory(*args)`` (``start``) driven by the messages; 0 when finished."""
     outs = None
     try:
         signal.signal(signal.SIGTERM, _stop)
-        outs = make_outputs()
+        msg = pickle.loads(conn.recv_bytes())
+        if msg[0] != "start":                             # (the first process gave up before it started)
+            return 1
+        outs = factory(*msg[1])
         said = 0
         while True:
             try:
