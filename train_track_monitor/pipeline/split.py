@@ -38,8 +38,11 @@ class OutputsProcessDied(RuntimeError):
 
 
 def processes_for(setting: str | int, duration_s: float | None) -> int:
-    """1 or 2: ``setting`` is 1, 2 or 'auto' (2 where this process may use >= 2 cores and the
-    recording, by its metadata, lasts ``AUTO_MIN_DURATION_S`` or longer; unknown: 1)."""
+    """1 or 2: ``setting`` is 1, 2 or 'auto': 2 where this process may use >= 2 cores, a core's
+    worth of them is idle (the 1-minute load average at most the cores less one: on a machine
+    already busy a second process only adds its overhead; measured, load 5 on 2 cores: +13 %
+    CPU, +40 % wall) and the recording, by its metadata, lasts ``AUTO_MIN_DURATION_S`` or
+    longer (unknown: 1)."""
     if setting in (1, "1"):
         return 1
     if setting in (2, "2"):
@@ -54,7 +57,13 @@ def processes_for(setting: str | int, duration_s: float | None) -> int:
         cores = len(os.sched_getaffinity(0))
     except (AttributeError, OSError):             # not Linux
         cores = os.cpu_count() or 1
-    return 2 if cores >= 2 and duration_s is not None and duration_s >= AUTO_MIN_DURATION_S else 1
+    if cores < 2 or duration_s is None or duration_s < AUTO_MIN_DURATION_S:
+        return 1
+    try:
+        busy = os.getloadavg()[0]
+    except OSError:                                # no load average: take the core as free
+        busy = 0.0
+    return 2 if busy <= cores - 1 else 1
 
 
 def peak_rss_MB() -> float:
