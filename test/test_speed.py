@@ -255,13 +255,30 @@ def s5_bag(tmp_path_factory):
     return path
 
 
-def _no_child_left():
+def _children() -> set[int]:
+    """This process's children, zombies included (other tests may leave their own running)."""
     import os
-    with pytest.raises(ChildProcessError):
-        os.waitpid(-1, os.WNOHANG)
+    from pathlib import Path
+    me, out = os.getpid(), set()
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == me:
+            out.add(int(stat.parent.name))
+    return out
 
 
-def test_two_processes_give_the_bytes_of_one(tmp_path, s5_bag):
+@pytest.fixture
+def no_child_left():
+    """The test's run leaves no child of this process behind, running or zombie."""
+    before = _children()
+    yield
+    assert not _children() - before
+
+
+def test_two_processes_give_the_bytes_of_one(tmp_path, s5_bag, no_child_left):
     """The outputs in a second process (pipeline/split.py): every file, the estimate bag and the
     summary the same as in one process; the second process is reaped."""
     from train_track_monitor.pipeline.estimate import run_estimate
@@ -278,10 +295,9 @@ def test_two_processes_give_the_bytes_of_one(tmp_path, s5_bag):
     a, b = _outputs(tmp_path / "one"), _outputs(tmp_path / "two")
     assert set(a[0]) >= {"profile.csv", "defects.csv", "quality.csv", "truth.csv", "truth_defects.csv"}
     assert a == b
-    _no_child_left()
 
 
-def test_an_error_in_the_output_process_comes_back_as_itself(tmp_path, s5_bag, monkeypatch):
+def test_an_error_in_the_output_process_comes_back_as_itself(tmp_path, s5_bag, monkeypatch, no_child_left):
     """An exception in the second process is raised in the first as the one-process run raises
     it: the stream gives up, clears what it wrote and the bag is read whole (saying why)."""
     from train_track_monitor.pipeline import estimate
@@ -295,10 +311,9 @@ def test_an_error_in_the_output_process_comes_back_as_itself(tmp_path, s5_bag, m
     monkeypatch.undo()
     estimate.run_estimate(str(s5_bag), str(tmp_path / "one"), processes=1)
     assert _outputs(tmp_path / "one")[:2] == _outputs(tmp_path / "two")[:2]
-    _no_child_left()
 
 
-def test_a_killed_output_process_is_one_line_and_exit_2(tmp_path, s5_bag, monkeypatch, capsys):
+def test_a_killed_output_process_is_one_line_and_exit_2(tmp_path, s5_bag, monkeypatch, capsys, no_child_left):
     """The second process killed mid-run: the command exits 2 with one line, leaves none of
     its files (nor the estimate bag's partial folder) and no process behind."""
     import os
@@ -319,7 +334,6 @@ def test_a_killed_output_process_is_one_line_and_exit_2(tmp_path, s5_bag, monkey
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["train-track-monitor estimate: error: the output process ended without a word (signal 9)"]
     assert out.is_dir() and not list(out.iterdir())
-    _no_child_left()
 
 
 def test_processes_auto_is_two_only_on_a_long_recording_with_a_core_free(monkeypatch):
@@ -336,7 +350,7 @@ def test_processes_auto_is_two_only_on_a_long_recording_with_a_core_free(monkeyp
         processes_for("3", 100.0)
 
 
-def test_ctrl_c_stops_both_processes_and_leaves_nothing(tmp_path, s5_bag, monkeypatch):
+def test_ctrl_c_stops_both_processes_and_leaves_nothing(tmp_path, s5_bag, monkeypatch, no_child_left):
     """Ctrl-C (SIGINT to both processes) mid-run: KeyboardInterrupt out of run_estimate (the
     command prints 'interrupted', exit 130), none of the outputs left, the second reaped."""
     import os
@@ -356,4 +370,3 @@ def test_ctrl_c_stops_both_processes_and_leaves_nothing(tmp_path, s5_bag, monkey
     with pytest.raises(KeyboardInterrupt):
         estimate.run_estimate(str(s5_bag), str(out), processes=2)
     assert out.is_dir() and not list(out.iterdir())
-    _no_child_left()
