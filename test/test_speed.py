@@ -338,11 +338,11 @@ def test_a_killed_output_process_is_one_line_and_exit_2(tmp_path, s5_bag, monkey
 
 def test_processes_auto_is_two_only_on_a_long_recording_with_a_core_free(monkeypatch):
     import os
-    from train_track_monitor.pipeline.split import AUTO_MIN_DURATION_S, processes_for
+    from train_track_monitor.pipeline.split import AUTO_MAX_LOAD_BELOW_CORES, AUTO_MIN_DURATION_S, processes_for
     cores = len(os.sched_getaffinity(0))
-    monkeypatch.setattr(os, "getloadavg", lambda: (cores - 1.0, 0.0, 0.0))
+    monkeypatch.setattr(os, "getloadavg", lambda: (cores - AUTO_MAX_LOAD_BELOW_CORES, 0.0, 0.0))
     assert processes_for("auto", AUTO_MIN_DURATION_S) == (2 if cores >= 2 else 1)
-    monkeypatch.setattr(os, "getloadavg", lambda: (cores - 0.5, 0.0, 0.0))       # no core free
+    monkeypatch.setattr(os, "getloadavg", lambda: (cores - 1.0, 0.0, 0.0))       # one core busy already
     assert processes_for("auto", AUTO_MIN_DURATION_S) == 1
     assert processes_for("auto", AUTO_MIN_DURATION_S / 2) == processes_for("auto", None) == 1
     assert processes_for("2", 1.0) == 2 and processes_for(1, 1e6) == 1

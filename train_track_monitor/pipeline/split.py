@@ -29,6 +29,7 @@ if TYPE_CHECKING:                    # multiprocessing is imported where a secon
     from multiprocessing.connection import Connection
 
 AUTO_MIN_DURATION_S = 30.0      # 'auto': a recording shorter than this stays in one process
+AUTO_MAX_LOAD_BELOW_CORES = 1.5  # 'auto': 2 only while the load average is this far below the cores
 PIPE_BUFFER_BYTES = 4 << 20     # what may be in the pipe: the second process works in bursts (a CSV batch,
 #                                 a scoring batch); the first goes on meanwhile (capped by net.core.wmem_max)
 
@@ -38,11 +39,11 @@ class OutputsProcessDied(RuntimeError):
 
 
 def processes_for(setting: str | int, duration_s: float | None) -> int:
-    """1 or 2: ``setting`` is 1, 2 or 'auto': 2 where this process may use >= 2 cores, a core's
-    worth of them is idle (the 1-minute load average at most the cores less one: on a machine
-    already busy a second process only adds its overhead; measured, load 5 on 2 cores: +13 %
-    CPU, +40 % wall) and the recording, by its metadata, lasts ``AUTO_MIN_DURATION_S`` or
-    longer (unknown: 1)."""
+    """1 or 2: ``setting`` is 1, 2 or 'auto': 2 where this process may use >= 2 cores, the others'
+    load leaves two of them free (1-minute load average <= cores - ``AUTO_MAX_LOAD_BELOW_CORES``:
+    with one other busy process on 2 cores the three share two and the split loses; measured on
+    the shared 2-core machine, 600 s: load ~1.1 wall 10.8 -> 11.5 s, load 5 24 -> 34 s) and the
+    recording, by its metadata, lasts ``AUTO_MIN_DURATION_S`` or longer (unknown: 1)."""
     if setting in (1, "1"):
         return 1
     if setting in (2, "2"):
@@ -63,7 +64,7 @@ def processes_for(setting: str | int, duration_s: float | None) -> int:
         busy = os.getloadavg()[0]
     except OSError:                                # no load average: take the core as free
         busy = 0.0
-    return 2 if busy <= cores - 1 else 1
+    return 2 if busy <= cores - AUTO_MAX_LOAD_BELOW_CORES else 1
 
 
 def peak_rss_MB() -> float:
