@@ -119,15 +119,15 @@ def test_streaming_scores_equal_score_profile(monkeypatch, gaps, invalid):
     assert _close(ref, got) <= 1e-8
 
 
-def _same_run(tmp_path, bag, name, batch_bytes=20_000):
-    """The bag estimated as a stream (read in small batches) and read whole: the same files and
-    summary (but the timing); returns how the stream read it."""
+def _same_run(tmp_path, bag, name, batch_bytes=20_000, processes=1):
+    """The bag estimated as a stream (read in small batches; ``processes``: estimate's) and read
+    whole: the same files and summary (but the timing); returns how the stream read it."""
     from train_track_monitor.pipeline import recording
     from train_track_monitor.pipeline.estimate import run_estimate, run_estimate_whole
     old = recording.STREAM_BATCH_BYTES
     try:
         recording.STREAM_BATCH_BYTES = batch_bytes
-        a = run_estimate(str(bag), str(tmp_path / f"{name}_stream"))
+        a = run_estimate(str(bag), str(tmp_path / f"{name}_stream"), processes=processes)
     finally:
         recording.STREAM_BATCH_BYTES = old
     (tmp_path / f"{name}_whole").mkdir()
@@ -142,7 +142,7 @@ def _same_run(tmp_path, bag, name, batch_bytes=20_000):
         [(r.topic, r.log_time_ns, r.data) for r in eb.messages]
     read = a["timing"].pop("read")
     for s in (a, b):
-        for k in ("build_s", "estimate_s", "real_time_factor", "read"):
+        for k in ("build_s", "estimate_s", "real_time_factor", "read", "peak_rss_MB", "processes"):
             s["timing"].pop(k, None)
         s["run"].pop("estimated_utc")
     assert _close(a, b) <= 1e-9
@@ -195,9 +195,11 @@ def _cut_chunk(path):
     ("relocalised_back", _relocalised_back, "whole"),      # the profile's chainage goes back
     ("damaged_chunk", None, "stream"),
 ])
-def test_faulty_bags_stream_as_the_whole_recording(tmp_path, name, edit, read):
+@pytest.mark.parametrize("processes", [1, 2])
+def test_faulty_bags_stream_as_the_whole_recording(tmp_path, name, edit, read, processes):
     """Clock steps, re-localisations, damaged chunks: the stream gives the whole reading's result,
-    reading the bag whole itself only where the stream cannot know (and saying why)."""
+    reading the bag whole itself only where the stream cannot know (and saying why); the same
+    where the outputs run in a second process (which finds the chainage going back itself)."""
     from faultdata import items, write_bag
     from train_track_monitor.sim.scenarios import SCENARIOS, simulate_scenario
     run = simulate_scenario(SCENARIOS["S5"], seed=4, duration_s=10.0)
@@ -207,7 +209,7 @@ def test_faulty_bags_stream_as_the_whole_recording(tmp_path, name, edit, read):
     bag = write_bag(its, tmp_path / name)
     if edit is None:
         _cut_chunk(bag)
-    got, s = _same_run(tmp_path, bag, name)
+    got, s = _same_run(tmp_path, bag, name, processes=processes)
     assert got.split(" ")[0] == read
     assert s["damaged"] == (edit is None)
     assert s["input_faults"]["relocalisations"] >= (name in ("clock_2s_back", "relocalised_back"))
@@ -228,3 +230,143 @@ def test_input_lag_grows_only_when_processing_falls_behind(monkeypatch):
         now[0] += 20_000_000
         lag.update(now[0] - 30_000_000 - (k + 1) * 10_000_000)
     assert lag.lag_s == pytest.approx(1.0) and lag.overloaded and lag.max_s == pytest.approx(1.0)
+
+
+# ------------------------------------------------------------------ estimate on two processes
+def _outputs(folder):
+    """Every output file's bytes, the estimate bag's messages and the summary but its timing figures."""
+    import json
+    from train_track_monitor.io.bags import read_bag
+    files = {f.name: f.read_bytes() for f in sorted(folder.iterdir()) if f.is_file() and f.name != "summary.json"}
+    bag = [(r.topic, r.log_time_ns, r.data) for r in read_bag(folder / "estimate_bag").messages]
+    summary = json.loads((folder / "summary.json").read_text())
+    for k in ("build_s", "estimate_s", "real_time_factor", "processes", "peak_rss_MB"):
+        summary["timing"].pop(k)
+    summary["run"].pop("estimated_utc")
+    return files, bag, summary
+
+
+@pytest.fixture(scope="module")
+def s5_bag(tmp_path_factory):
+    from train_track_monitor.pipeline.recording import write_run_bag
+    from train_track_monitor.sim.scenarios import SCENARIOS, simulate_scenario
+    path = tmp_path_factory.mktemp("split") / "bag"
+    write_run_bag(simulate_scenario(SCENARIOS["S5"], seed=4, duration_s=12.0), path)
+    return path
+
+
+def _children() -> set[int]:
+    """This process's children, zombies included (other tests may leave their own running)."""
+    import os
+    from pathlib import Path
+    me, out = os.getpid(), set()
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == me:
+            out.add(int(stat.parent.name))
+    return out
+
+
+@pytest.fixture
+def no_child_left():
+    """The test's run leaves no child of this process behind, running or zombie."""
+    before = _children()
+    yield
+    assert not _children() - before
+
+
+def test_two_processes_give_the_bytes_of_one(tmp_path, s5_bag, no_child_left):
+    """The outputs in a second process (pipeline/split.py): every file, the estimate bag and the
+    summary the same as in one process; the second process is reaped."""
+    from train_track_monitor.pipeline.estimate import run_estimate
+    from train_track_monitor.pipeline import recording
+    one = run_estimate(str(s5_bag), str(tmp_path / "one"), processes=1)
+    old = recording.STREAM_BATCH_BYTES
+    try:
+        recording.STREAM_BATCH_BYTES = 20_000             # hundreds of batches: many messages through the pipe
+        two = run_estimate(str(s5_bag), str(tmp_path / "two"), processes=2)
+    finally:
+        recording.STREAM_BATCH_BYTES = old
+    assert (one["timing"]["processes"], two["timing"]["processes"]) == (1, 2)
+    assert two["timing"]["read"] == "stream" and two["defects"] and "scores" in two
+    a, b = _outputs(tmp_path / "one"), _outputs(tmp_path / "two")
+    assert set(a[0]) >= {"profile.csv", "defects.csv", "quality.csv", "truth.csv", "truth_defects.csv"}
+    assert a == b
+
+
+def test_an_error_in_the_output_process_comes_back_as_itself(tmp_path, s5_bag, monkeypatch, no_child_left):
+    """An exception in the second process is raised in the first as the one-process run raises
+    it: the stream gives up, clears what it wrote and the bag is read whole (saying why)."""
+    from train_track_monitor.pipeline import estimate
+
+    def broken(self, *a):
+        raise ValueError("the disk said no")
+    monkeypatch.setattr(estimate.EstimateOutputs, "add_truth", broken)     # the forked process has it too
+    s = estimate.run_estimate(str(s5_bag), str(tmp_path / "two"), processes=2)
+    assert s["timing"]["read"] == "whole (the disk said no)"
+    assert not list((tmp_path / "two").glob(".*.partial"))
+    monkeypatch.undo()
+    estimate.run_estimate(str(s5_bag), str(tmp_path / "one"), processes=1)
+    assert _outputs(tmp_path / "one")[:2] == _outputs(tmp_path / "two")[:2]
+
+
+def test_a_killed_output_process_is_one_line_and_exit_2(tmp_path, s5_bag, monkeypatch, capsys, no_child_left):
+    """The second process killed mid-run: the command exits 2 with one line, leaves none of
+    its files (nor the estimate bag's partial folder) and no process behind."""
+    import os
+    import signal
+    from train_track_monitor.cli.main import main
+    from train_track_monitor.pipeline import estimate
+    n = [0]
+
+    def dies(self, blocks):
+        n[0] += 1
+        if n[0] == 3:
+            os.kill(os.getpid(), signal.SIGKILL)
+        return add(self, blocks)
+    add = estimate.EstimateOutputs.add
+    monkeypatch.setattr(estimate.EstimateOutputs, "add", dies)
+    out = tmp_path / "out"
+    assert main(["estimate", str(s5_bag), "--out", str(out), "--processes", "2"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["train-track-monitor estimate: error: the output process ended without a word (signal 9)"]
+    assert out.is_dir() and not list(out.iterdir())
+
+
+def test_processes_auto_is_two_only_on_a_long_recording_with_a_core_free(monkeypatch):
+    import os
+    from train_track_monitor.pipeline.split import AUTO_MAX_LOAD_BELOW_CORES, AUTO_MIN_DURATION_S, processes_for
+    cores = len(os.sched_getaffinity(0))
+    monkeypatch.setattr(os, "getloadavg", lambda: (cores - AUTO_MAX_LOAD_BELOW_CORES, 0.0, 0.0))
+    assert processes_for("auto", AUTO_MIN_DURATION_S) == (2 if cores >= 2 else 1)
+    monkeypatch.setattr(os, "getloadavg", lambda: (cores - 1.0, 0.0, 0.0))       # one core busy already
+    assert processes_for("auto", AUTO_MIN_DURATION_S) == 1
+    assert processes_for("auto", AUTO_MIN_DURATION_S / 2) == processes_for("auto", None) == 1
+    assert processes_for("2", 1.0) == 2 and processes_for(1, 1e6) == 1
+    with pytest.raises(ValueError):
+        processes_for("3", 100.0)
+
+
+def test_ctrl_c_stops_both_processes_and_leaves_nothing(tmp_path, s5_bag, monkeypatch, no_child_left):
+    """Ctrl-C (SIGINT to both processes) mid-run: KeyboardInterrupt out of run_estimate (the
+    command prints 'interrupted', exit 130), none of the outputs left, the second reaped."""
+    import os
+    import signal
+    from train_track_monitor.pipeline import estimate
+    n = [0]
+
+    def interrupted(self, blocks):
+        n[0] += 1
+        if n[0] == 3:                                  # in the second process: as the terminal does
+            os.kill(os.getppid(), signal.SIGINT)
+            raise KeyboardInterrupt
+        return add(self, blocks)
+    add = estimate.EstimateOutputs.add
+    monkeypatch.setattr(estimate.EstimateOutputs, "add", interrupted)
+    out = tmp_path / "out"
+    with pytest.raises(KeyboardInterrupt):
+        estimate.run_estimate(str(s5_bag), str(out), processes=2)
+    assert out.is_dir() and not list(out.iterdir())
