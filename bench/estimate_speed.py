@@ -117,7 +117,7 @@ def main() -> None:
     ap.add_argument("--startup", action="store_true", help="also: the whole process on a 1 s bag")
     ap.add_argument("--scenario", choices=[n for n in SCENARIOS if n.startswith("F")],
                     help="a field scenario (simulate --scenario) instead of the synthesised S5")
-    ap.add_argument("--processes", default="auto",
+    ap.add_argument("--processes", default="1",
                     help="estimate --processes: 1, 2, auto, or several to compare in one sitting (1,2: runs "
                          "in turn, 1 2 1 2 ...)")
     ap.add_argument("--bag", help="an existing bag to estimate (e.g. /tmp/speed5/bags/s5_block_3600s) in place of "
@@ -125,6 +125,10 @@ def main() -> None:
     ap.add_argument("--track", help="with --bag: the estimator's track (estimate --track)")
     args = ap.parse_args()
     args.processes = args.processes.split(",")
+    # as an installed package starts: its bytecode compiled (tools/env.sh sets PYTHONDONTWRITEBYTECODE,
+    # so an editable checkout would otherwise compile every module at every start, ~0.09 s)
+    subprocess.run([sys.executable, "-m", "compileall", "-q", str(Path(__file__).resolve().parents[1]
+                                                                  / "train_track_monitor")], check=False)
     forms = ("block", "imu") if args.input == "both" else (args.input,)
     tmp = tempfile.TemporaryDirectory(prefix="ttm_speed_")
     folder = Path(args.keep) if args.keep else Path(tmp.name)

@@ -223,8 +223,8 @@ def _add_estimate(sub) -> None:
                    help="dkf (default), or a rival: akf (augmented KF), dint (double integration, offline)")
     p.add_argument("--overwrite", action="store_true", help="write into a non-empty output folder")
     p.add_argument("--processes", choices=("1", "2", "auto"), default=None,
-                   help="2: the outputs (CSV, estimate bag, scoring) in a second process, the same bytes; "
-                        "auto (default): 2 where a second core is idle and the recording is long enough to pay")
+                   help="1 (default); 2: the outputs (CSV, estimate bag, scoring) in a second process, the same bytes; "
+                        "auto: 2 where a second core is idle and the recording is long enough to pay")
     p.set_defaults(func=_cmd_estimate)
 
 

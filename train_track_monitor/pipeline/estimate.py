@@ -28,7 +28,7 @@ from ..detection.quality import QualityConfig, QualityIndex, quality_of
 from ..detection.limits import load_limits
 
 
-PROCESSES = "auto"       # estimate's processes: 1, 2 or auto (split.processes_for); the CLI's --processes
+PROCESSES = "1"          # estimate's processes: 1, 2 or auto (split.processes_for); the CLI's --processes
 
 
 def feed_recording(rec: Recording, est: StreamingEstimator, block: int = 500, progress=None) -> list[ProfileBlock]:
