@@ -27,6 +27,11 @@ import sys
 import time
 from pathlib import Path
 
+from train_track_monitor.pipeline.blas import limit_blas_threads
+
+limit_blas_threads()            # one BLAS thread, as the commands and nodes run (before numpy loads; the
+#                                 children inherit it): OpenBLAS's threads cost 70x on the DKF's products here
+
 import numpy as np
 
 
