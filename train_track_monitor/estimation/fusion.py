@@ -49,69 +49,26 @@ def fuse_rail(r_m: np.ndarray, measured: np.ndarray, sigma_r_m: np.ndarray, weig
     return fused, sigma
 
 
-class SosStream:
-    """``scipy.signal.sosfilt`` along axis 0, cheap on the short blocks the node emits (≈ 10
-    points a call, where sosfilt's own argument handling costs ≈ 60 µs). The state is
-    sosfilt's ``zi``; blocks longer than ``max_n`` go to sosfilt itself.
-
-    Short blocks (the drift high-pass: the published profile) run the transposed direct
-    form II of sosfilt's kernel, the same operations in the same order on Python floats
-    (≈ 10 µs), bit-identical to sosfilt however the input is split."""
-
-    def __init__(self, sos: np.ndarray, max_n: int = 64):
-        self.sos = np.asarray(sos, float)
-        self._rows = self.sos.tolist()
-        self.max_n = max_n
-
-    def zi(self) -> np.ndarray:
-        """The steady state for a unit step (``sosfilt_zi``), sections × 2."""
-        from ..detection import iir as signal
-        return signal.sosfilt_zi(self.sos)
-
-    def __call__(self, x: np.ndarray, zi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(y, zf) as ``sosfilt(sos, x, axis=0, zi=zi)``: x (n,) or (n, k), zi (sections, 2) or (sections, 2, k)."""
-        n = x.shape[0]
-        if n == 0:
-            return x.copy(), zi
-        if n > self.max_n:
-            from ..detection import iir as signal
-            return signal.sosfilt(self.sos, x, axis=0, zi=zi)
-        y, z = self.exact_columns(x.reshape(n, -1).T.tolist(), zi)
-        return y.T.reshape(x.shape), z
-
-    def exact_columns(self, cols: list[list[float]], zi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The exact kernel on columns given as lists: (y (columns × n), zf (as zi))."""
-        z = zi.reshape(len(self._rows), 2, -1).tolist()
-        for c, col in enumerate(cols):
-            for s, (b0, b1, b2, _, a1, a2) in enumerate(self._rows):
-                z0, z1 = z[s][0][c], z[s][1][c]
-                for i, xc in enumerate(col):               # sosfilt's kernel, operation for operation
-                    xn = b0 * xc + z0
-                    z0 = b1 * xc - a1 * xn + z1
-                    z1 = b2 * xc - a2 * xn
-                    col[i] = xn
-                z[s][0][c], z[s][1][c] = z0, z1
-        return np.array(cols, dtype=float), np.array(z, dtype=float).reshape(zi.shape)
-
-
 class DriftHighpass:
-    """The causal drift high-pass of both rails, its state carried across calls."""
+    """The causal drift high-pass of both rails, its state carried across calls: scipy's
+    compiled ``sosfilt`` kernel itself (detection/iir.kernel, bit for bit ``sosfilt`` however
+    the points are split), on both rails in one call, without sosfilt's argument handling."""
 
     def __init__(self, dx_m: float, cutoff_wavelength_m: float, order: int = 2):
         self.sos = None
         if cutoff_wavelength_m > 0:
             from ..detection import iir as signal     # without importing scipy.signal (start-up)
-            self.sos = SosStream(signal.butter(order, 1.0 / cutoff_wavelength_m, btype="highpass", fs=1.0 / dx_m,
-                                               output="sos"))
-        self._zi = None
+            self.sos = np.ascontiguousarray(signal.butter(order, 1.0 / cutoff_wavelength_m, btype="highpass",
+                                                          fs=1.0 / dx_m, output="sos"), dtype=float)
+            self._kernel = signal.kernel()
+            self._zi1 = signal.sosfilt_zi(self.sos)           # sections × 2: a unit step's steady state
+        self._z = None                                        # rails × sections × 2 (the kernel's layout)
 
     def apply(self, left_m: np.ndarray, right_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if self.sos is None:
+        if self.sos is None or not left_m.size:
             return left_m, right_m
-        if self._zi is None:                                  # start in steady state at the first value
-            self._zi = self.sos.zi()[:, :, None] * np.array([left_m[0], right_m[0]])[None, None, :]
-        if 0 < left_m.size <= self.sos.max_n:                 # (SosStream's exact kernel, without the stacking)
-            y, self._zi = self.sos.exact_columns([left_m.tolist(), right_m.tolist()], self._zi)
-            return y[0], y[1]
-        z, self._zi = self.sos(np.column_stack([left_m, right_m]), self._zi)
-        return z[:, 0], z[:, 1]
+        x = np.array([left_m, right_m], dtype=float)          # rails × points, filtered in place
+        if self._z is None:                                   # start in steady state at the first value
+            self._z = np.ascontiguousarray(self._zi1[None] * x[:, 0, None, None])
+        self._kernel(self.sos, x, self._z)
+        return x[0], x[1]
