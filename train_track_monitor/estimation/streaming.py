@@ -544,9 +544,10 @@ class StreamingEstimator:
             mean, sigma = fuse_rail(r_rail, m_rail, sigma_r, w, vw)
             fused[rail] = (mean + self._level_offset(rail, r_rail, vw), sigma, vw)
         left, right = self._drift.apply(fused["left"][0], fused["right"][0])
-        if self.band_sigma is not None:                  # σ in the scored band (uncertainty.py)
-            for rail, cols, hp in (("left", self.left, left), ("right", self.right, right)):
-                fused[rail] = (hp, self.band_sigma.sigma(rail, r[:, cols], fused[rail][2], hp))
+        if self.band_sigma is not None:                  # σ in the scored band (uncertainty.py), both rails
+            sl, sr = self.band_sigma.sigma_rails(("left", "right"), [r[:, self.left], r[:, self.right]],
+                                                 [fused["left"][2], fused["right"][2]], [left, right])
+            fused = {"left": (left, sl), "right": (right, sr)}
         valid = x >= self._settled_x
         if sat is not None:
             valid &= ~self.guard.mark(x, sat[:, self.left], sat[:, self.right])

@@ -82,16 +82,18 @@ class _Filter:
         self._M: dict[int, np.ndarray] = {}
 
     def __call__(self, x: np.ndarray, z: np.ndarray) -> None:
-        n = x.shape[1]
+        """x (…, points), z (…, sections, 2): any leading shape (a stack of signals), C-contiguous."""
+        n = x.shape[-1]
         if n > self.max_n:
-            signal.kernel()(self.sos, x, z)
+            signal.kernel()(self.sos, x.reshape(-1, n), z.reshape(-1, self.m // 2, 2))   # (views: in place)
             return
         M = self._M.get(n)
         if M is None:
             M = self._M[n] = self._responses(n)
-        out = np.concatenate([z.reshape(x.shape[0], self.m), x], axis=1) @ M
-        x[:] = out[:, :n]
-        z[:] = out[:, n:].reshape(z.shape)
+        # a stack is one product per 2-D slice (numpy's batched matmul): the same as each slice alone
+        out = np.concatenate([z.reshape(x.shape[:-1] + (self.m,)), x], axis=-1) @ M
+        x[:] = out[..., :n]
+        z[:] = out[..., n:].reshape(z.shape)
 
     def _responses(self, n: int) -> np.ndarray:
         m = self.m
@@ -239,49 +241,64 @@ class BandSigma:
             self._hist = _History(list(self.rail_cols))
 
     def _start(self, first: np.ndarray) -> dict:
-        """A rail's filters in steady state at its first values (wheels, then the published profile)."""
+        """Rails' filters in steady state at their first values (rails × (wheels, then the published
+        profile)); their means, rail after rail."""
         c, dx = self.cfg, self.dx_m
-        return {"z": np.ascontiguousarray(first[:, None, None] * self._zi[None]), "g": None,
-                "means": _Mean([c.hp_window_m / dx, c.hp_window_m / dx, c.window_m / dx]),
-                "env": _Mean([c.envelope_window_m / dx])}
+        R = first.shape[0]
+        return {"z": np.ascontiguousarray(first[:, :, None, None] * self._zi[None, None]), "g": None,
+                "means": _Mean([c.hp_window_m / dx, c.hp_window_m / dx, c.window_m / dx] * R),
+                "env": _Mean([c.envelope_window_m / dx] * R)}
 
     def sigma(self, rail: str, r: np.ndarray, weights: np.ndarray, published: np.ndarray) -> np.ndarray:
         """σ (m) at each point of a rail's block: r (points × wheels of the rail), the fusion's
         weights (0 for a wheel left out), the published (fused, high-passed) profile."""
-        n = published.size
+        return self.sigma_rails((rail,), [r], [weights], [published])[0]
+
+    def sigma_rails(self, rails: tuple[str, ...], r: list[np.ndarray], weights: list[np.ndarray],
+                    published: list[np.ndarray]) -> list[np.ndarray]:
+        """``sigma`` of several rails' blocks of the same points at once (one stack of signals:
+        each rail's σ as ``sigma`` gives it; the rails always come together, their state is one)."""
+        n = published[0].size
         if not n:
-            return np.zeros(0)
-        nw = r.shape[1]
-        work = np.empty((nw + 1, n))                     # signals × points: the kernel's layout, in place
-        work[:nw] = r.T
-        work[nw] = published
-        st = self._state.get(rail)
+            return [np.zeros(0) for _ in rails]
+        nw = r[0].shape[1]
+        if len(rails) > 1 and any(x.shape[1] != nw for x in r):   # rails of unequal wheel counts: one by one
+            return [self.sigma_rails((rl,), [x], [w], [p])[0] for rl, x, w, p in zip(rails, r, weights, published)]
+        R = len(rails)
+        work = np.empty((R, nw + 1, n))                  # rails × signals × points: the kernel's layout, in place
+        for i in range(R):
+            work[i, :nw] = r[i].T
+            work[i, nw] = published[i]
+        st = self._state.get(rails)
         if st is None:
-            st = self._state[rail] = self._start(work[:, 0].copy())
+            st = self._state[rails] = self._start(work[:, :, 0].copy())
         self.band(work, st["z"])                                                # b_j = BP(r_j), BP(p)
-        b, bp = work[:nw], work[nw]
-        wn = weights.T / weights.sum(axis=1)
-        bbar = (wn * b).sum(axis=0)                                                     # b̄ = Σ ŵ_j b_j
+        b, bp = work[:, :nw], work[:, nw]
+        W = np.array(weights, dtype=float)                                      # rails × points × wheels
+        wn = W.transpose(0, 2, 1) / W.sum(axis=2)[:, None, :]
+        bbar = (wn * b).sum(axis=1)                                                     # b̄ = Σ ŵ_j b_j
         g = bbar - bp                       # = BP(u) while the weights stay, and the switch's transient
-        q = np.empty((3, n))                                    # g², g′², s² Σ ŵ_j²
-        np.multiply(g, g, out=q[0])
-        q[1, 0] = g[0] - (g[0] if st["g"] is None else st["g"])
-        np.subtract(g[1:], g[:-1], out=q[1, 1:])
-        q[1] *= q[1] / self.dx_m ** 2
-        st["g"] = float(g[-1])
-        d2 = (b - bbar) ** 2                                                            # (b_j − b̄)²
-        if weights.all():                                       # every wheel in (the same sums, fewer steps)
-            s2 = d2.sum(axis=0) / max(nw - 1, 1)                                        # s²
-            q[2] = s2 * (wn * wn).sum(axis=0)
+        q = np.empty((R, 3, n))                                 # g², g′², s² Σ ŵ_j²
+        np.multiply(g, g, out=q[:, 0])
+        q[:, 1, 0] = g[:, 0] - (g[:, 0] if st["g"] is None else st["g"])
+        np.subtract(g[:, 1:], g[:, :-1], out=q[:, 1, 1:])
+        q[:, 1] *= q[:, 1] / self.dx_m ** 2
+        st["g"] = g[:, -1].copy()
+        d2 = (b - bbar[:, None, :]) ** 2                                                # (b_j − b̄)²
+        if W.all():                                             # every wheel in (the same sums, fewer steps)
+            s2 = d2.sum(axis=1) / max(nw - 1, 1)                                        # s²
+            q[:, 2] = s2 * (wn * wn).sum(axis=1)
         else:
-            use = weights.T > 0
-            s2 = (d2 * use).sum(axis=0) / np.maximum(use.sum(axis=0) - 1, 1)
-            q[2] = s2 * (wn * wn * use).sum(axis=0)             # var(Σ ŵ_j e_j) = s² Σ ŵ_j² (s²/n, equal weights)
-        ms = st["means"](q.copy())                              # MS_L(g²), MS_L(g′²): k² their ratio; MS_W
-        env = (0.5 * (q[0] + q[1] * (ms[0] / np.maximum(ms[1], _TINY))))[None, :]     # ½(g² + (g′/k)²)
-        spread2 = ms[2] + self.cfg.floor_m ** 2
-        self._spread[rail] = np.sqrt(spread2)                    # the defects' depth σ (``bounds``)
-        return np.sqrt(st["env"](env)[0] + spread2)
+            use = W.transpose(0, 2, 1) > 0
+            s2 = (d2 * use).sum(axis=1) / np.maximum(use.sum(axis=1) - 1, 1)
+            q[:, 2] = s2 * (wn * wn * use).sum(axis=1)          # var(Σ ŵ_j e_j) = s² Σ ŵ_j² (s²/n, equal weights)
+        ms = st["means"](q.reshape(3 * R, n).copy()).reshape(R, 3, n)   # MS_L(g²), MS_L(g′²): k² their ratio; MS_W
+        env = 0.5 * (q[:, 0] + q[:, 1] * (ms[:, 0] / np.maximum(ms[:, 1], _TINY)))     # ½(g² + (g′/k)²)
+        spread2 = ms[:, 2] + self.cfg.floor_m ** 2
+        spread = np.sqrt(spread2)
+        for i, rail in enumerate(rails):
+            self._spread[rail] = spread[i]                       # the defects' depth σ (``bounds``)
+        return list(np.sqrt(st["env"](env) + spread2))
 
     def bounds(self, x_m: np.ndarray, defects: list[dict], quality: list[dict], chainage_sigma_m
                ) -> tuple[list[dict], list[dict]]:
