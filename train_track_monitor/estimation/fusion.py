@@ -28,9 +28,12 @@ def fusion_weights(sigma_r_m: np.ndarray) -> np.ndarray:
 
 
 def vote_weights(measured: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """Each point's weights (n×k) of the wheels that vote there (``fuse_rail``)."""
-    vw = measured * weights[None, :]                          # w_j = m_j / σ_j²
-    vw[vw.sum(axis=1) == 0] = weights                         # no wheel measured: all vote
+    """Each point's weights (n×k) of the wheels that vote there (``fuse_rail``); a stack of rails
+    at once: measured n×R×k, weights R×k."""
+    vw = measured * weights                                   # w_j = m_j / σ_j²
+    none = vw.sum(axis=-1) == 0
+    if none.any():                                            # no wheel measured: all vote
+        vw[none] = np.broadcast_to(weights, vw.shape)[none]
     return vw
 
 
@@ -40,12 +43,13 @@ def fuse_rail(r_m: np.ndarray, measured: np.ndarray, sigma_r_m: np.ndarray, weig
 
     ``measured`` (n×k bool) says which wheels vote at each point, ``sigma_r_m`` (k,)
     each wheel's posterior σ (m), ``weights`` (k,) its fusion weight (``fusion_weights``);
-    ``vw``: ``vote_weights(measured, weights)`` when the caller has it already.
+    ``vw``: ``vote_weights(measured, weights)`` when the caller has it already. A stack of
+    rails at once: r_m, measured n×R×k, sigma_r_m, weights R×k; fused and σ n×R.
     """
     vw = vote_weights(measured, weights) if vw is None else vw
-    fused = (r_m * vw).sum(axis=1) / vw.sum(axis=1)           # r̂ = Σ w_j r_j / Σ w_j
-    prec = (measured / sigma_r_m[None, :] ** 2).sum(axis=1)   # Σ m_j / σ_j²
-    sigma = 1.0 / np.sqrt(np.where(prec > 0, prec, (1.0 / sigma_r_m ** 2).sum()))   # σ̂
+    fused = (r_m * vw).sum(axis=-1) / vw.sum(axis=-1)         # r̂ = Σ w_j r_j / Σ w_j
+    prec = (measured / sigma_r_m ** 2).sum(axis=-1)           # Σ m_j / σ_j²
+    sigma = 1.0 / np.sqrt(np.where(prec > 0, prec, (1.0 / sigma_r_m ** 2).sum(axis=-1)))   # σ̂
     return fused, sigma
 
 

@@ -182,8 +182,13 @@ class StreamingEstimator:
         self.settle_s = fast_transient_s(self.filter)
         self.sigma_r = self.filter.sigma_p / self.kH
         self._w = fusion_weights(self.sigma_r)        # 1/σ² (fusion.py)
-        self._rails = [(rail, np.array(cols), self._w[cols], self.sigma_r[cols])   # per rail: wheels, 1/σ², σ
-                       for rail, cols in (("left", self.left), ("right", self.right))]
+        # the rails fused as one stack (rails × wheels: wheels, 1/σ², σ), or one by one where their
+        # wheel counts differ
+        groups = [("left", "right")] if len(self.left) == len(self.right) else [("left",), ("right",)]
+        self._rails = []
+        for names in groups:
+            cols = np.array([self.left if rail == "left" else self.right for rail in names])
+            self._rails.append((names, cols.reshape(-1), self._w[cols], self.sigma_r[cols]))
         self._odom: list[tuple[int, float, float]] = []
         self._frame_ns: int | None = None
         self._s_max: float | None = None             # furthest leading chainage mapped (reversing check)
@@ -537,15 +542,18 @@ class StreamingEstimator:
             fw = self.health.fusion_weights(x, r, measured)
             if not fw.all():                             # (weights are 0 or 1)
                 measured = measured & (fw > 0)
-        fused = {}
-        for rail, cols, w, sigma_r in self._rails:
-            r_rail, m_rail = r[:, cols], measured[:, cols]
-            vw = vote_weights(m_rail, w)
-            mean, sigma = fuse_rail(r_rail, m_rail, sigma_r, w, vw)
-            fused[rail] = (mean + self._level_offset(rail, r_rail, vw), sigma, vw)
+        fused, wheels = {}, {}
+        for names, cols, w, sigma_r in self._rails:          # points × rails × wheels
+            shape = (x.size, len(names), w.shape[1])
+            r_rails, m_rails = r[:, cols].reshape(shape), measured[:, cols].reshape(shape)
+            vw = vote_weights(m_rails, w)
+            mean, sigma = fuse_rail(r_rails, m_rails, sigma_r, w, vw)
+            for i, rail in enumerate(names):
+                wheels[rail] = r_rails[:, i]
+                fused[rail] = (mean[:, i] + self._level_offset(rail, r_rails[:, i], vw[:, i]), sigma[:, i], vw[:, i])
         left, right = self._drift.apply(fused["left"][0], fused["right"][0])
         if self.band_sigma is not None:                  # σ in the scored band (uncertainty.py), both rails
-            sl, sr = self.band_sigma.sigma_rails(("left", "right"), [r[:, self.left], r[:, self.right]],
+            sl, sr = self.band_sigma.sigma_rails(("left", "right"), [wheels["left"], wheels["right"]],
                                                  [fused["left"][2], fused["right"][2]], [left, right])
             fused = {"left": (left, sl), "right": (right, sr)}
         valid = x >= self._settled_x
@@ -622,18 +630,23 @@ class StreamingEstimator:
         # so its samples bracketing x are found on the leading wheel's at x + d_j (x is inside every
         # wheel's samples: _grid); then np.interp's own formula on wheel j's chainage
         i = (f[:, 0] + self.delay[0]).searchsorted(x[:, None] + self.delay[None, :], side="right") - 1
-        i = np.minimum(np.maximum(i, 0), N - 2)
+        np.clip(i, 0, N - 2, out=i)
         # the bracketing rows' chainage, roughness, measured (and saturated) of each wheel in one
-        # gather each: flat index of row i, wheel j's column of each quantity
-        k = (i * W + np.arange(n)[None, :])[:, :, None] + np.arange(0, 4 * n if saturated else 3 * n, n)
+        # gather each: flat index of row i, wheel j's column of each quantity (quantity × point × wheel,
+        # each quantity's block contiguous); where every wheel was measured in every row held, the
+        # interpolated flag is 1 wherever the bracket has a length ((1 − 1) / Δc · u + 1), not gathered
+        every = bool((f[:, 2 * n:3 * n] == 1.0).all())
+        q = 4 if saturated else (2 if every else 3)
+        k = np.arange(0, q * n, n)[:, None, None] + (i * W + np.arange(n))
         flat = f.reshape(-1)
         at, nxt = flat[k], flat[k + W]
-        xl, dxl = at[..., 0], nxt[..., 0] - at[..., 0]
+        xl = at[0]
+        dxl = nxt[0] - xl
         u = x[:, None] - xl
-        r = (nxt[..., 1] - at[..., 1]) / dxl * u + at[..., 1]
-        measured = (nxt[..., 2] - at[..., 2]) / dxl * u + at[..., 2]
-        sat = (nxt[..., 3] - at[..., 3]) / dxl * u + at[..., 3] > 0 if saturated else None
-        return r, measured > 0.999, sat
+        r = (nxt[1] - at[1]) / dxl * u + at[1]
+        measured = (dxl != 0) if every else (nxt[2] - at[2]) / dxl * u + at[2] > 0.999
+        sat = (nxt[3] - at[3]) / dxl * u + at[3] > 0 if saturated else None
+        return r, measured, sat
 
     def _final_stamps(self, x: np.ndarray) -> np.ndarray:
         """Stamp (ns) at which each point became final: when the last wheel passed it."""
