@@ -718,9 +718,9 @@ class OdometryGate:
             ts, ss, vs = t[i:e], s[i:e], v[i:e]
             ok = np.isfinite(ss) & np.isfinite(vs) & ~(np.abs(vs) > lim.max_speed_mps)
             if self.last is not None or e - i > 1:
-                a0 = np.r_[self.last[0] if self.last is not None else ts[0], ts[:-1]]
-                a1 = np.r_[self.last[1] if self.last is not None else ss[0], ss[:-1]]
-                a2 = np.r_[self.last[2] if self.last is not None else vs[0], vs[:-1]]
+                a0 = np.concatenate(([self.last[0] if self.last is not None else ts[0]], ts[:-1]))   # (np.r_: 4x dearer)
+                a1 = np.concatenate(([self.last[1] if self.last is not None else ss[0]], ss[:-1]))
+                a2 = np.concatenate(([self.last[2] if self.last is not None else vs[0]], vs[:-1]))
                 dt = (ts - a0) * 1e-9
                 ds = ss - (a1 + 0.5 * (a2 + vs) * dt)
                 tol = lim.chainage_tolerance_m + 0.1 * np.abs(a2) * dt + 1.0 * dt * dt

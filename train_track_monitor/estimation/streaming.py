@@ -120,11 +120,9 @@ def hermite_chainage(t_ns: np.ndarray, odom_t_ns: np.ndarray, odom_s_m: np.ndarr
     u2, u3 = u**2, u**3
     h00, h10, h01, h11 = 2 * u3 - 3 * u2 + 1, u3 - 2 * u2 + u, -2 * u3 + 3 * u2, u3 - u2
     s = h00 * odom_s_m[i] + h10 * h * odom_v_mps[i] + h01 * odom_s_m[i1] + h11 * h * odom_v_mps[i1]
-    after = t > to[-1]
-    if after.any():
-        s = np.where(after, odom_s_m[-1] + odom_v_mps[-1] * (t - to[-1]), s)
-    before = t < 0
-    return np.where(before, odom_s_m[0] + odom_v_mps[0] * t, s) if before.any() else s
+    if t.max() > to[-1]:
+        s = np.where(t > to[-1], odom_s_m[-1] + odom_v_mps[-1] * (t - to[-1]), s)
+    return np.where(t < 0, odom_s_m[0] + odom_v_mps[0] * t, s) if t.min() < 0 else s
 
 
 def fast_transient_s(filt, e_folds: float = 5.0, slow_s: float = 1.0) -> float:
@@ -385,7 +383,7 @@ class StreamingEstimator:
         if not st.size:
             return
         last = self._odom[-1][0] if self._odom else np.iinfo(np.int64).min
-        keep = st.astype(np.int64) > np.maximum.accumulate(np.r_[last, st[:-1]].astype(np.int64))
+        keep = st.astype(np.int64) > np.maximum.accumulate(np.concatenate(([last], st[:-1])).astype(np.int64))
         if not keep.all():
             st, s_, v = st[keep], s_[keep], v[keep]
             if not st.size:
@@ -393,7 +391,7 @@ class StreamingEstimator:
         n_before = len(self._odom)
         self._odom += zip(st.astype(np.int64).tolist(), s_.astype(float).tolist(), v.astype(float).tolist())
         moving = np.abs(v) >= self.cfg.limits.min_speed_mps
-        resume = moving & ~np.r_[self._moving, moving[:-1]] & (n_before + np.arange(1, st.size + 1) > 1)
+        resume = moving & ~np.concatenate(([self._moving], moving[:-1])) & (n_before + np.arange(1, st.size + 1) > 1)
         if resume.any():
             self._resume_ns = int(st[np.flatnonzero(resume)[-1]])   # the filter saw only noise while stopped
         self._moving = bool(moving[-1])
@@ -452,8 +450,9 @@ class StreamingEstimator:
     def _bound_pending(self) -> None:
         """Samples waiting for odometry longer than ``max_unmapped_s`` are dropped, oldest first."""
         t = self._pend.t
-        old = t < t[-1] - self.cfg.limits.max_unmapped_s * 1e9
-        if old.any():
+        oldest = t[-1] - self.cfg.limits.max_unmapped_s * 1e9
+        if t.min() < oldest:                             # (one reduction where none is that old)
+            old = t < oldest
             self.unmapped["waited_too_long"] += int(old.sum())
             self._pend.keep(~old)
 
@@ -470,8 +469,8 @@ class StreamingEstimator:
             return []
         t, f = self._pend.t, self._pend.f
         odom = self._odom
-        ot = np.array([o[0] for o in odom], np.int64)
-        os_, ov = np.array([o[1] for o in odom], float), np.array([o[2] for o in odom], float)
+        ot_, os_, ov = zip(*odom)
+        ot, os_, ov = np.array(ot_, np.int64), np.array(os_, float), np.array(ov, float)
         ready = np.ones(t.size, bool) if final else t <= ot[-1]
         if before_ns is not None:
             ready &= t < before_ns
@@ -630,7 +629,7 @@ class StreamingEstimator:
         # so its samples bracketing x are found on the leading wheel's at x + d_j (x is inside every
         # wheel's samples: _grid); then np.interp's own formula on wheel j's chainage
         i = (f[:, 0] + self.delay[0]).searchsorted(x[:, None] + self.delay[None, :], side="right") - 1
-        np.clip(i, 0, N - 2, out=i)
+        i = np.minimum(np.maximum(i, 0), N - 2)
         # the bracketing rows' chainage, roughness, measured (and saturated) of each wheel in one
         # gather each: flat index of row i, wheel j's column of each quantity (quantity × point × wheel,
         # each quantity's block contiguous); where every wheel was measured in every row held, the

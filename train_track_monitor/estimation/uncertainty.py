@@ -306,6 +306,8 @@ class BandSigma:
         the spread's σ of this block's points (from ``sigma``) is kept for ``history_m``."""
         if x_m.size:
             self._hist.add(x_m, self._spread, self.cfg.history_m)
+        if not (defects or quality):                        # (most blocks)
+            return defects, quality
         hx, hs = self._hist.arrays()
         return (defect_bounds(defects, hx, hs, chainage_sigma_m, self.dx_m, self.cfg.depth_rel),
                 quality_bounds(quality, self.cfg.sd_rel))
