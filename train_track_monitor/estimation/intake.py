@@ -718,7 +718,8 @@ class OdometryGate:
             ts, ss, vs = t[i:e], s[i:e], v[i:e]
             ok = np.isfinite(ss) & np.isfinite(vs) & ~(np.abs(vs) > lim.max_speed_mps)
             if self.last is not None or e - i > 1:
-                a0 = np.concatenate(([self.last[0] if self.last is not None else ts[0]], ts[:-1]))   # (np.r_: 4x dearer)
+                # (np.concatenate: np.r_ costs 4x that)
+                a0 = np.concatenate(([self.last[0] if self.last is not None else ts[0]], ts[:-1]))
                 a1 = np.concatenate(([self.last[1] if self.last is not None else ss[0]], ss[:-1]))
                 a2 = np.concatenate(([self.last[2] if self.last is not None else vs[0]], vs[:-1]))
                 dt = (ts - a0) * 1e-9
