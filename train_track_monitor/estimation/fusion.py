@@ -27,11 +27,23 @@ def fusion_weights(sigma_r_m: np.ndarray) -> np.ndarray:
     return 1.0 / sigma_r_m ** 2 if np.all(np.isfinite(sigma_r_m)) else np.ones(sigma_r_m.size)
 
 
+def wheel_sum(a: np.ndarray) -> np.ndarray:
+    """Σ over the last axis (a rail's few wheels) in its order, ((a₀ + a₁) + a₂) + …, as numpy's sum
+    adds such a short axis, in k − 1 additions of whole columns: numpy's reduction of a short last axis
+    runs a loop per row (16 µs for 1000 rows of 4 here, the additions 4 µs)."""
+    if a.shape[-1] == 1:
+        return a[..., 0].copy()
+    out = a[..., 0] + a[..., 1]
+    for j in range(2, a.shape[-1]):
+        out += a[..., j]
+    return out
+
+
 def vote_weights(measured: np.ndarray, weights: np.ndarray) -> np.ndarray:
     """Each point's weights (n×k) of the wheels that vote there (``fuse_rail``); a stack of rails
     at once: measured n×R×k, weights R×k."""
     vw = measured * weights                                   # w_j = m_j / σ_j²
-    none = vw.sum(axis=-1) == 0
+    none = wheel_sum(vw) == 0
     if none.any():                                            # no wheel measured: all vote
         vw[none] = np.broadcast_to(weights, vw.shape)[none]
     return vw
@@ -47,8 +59,8 @@ def fuse_rail(r_m: np.ndarray, measured: np.ndarray, sigma_r_m: np.ndarray, weig
     rails at once: r_m, measured n×R×k, sigma_r_m, weights R×k; fused and σ n×R.
     """
     vw = vote_weights(measured, weights) if vw is None else vw
-    fused = (r_m * vw).sum(axis=-1) / vw.sum(axis=-1)         # r̂ = Σ w_j r_j / Σ w_j
-    prec = (measured / sigma_r_m ** 2).sum(axis=-1)           # Σ m_j / σ_j²
+    fused = wheel_sum(r_m * vw) / wheel_sum(vw)               # r̂ = Σ w_j r_j / Σ w_j
+    prec = wheel_sum(measured / sigma_r_m ** 2)               # Σ m_j / σ_j²
     sigma = 1.0 / np.sqrt(np.where(prec > 0, prec, (1.0 / sigma_r_m ** 2).sum(axis=-1)))   # σ̂
     return fused, sigma
 

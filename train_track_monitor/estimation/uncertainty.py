@@ -64,6 +64,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..detection import iir as signal   # scipy.signal's filters without importing it (start-up)
+from .fusion import wheel_sum
 
 _TINY = 1e-300
 
@@ -275,7 +276,7 @@ class BandSigma:
         self.band(work, st["z"])                                                # b_j = BP(r_j), BP(p)
         b, bp = work[:, :nw], work[:, nw]
         W = np.array(weights, dtype=float)                                      # rails × points × wheels
-        wn = W.transpose(0, 2, 1) / W.sum(axis=2)[:, None, :]
+        wn = W.transpose(0, 2, 1) / wheel_sum(W)[:, None, :]
         bbar = (wn * b).sum(axis=1)                                                     # b̄ = Σ ŵ_j b_j
         g = bbar - bp                       # = BP(u) while the weights stay, and the switch's transient
         q = np.empty((R, 3, n))                                 # g², g′², s² Σ ŵ_j²
