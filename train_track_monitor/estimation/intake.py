@@ -183,9 +183,10 @@ class SampleIntake:
         behind the last stamp adopted once it has ``resync_samples`` consistent rows."""
         if self.last_ns is None or t.size == 0:
             return t, a
-        ahead = t > self.last_ns + self.limits.max_stamp_jump_s * 1e9
-        if not ahead.any() and not self._held_t.size and not self._behind_t.size and t[0] > self.last_ns:
+        far = self.last_ns + self.limits.max_stamp_jump_s * 1e9
+        if not self._held_t.size and not self._behind_t.size and t[0] > self.last_ns and not t.max() > far:
             return t, a                                        # the usual block
+        ahead = t > far
         cuts = np.r_[0, np.flatnonzero(np.diff(ahead.astype(np.int8))) + 1, t.size]
         parts = [self._ahead(t[i:j], a[i:j]) if ahead[i] else self._behind(t[i:j], a[i:j])
                  for i, j in zip(cuts[:-1], cuts[1:])]
@@ -244,7 +245,7 @@ class SampleIntake:
     def _accept(self, t: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         # strictly increasing stamps, after the last accepted one: a stamp seen
         # before is a duplicate, any other stamp not after the latest is out of order
-        if not (t.size and (self.last_ns is None or t[0] > self.last_ns) and bool(np.all(t[1:] > t[:-1]))):
+        if not (t.size and (self.last_ns is None or t[0] > self.last_ns) and not np.count_nonzero(t[1:] <= t[:-1])):
             before = np.concatenate([[self.last_ns if self.last_ns is not None else np.iinfo(np.int64).min],
                                      t[:-1]])
             keep = t > np.maximum.accumulate(before)
