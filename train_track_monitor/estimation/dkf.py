@@ -223,7 +223,7 @@ class SteadyStateDKF:
         samples wait for the next call (or ``flush``).
         """
         Y = np.asarray(Y, dtype=float)
-        buf = np.vstack([self._pending, Y]) if self._pending.shape[0] else Y
+        buf = np.concatenate([self._pending, Y]) if self._pending.shape[0] else Y
         finite = np.isfinite(buf)
         if finite.all():                            # one run, nothing missing (the usual block)
             n_full = buf.shape[0] // self.block * self.block

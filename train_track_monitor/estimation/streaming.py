@@ -422,7 +422,7 @@ class StreamingEstimator:
         if not finite.all():
             self.samples_skipped += int((~np.all(finite, axis=1)).sum())
         self._dkf_t = np.concatenate([self._dkf_t, stamps_ns])   # (a copy: the caller's array may change)
-        self._dkf_v = np.vstack([self._dkf_v, np.hstack([finite, sat])])
+        self._dkf_v = np.concatenate([self._dkf_v, np.concatenate([finite, sat], axis=1)])   # (vstack: 2 µs more)
         self._take(self.filter.push(accel))
         return self._map_pending(final=False)
 
