@@ -627,8 +627,10 @@ class StreamingEstimator:
         n = W // 4
         # np.interp for all wheels at once: wheel j's chainage is the leading one minus its delay d_j,
         # so its samples bracketing x are found on the leading wheel's at x + d_j (x is inside every
-        # wheel's samples: _grid); then np.interp's own formula on wheel j's chainage
-        i = (f[:, 0] + self.delay[0]).searchsorted(x[:, None] + self.delay[None, :], side="right") - 1
+        # wheel's samples: _grid); then np.interp's own formula on wheel j's chainage. The queries go
+        # wheel by wheel (each wheel's increasing: searchsorted starts from the last one found, 2x faster)
+        lead = f[:, 0] + self.delay[0]
+        i = np.ascontiguousarray(lead.searchsorted(x[None, :] + self.delay[:, None], side="right").T) - 1
         i = np.minimum(np.maximum(i, 0), N - 2)
         # the bracketing rows' chainage, roughness, measured (and saturated) of each wheel in one
         # gather each: flat index of row i, wheel j's column of each quantity (quantity × point × wheel,
