@@ -139,6 +139,9 @@ class _Mean:
         self._grown = int(self.n0.max())                   # points after which every row is exponential
         self.k, self.m = 0, np.zeros(self.a.size)
         self._sos = [np.array([[a, 0.0, 0.0, 1.0, -(1.0 - a), 0.0]]) for a in self.a]
+        # runs of consecutive rows of one weight: one kernel call each (the kernel runs row by row)
+        edges = [0] + [i for i in range(1, self.a.size) if self.a[i] != self.a[i - 1]] + [self.a.size]
+        self._runs = list(zip(edges[:-1], edges[1:]))
         self.max_n = max_n
         self._T: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
@@ -149,8 +152,8 @@ class _Mean:
             for i in range(self.a.size):
                 self._row(i, v[i:i + 1])
         elif n > self.max_n:
-            for i in range(self.a.size):
-                self._ema(i, v[i:i + 1])
+            for lo, hi in self._runs:
+                self._ema(lo, v[lo:hi])
         else:
             T, P = self._T.get(n) or self._responses(n)
             v[:] = (v[:, None, :] @ T)[:, 0, :] + self.m[:, None] * P
@@ -169,8 +172,10 @@ class _Mean:
             v[0, j:] = w[0]
 
     def _ema(self, i: int, v: np.ndarray) -> None:
-        z = np.array([[[(1.0 - self.a[i]) * self.m[i], 0.0]]])
-        signal.kernel()(self._sos[i], v, z)                # in place
+        """Rows i, i + 1, … of one weight (v: as many rows, C-contiguous), in place."""
+        z = np.zeros((v.shape[0], 1, 2))
+        z[:, 0, 0] = (1.0 - self.a[i]) * self.m[i:i + v.shape[0]]
+        signal.kernel()(self._sos[i], v, z)
 
     def _responses(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         d = np.arange(n)[None, :] - np.arange(n)[:, None]  # j − i
@@ -243,11 +248,11 @@ class BandSigma:
 
     def _start(self, first: np.ndarray) -> dict:
         """Rails' filters in steady state at their first values (rails × (wheels, then the published
-        profile)); their means, rail after rail."""
+        profile)); their means, quantity after quantity (``sigma_rails``' q)."""
         c, dx = self.cfg, self.dx_m
         R = first.shape[0]
         return {"z": np.ascontiguousarray(first[:, :, None, None] * self._zi[None, None]), "g": None,
-                "means": _Mean([c.hp_window_m / dx, c.hp_window_m / dx, c.window_m / dx] * R),
+                "means": _Mean([c.hp_window_m / dx] * (2 * R) + [c.window_m / dx] * R),
                 "env": _Mean([c.envelope_window_m / dx] * R)}
 
     def sigma(self, rail: str, r: np.ndarray, weights: np.ndarray, published: np.ndarray) -> np.ndarray:
@@ -279,23 +284,23 @@ class BandSigma:
         wn = W.transpose(0, 2, 1) / wheel_sum(W)[:, None, :]
         bbar = (wn * b).sum(axis=1)                                                     # b̄ = Σ ŵ_j b_j
         g = bbar - bp                       # = BP(u) while the weights stay, and the switch's transient
-        q = np.empty((R, 3, n))                                 # g², g′², s² Σ ŵ_j²
-        np.multiply(g, g, out=q[:, 0])
-        q[:, 1, 0] = g[:, 0] - (g[:, 0] if st["g"] is None else st["g"])
-        np.subtract(g[:, 1:], g[:, :-1], out=q[:, 1, 1:])
-        q[:, 1] *= q[:, 1] / self.dx_m ** 2
+        q = np.empty((3, R, n))                                 # g², g′², s² Σ ŵ_j² (× rails × points)
+        np.multiply(g, g, out=q[0])
+        q[1, :, 0] = g[:, 0] - (g[:, 0] if st["g"] is None else st["g"])
+        np.subtract(g[:, 1:], g[:, :-1], out=q[1, :, 1:])
+        q[1] *= q[1] / self.dx_m ** 2
         st["g"] = g[:, -1].copy()
         d2 = (b - bbar[:, None, :]) ** 2                                                # (b_j − b̄)²
         if W.all():                                             # every wheel in (the same sums, fewer steps)
             s2 = d2.sum(axis=1) / max(nw - 1, 1)                                        # s²
-            q[:, 2] = s2 * (wn * wn).sum(axis=1)
+            q[2] = s2 * (wn * wn).sum(axis=1)
         else:
             use = W.transpose(0, 2, 1) > 0
             s2 = (d2 * use).sum(axis=1) / np.maximum(use.sum(axis=1) - 1, 1)
-            q[:, 2] = s2 * (wn * wn * use).sum(axis=1)          # var(Σ ŵ_j e_j) = s² Σ ŵ_j² (s²/n, equal weights)
-        ms = st["means"](q.reshape(3 * R, n).copy()).reshape(R, 3, n)   # MS_L(g²), MS_L(g′²): k² their ratio; MS_W
-        env = 0.5 * (q[:, 0] + q[:, 1] * (ms[:, 0] / np.maximum(ms[:, 1], _TINY)))     # ½(g² + (g′/k)²)
-        spread2 = ms[:, 2] + self.cfg.floor_m ** 2
+            q[2] = s2 * (wn * wn * use).sum(axis=1)             # var(Σ ŵ_j e_j) = s² Σ ŵ_j² (s²/n, equal weights)
+        ms = st["means"](q.reshape(3 * R, n).copy()).reshape(3, R, n)   # MS_L(g²), MS_L(g′²): k² their ratio; MS_W
+        env = 0.5 * (q[0] + q[1] * (ms[0] / np.maximum(ms[1], _TINY)))                 # ½(g² + (g′/k)²)
+        spread2 = ms[2] + self.cfg.floor_m ** 2
         spread = np.sqrt(spread2)
         for i, rail in enumerate(rails):
             self._spread[rail] = spread[i]                       # the defects' depth σ (``bounds``)
