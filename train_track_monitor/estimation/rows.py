@@ -19,7 +19,8 @@ class Rows:
         """Rows of stamps t, their columns given side by side (each k×w or k)."""
         k, live = t.size, self.hi - self.lo
         if self.hi + k > self._t.size:                     # full: move the live rows to the front, or grow
-            cap = self._t.size if live + k <= self._t.size // 2 else 2 * (live + k)
+            # (to 4x what is live: a move then comes after three times as many rows as are live)
+            cap = self._t.size if live + k <= self._t.size // 4 else 4 * (live + k)
             t_new, f_new = np.zeros(cap, np.int64), np.zeros((cap, self._f.shape[1]))
             t_new[:live], f_new[:live] = self._t[self.lo:self.hi], self._f[self.lo:self.hi]
             self._t, self._f, self.lo, self.hi = t_new, f_new, 0, live

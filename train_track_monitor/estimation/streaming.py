@@ -169,6 +169,7 @@ class StreamingEstimator:
             raise ValueError(f"grid step must be positive, got {self.cfg.dx_m}")
         self.kH = vehicle.kH_N_per_m
         self.delay = vehicle.wheel_delay_m.copy()
+        self._last_wheel = int(np.argmax(self.delay))        # the wheel that passes a point last
         self.wheel_radius_m = vehicle.wheel_radius_m         # the detector's squat envelopes
         rails = vehicle.rail_of_wheel()
         self.left = [j for j, r in enumerate(rails) if r == "left"]
@@ -651,8 +652,7 @@ class StreamingEstimator:
 
     def _final_stamps(self, x: np.ndarray) -> np.ndarray:
         """Stamp (ns) at which each point became final: when the last wheel passed it."""
-        jl = int(np.argmax(self.delay))
-        return np.interp(x, self._win.c[:, jl], self._win.t.astype(float)).astype(np.int64)
+        return np.interp(x, self._win.c[:, self._last_wheel], self._win.t.astype(float)).astype(np.int64)
 
     def _trim(self, x_last_m: float) -> None:
         """Keep only the mapped samples that later grid points still need."""
