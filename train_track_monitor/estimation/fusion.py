@@ -30,7 +30,10 @@ def fusion_weights(sigma_r_m: np.ndarray) -> np.ndarray:
 def wheel_sum(a: np.ndarray) -> np.ndarray:
     """Σ over the last axis (a rail's few wheels) in its order, ((a₀ + a₁) + a₂) + …, as numpy's sum
     adds such a short axis, in k − 1 additions of whole columns: numpy's reduction of a short last axis
-    runs a loop per row (16 µs for 1000 rows of 4 here, the additions 4 µs)."""
+    runs a loop per row (16 µs for 1000 rows of 4 here, the additions 4 µs); below ~150 rows numpy's
+    own loop is the cheaper (the same sums)."""
+    if a.size < 150 * a.shape[-1]:
+        return a.sum(axis=-1)
     if a.shape[-1] == 1:
         return a[..., 0].copy()
     out = a[..., 0] + a[..., 1]

@@ -277,7 +277,8 @@ class SampleIntake:
         np.not_equal(a[1:], a[:-1], out=live[1:])
         if n_sat or not all_finite:
             live &= finite
-        if live[-1].all():
+        every_live = bool(live[-1].all())
+        if every_live:
             self._alive_ns[:] = t[-1]
         else:
             ch = np.flatnonzero(live.any(axis=0))      # each channel's last live row
@@ -287,7 +288,8 @@ class SampleIntake:
         self._prev = a[-1].copy()
         # a silent channel's values (a dead sensor's constant) are not measurements: the
         # filter then predicts that channel and fusion leaves its wheel out
-        dead = self._silent_at(int(t[-1]))
+        # (every channel live at the last row: none silent)
+        dead = [] if every_live and self.silent_ns >= 0 else self._silent_at(int(t[-1]))
         if dead:
             rows = t[:, None] - self._alive_ns[None, dead] > self.silent_ns
             self.count.silenced += int(rows.sum())
