@@ -47,6 +47,7 @@ No rclpy here: the node only calls these and publishes the counters.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from itertools import islice
 
 import numpy as np
 
@@ -764,10 +765,13 @@ class OdometryGate:
         return ODOM_ADOPT, run
 
     def _remember(self, msgs: list[tuple[int, float, float]]) -> None:
+        recent = self._recent
         for t, s_, _ in msgs:
-            self._recent[t] = s_
-        while len(self._recent) > RECENT_ODOM:
-            self._recent.pop(next(iter(self._recent)))
+            recent[t] = s_
+        excess = len(recent) - RECENT_ODOM
+        if excess > 0:                        # the oldest leave, in one pass (a pop each rescans the holes)
+            for t in list(islice(recent, excess)):
+                del recent[t]
 
 
 def drive(est, segments: list[tuple[bool, np.ndarray, np.ndarray]]) -> list:
