@@ -47,6 +47,7 @@ No rclpy here: the node only calls these and publishes the counters.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from itertools import islice
 
 import numpy as np
 
@@ -183,9 +184,10 @@ class SampleIntake:
         behind the last stamp adopted once it has ``resync_samples`` consistent rows."""
         if self.last_ns is None or t.size == 0:
             return t, a
-        ahead = t > self.last_ns + self.limits.max_stamp_jump_s * 1e9
-        if not ahead.any() and not self._held_t.size and not self._behind_t.size and t[0] > self.last_ns:
+        far = self.last_ns + self.limits.max_stamp_jump_s * 1e9
+        if not self._held_t.size and not self._behind_t.size and t[0] > self.last_ns and not t.max() > far:
             return t, a                                        # the usual block
+        ahead = t > far
         cuts = np.r_[0, np.flatnonzero(np.diff(ahead.astype(np.int8))) + 1, t.size]
         parts = [self._ahead(t[i:j], a[i:j]) if ahead[i] else self._behind(t[i:j], a[i:j])
                  for i, j in zip(cuts[:-1], cuts[1:])]
@@ -244,7 +246,7 @@ class SampleIntake:
     def _accept(self, t: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         # strictly increasing stamps, after the last accepted one: a stamp seen
         # before is a duplicate, any other stamp not after the latest is out of order
-        if not (t.size and (self.last_ns is None or t[0] > self.last_ns) and bool(np.all(t[1:] > t[:-1]))):
+        if not (t.size and (self.last_ns is None or t[0] > self.last_ns) and not np.count_nonzero(t[1:] <= t[:-1])):
             before = np.concatenate([[self.last_ns if self.last_ns is not None else np.iinfo(np.int64).min],
                                      t[:-1]])
             keep = t > np.maximum.accumulate(before)
@@ -276,7 +278,8 @@ class SampleIntake:
         np.not_equal(a[1:], a[:-1], out=live[1:])
         if n_sat or not all_finite:
             live &= finite
-        if live[-1].all():
+        every_live = bool(live[-1].all())
+        if every_live:
             self._alive_ns[:] = t[-1]
         else:
             ch = np.flatnonzero(live.any(axis=0))      # each channel's last live row
@@ -286,7 +289,8 @@ class SampleIntake:
         self._prev = a[-1].copy()
         # a silent channel's values (a dead sensor's constant) are not measurements: the
         # filter then predicts that channel and fusion leaves its wheel out
-        dead = self._silent_at(int(t[-1]))
+        # (every channel live at the last row: none silent)
+        dead = [] if every_live and self.silent_ns >= 0 else self._silent_at(int(t[-1]))
         if dead:
             rows = t[:, None] - self._alive_ns[None, dead] > self.silent_ns
             self.count.silenced += int(rows.sum())
@@ -718,9 +722,10 @@ class OdometryGate:
             ts, ss, vs = t[i:e], s[i:e], v[i:e]
             ok = np.isfinite(ss) & np.isfinite(vs) & ~(np.abs(vs) > lim.max_speed_mps)
             if self.last is not None or e - i > 1:
-                a0 = np.r_[self.last[0] if self.last is not None else ts[0], ts[:-1]]
-                a1 = np.r_[self.last[1] if self.last is not None else ss[0], ss[:-1]]
-                a2 = np.r_[self.last[2] if self.last is not None else vs[0], vs[:-1]]
+                # (np.concatenate: np.r_ costs 4x that)
+                a0 = np.concatenate(([self.last[0] if self.last is not None else ts[0]], ts[:-1]))
+                a1 = np.concatenate(([self.last[1] if self.last is not None else ss[0]], ss[:-1]))
+                a2 = np.concatenate(([self.last[2] if self.last is not None else vs[0]], vs[:-1]))
                 dt = (ts - a0) * 1e-9
                 ds = ss - (a1 + 0.5 * (a2 + vs) * dt)
                 tol = lim.chainage_tolerance_m + 0.1 * np.abs(a2) * dt + 1.0 * dt * dt
@@ -760,10 +765,13 @@ class OdometryGate:
         return ODOM_ADOPT, run
 
     def _remember(self, msgs: list[tuple[int, float, float]]) -> None:
+        recent = self._recent
         for t, s_, _ in msgs:
-            self._recent[t] = s_
-        while len(self._recent) > RECENT_ODOM:
-            self._recent.pop(next(iter(self._recent)))
+            recent[t] = s_
+        excess = len(recent) - RECENT_ODOM
+        if excess > 0:                        # the oldest leave, in one pass (a pop each rescans the holes)
+            for t in list(islice(recent, excess)):
+                del recent[t]
 
 
 def drive(est, segments: list[tuple[bool, np.ndarray, np.ndarray]]) -> list:

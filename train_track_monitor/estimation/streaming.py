@@ -120,11 +120,9 @@ def hermite_chainage(t_ns: np.ndarray, odom_t_ns: np.ndarray, odom_s_m: np.ndarr
     u2, u3 = u**2, u**3
     h00, h10, h01, h11 = 2 * u3 - 3 * u2 + 1, u3 - 2 * u2 + u, -2 * u3 + 3 * u2, u3 - u2
     s = h00 * odom_s_m[i] + h10 * h * odom_v_mps[i] + h01 * odom_s_m[i1] + h11 * h * odom_v_mps[i1]
-    after = t > to[-1]
-    if after.any():
-        s = np.where(after, odom_s_m[-1] + odom_v_mps[-1] * (t - to[-1]), s)
-    before = t < 0
-    return np.where(before, odom_s_m[0] + odom_v_mps[0] * t, s) if before.any() else s
+    if t.max() > to[-1]:
+        s = np.where(t > to[-1], odom_s_m[-1] + odom_v_mps[-1] * (t - to[-1]), s)
+    return np.where(t < 0, odom_s_m[0] + odom_v_mps[0] * t, s) if t.min() < 0 else s
 
 
 def fast_transient_s(filt, e_folds: float = 5.0, slow_s: float = 1.0) -> float:
@@ -171,6 +169,7 @@ class StreamingEstimator:
             raise ValueError(f"grid step must be positive, got {self.cfg.dx_m}")
         self.kH = vehicle.kH_N_per_m
         self.delay = vehicle.wheel_delay_m.copy()
+        self._last_wheel = int(np.argmax(self.delay))        # the wheel that passes a point last
         self.wheel_radius_m = vehicle.wheel_radius_m         # the detector's squat envelopes
         rails = vehicle.rail_of_wheel()
         self.left = [j for j, r in enumerate(rails) if r == "left"]
@@ -182,8 +181,13 @@ class StreamingEstimator:
         self.settle_s = fast_transient_s(self.filter)
         self.sigma_r = self.filter.sigma_p / self.kH
         self._w = fusion_weights(self.sigma_r)        # 1/σ² (fusion.py)
-        self._rails = [(rail, np.array(cols), self._w[cols], self.sigma_r[cols])   # per rail: wheels, 1/σ², σ
-                       for rail, cols in (("left", self.left), ("right", self.right))]
+        # the rails fused as one stack (rails × wheels: wheels, 1/σ², σ), or one by one where their
+        # wheel counts differ
+        groups = [("left", "right")] if len(self.left) == len(self.right) else [("left",), ("right",)]
+        self._rails = []
+        for names in groups:
+            cols = np.array([self.left if rail == "left" else self.right for rail in names])
+            self._rails.append((names, cols.reshape(-1), self._w[cols], self.sigma_r[cols]))
         self._odom: list[tuple[int, float, float]] = []
         self._frame_ns: int | None = None
         self._s_max: float | None = None             # furthest leading chainage mapped (reversing check)
@@ -380,7 +384,7 @@ class StreamingEstimator:
         if not st.size:
             return
         last = self._odom[-1][0] if self._odom else np.iinfo(np.int64).min
-        keep = st.astype(np.int64) > np.maximum.accumulate(np.r_[last, st[:-1]].astype(np.int64))
+        keep = st.astype(np.int64) > np.maximum.accumulate(np.concatenate(([last], st[:-1])).astype(np.int64))
         if not keep.all():
             st, s_, v = st[keep], s_[keep], v[keep]
             if not st.size:
@@ -388,7 +392,7 @@ class StreamingEstimator:
         n_before = len(self._odom)
         self._odom += zip(st.astype(np.int64).tolist(), s_.astype(float).tolist(), v.astype(float).tolist())
         moving = np.abs(v) >= self.cfg.limits.min_speed_mps
-        resume = moving & ~np.r_[self._moving, moving[:-1]] & (n_before + np.arange(1, st.size + 1) > 1)
+        resume = moving & ~np.concatenate(([self._moving], moving[:-1])) & (n_before + np.arange(1, st.size + 1) > 1)
         if resume.any():
             self._resume_ns = int(st[np.flatnonzero(resume)[-1]])   # the filter saw only noise while stopped
         self._moving = bool(moving[-1])
@@ -419,7 +423,7 @@ class StreamingEstimator:
         if not finite.all():
             self.samples_skipped += int((~np.all(finite, axis=1)).sum())
         self._dkf_t = np.concatenate([self._dkf_t, stamps_ns])   # (a copy: the caller's array may change)
-        self._dkf_v = np.vstack([self._dkf_v, np.hstack([finite, sat])])
+        self._dkf_v = np.concatenate([self._dkf_v, np.concatenate([finite, sat], axis=1)])   # (vstack: 2 µs more)
         self._take(self.filter.push(accel))
         return self._map_pending(final=False)
 
@@ -447,8 +451,9 @@ class StreamingEstimator:
     def _bound_pending(self) -> None:
         """Samples waiting for odometry longer than ``max_unmapped_s`` are dropped, oldest first."""
         t = self._pend.t
-        old = t < t[-1] - self.cfg.limits.max_unmapped_s * 1e9
-        if old.any():
+        oldest = t[-1] - self.cfg.limits.max_unmapped_s * 1e9
+        if t.min() < oldest:                             # (one reduction where none is that old)
+            old = t < oldest
             self.unmapped["waited_too_long"] += int(old.sum())
             self._pend.keep(~old)
 
@@ -465,8 +470,8 @@ class StreamingEstimator:
             return []
         t, f = self._pend.t, self._pend.f
         odom = self._odom
-        ot = np.array([o[0] for o in odom], np.int64)
-        os_, ov = np.array([o[1] for o in odom], float), np.array([o[2] for o in odom], float)
+        ot_, os_, ov = zip(*odom)
+        ot, os_, ov = np.array(ot_, np.int64), np.array(os_, float), np.array(ov, float)
         ready = np.ones(t.size, bool) if final else t <= ot[-1]
         if before_ns is not None:
             ready &= t < before_ns
@@ -537,16 +542,20 @@ class StreamingEstimator:
             fw = self.health.fusion_weights(x, r, measured)
             if not fw.all():                             # (weights are 0 or 1)
                 measured = measured & (fw > 0)
-        fused = {}
-        for rail, cols, w, sigma_r in self._rails:
-            r_rail, m_rail = r[:, cols], measured[:, cols]
-            vw = vote_weights(m_rail, w)
-            mean, sigma = fuse_rail(r_rail, m_rail, sigma_r, w, vw)
-            fused[rail] = (mean + self._level_offset(rail, r_rail, vw), sigma, vw)
+        fused, wheels = {}, {}
+        for names, cols, w, sigma_r in self._rails:          # points × rails × wheels
+            shape = (x.size, len(names), w.shape[1])
+            r_rails, m_rails = r[:, cols].reshape(shape), measured[:, cols].reshape(shape)
+            vw = vote_weights(m_rails, w)
+            mean, sigma = fuse_rail(r_rails, m_rails, sigma_r, w, vw)
+            for i, rail in enumerate(names):
+                wheels[rail] = r_rails[:, i]
+                fused[rail] = (mean[:, i] + self._level_offset(rail, r_rails[:, i], vw[:, i]), sigma[:, i], vw[:, i])
         left, right = self._drift.apply(fused["left"][0], fused["right"][0])
-        if self.band_sigma is not None:                  # σ in the scored band (uncertainty.py)
-            for rail, cols, hp in (("left", self.left, left), ("right", self.right, right)):
-                fused[rail] = (hp, self.band_sigma.sigma(rail, r[:, cols], fused[rail][2], hp))
+        if self.band_sigma is not None:                  # σ in the scored band (uncertainty.py), both rails
+            sl, sr = self.band_sigma.sigma_rails(("left", "right"), [wheels["left"], wheels["right"]],
+                                                 [fused["left"][2], fused["right"][2]], [left, right])
+            fused = {"left": (left, sl), "right": (right, sr)}
         valid = x >= self._settled_x
         if sat is not None:
             valid &= ~self.guard.mark(x, sat[:, self.left], sat[:, self.right])
@@ -619,25 +628,31 @@ class StreamingEstimator:
         n = W // 4
         # np.interp for all wheels at once: wheel j's chainage is the leading one minus its delay d_j,
         # so its samples bracketing x are found on the leading wheel's at x + d_j (x is inside every
-        # wheel's samples: _grid); then np.interp's own formula on wheel j's chainage
-        i = (f[:, 0] + self.delay[0]).searchsorted(x[:, None] + self.delay[None, :], side="right") - 1
+        # wheel's samples: _grid); then np.interp's own formula on wheel j's chainage. The queries go
+        # wheel by wheel (each wheel's increasing: searchsorted starts from the last one found, 2x faster)
+        lead = f[:, 0] + self.delay[0]
+        i = np.ascontiguousarray(lead.searchsorted(x[None, :] + self.delay[:, None], side="right").T) - 1
         i = np.minimum(np.maximum(i, 0), N - 2)
         # the bracketing rows' chainage, roughness, measured (and saturated) of each wheel in one
-        # gather each: flat index of row i, wheel j's column of each quantity
-        k = (i * W + np.arange(n)[None, :])[:, :, None] + np.arange(0, 4 * n if saturated else 3 * n, n)
+        # gather each: flat index of row i, wheel j's column of each quantity (quantity × point × wheel,
+        # each quantity's block contiguous); where every wheel was measured in every row held, the
+        # interpolated flag is 1 wherever the bracket has a length ((1 − 1) / Δc · u + 1), not gathered
+        every = bool((f[:, 2 * n:3 * n] == 1.0).all())
+        q = 4 if saturated else (2 if every else 3)
+        k = np.arange(0, q * n, n)[:, None, None] + (i * W + np.arange(n))
         flat = f.reshape(-1)
         at, nxt = flat[k], flat[k + W]
-        xl, dxl = at[..., 0], nxt[..., 0] - at[..., 0]
+        xl = at[0]
+        dxl = nxt[0] - xl
         u = x[:, None] - xl
-        r = (nxt[..., 1] - at[..., 1]) / dxl * u + at[..., 1]
-        measured = (nxt[..., 2] - at[..., 2]) / dxl * u + at[..., 2]
-        sat = (nxt[..., 3] - at[..., 3]) / dxl * u + at[..., 3] > 0 if saturated else None
-        return r, measured > 0.999, sat
+        r = (nxt[1] - at[1]) / dxl * u + at[1]
+        measured = (dxl != 0) if every else (nxt[2] - at[2]) / dxl * u + at[2] > 0.999
+        sat = (nxt[3] - at[3]) / dxl * u + at[3] > 0 if saturated else None
+        return r, measured, sat
 
     def _final_stamps(self, x: np.ndarray) -> np.ndarray:
         """Stamp (ns) at which each point became final: when the last wheel passed it."""
-        jl = int(np.argmax(self.delay))
-        return np.interp(x, self._win.c[:, jl], self._win.t.astype(float)).astype(np.int64)
+        return np.interp(x, self._win.c[:, self._last_wheel], self._win.t.astype(float)).astype(np.int64)
 
     def _trim(self, x_last_m: float) -> None:
         """Keep only the mapped samples that later grid points still need."""
