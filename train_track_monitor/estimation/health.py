@@ -17,6 +17,13 @@ accelerations: the bias (mean), the RMS and the clipped samples per channel: tho
 within ``clip_fraction`` of the saturation level, and those at or beyond it, which the
 intake made missing (``intake.Segment.clipped``, ``add_clipped``).
 
+Decisions depend on the data only, not on when the driver hands it over: the raw
+samples (and the clipped values) are kept by stamp, and a segment closes with those
+stamped at or before the moment its successor's first point became final (the last
+wheel's sample there, ``fusion_weights``'s ``final_ns``). Every sample up to that stamp
+has come by then, whatever the interleaving of odometry and samples or the block size;
+later ones wait for the next close. (``report`` counts every sample that has come.)
+
 A channel is suspect when |s_j − 1| > ``max_gain_error`` + ``gain_per_noise`` × n_j
 (5 % on a channel that agrees with its rail in shape; it is cleared below
 ``clear_gain_error`` + the same), when n_j > ``max_noise_ratio`` (noisy), when its
@@ -39,6 +46,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+
+RAW_HOLD_NS = 60_000_000_000      # raw samples wait for a segment's close at most this long (60 s of data)
 
 
 @dataclass
@@ -99,46 +109,70 @@ class SensorHealth:
         self.clipped = np.zeros(n, np.int64)
         self._clip = np.zeros((2, n))                # clipped, offered samples (with forgetting)
         self._seg_clip = np.zeros((2, n))            # … and the current segment's
+        # what the decisions have seen: Σ measured, Σ a, Σ a² of the raw samples stamped up to the
+        # last close's cutoff; the later ones wait (stamps, values, finite or None, near the level)
+        self._dec = np.zeros((3, n))
+        self._raw_due: list[tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]] = []
+        self._clip_due: list[tuple[np.ndarray, np.ndarray]] = []   # (stamps, counts per row) clipped
         self.run_sums = np.zeros((2, n))             # Σ d r, Σ r r over the run (the fitted gains)
 
     # ------------------------------------------------------------ inputs
-    def add_raw(self, accel: np.ndarray) -> None:
-        """Raw accelerations as they come (L × 8, m/s²; NaN where missing)."""
+    def add_raw(self, accel: np.ndarray, stamps_ns: np.ndarray) -> None:
+        """Raw accelerations as they come (L × 8, m/s²; NaN where missing), at their stamps (L, ns)."""
         ok = np.isfinite(accel)
         if ok.all():                                     # (the usual block: nothing to zero)
-            a = accel
+            a = np.array(accel, float)                   # (kept until a close takes it: a copy)
             self.raw_n += accel.shape[0]
+            ok = None
         else:
             a = np.where(ok, accel, 0.0)
             self.raw_n += ok.sum(axis=0)
         self.raw_sum += a.sum(axis=0)
         self.raw_sq += (a * a).sum(axis=0)
-        near = (np.abs(a) >= self.clip_level).sum(axis=0)
-        self.clipped += near
-        self._seg_clip[0] += near
-        self._seg_clip[1] += accel.shape[0]
+        near = np.abs(a) >= self.clip_level
+        self.clipped += near.sum(axis=0)
+        st = np.asarray(stamps_ns, np.int64)
+        self._raw_due.append((st, a, ok, near))
+        if st.size and self._raw_due[0][0][0] < st[-1] - RAW_HOLD_NS:   # no point final for so long (standing,
+            self._take_raw(int(st[-1] - RAW_HOLD_NS))                   # no odometry): bounded, taken by age
 
-    def add_clipped(self, counts: np.ndarray) -> None:
+    def add_clipped(self, counts: np.ndarray, stamps_ns: np.ndarray | None = None,
+                    saturated: np.ndarray | None = None) -> None:
         """Values at or beyond the saturation level per channel (the intake's, made missing
-        there: ``add_raw`` sees them as NaN), given before the samples that hold them."""
+        there: ``add_raw`` sees them as NaN), given before the samples that hold them: a
+        segment's ``stamps_ns`` and the rows of those it marked (``saturated``, L × 8); the
+        rest (in a stretch left missing) count at its first stamp. Without stamps: at once."""
         counts = np.asarray(counts, np.int64)
         self.clipped += counts
-        self._seg_clip[0] += counts
+        if stamps_ns is None or not len(stamps_ns):
+            self._seg_clip[0] += counts
+            return
+        st = np.asarray(stamps_ns, np.int64)
+        rest = counts
+        if saturated is not None and saturated.any():
+            rows = np.flatnonzero(saturated.any(axis=1))
+            self._clip_due.append((st[rows], saturated[rows].astype(np.int64)))
+            rest = counts - saturated.sum(axis=0)
+        if rest.any():
+            self._clip_due.append((st[:1], rest[None, :]))
 
     def clip_share(self) -> np.ndarray:
         """Each channel's clipped share of its recent samples (with forgetting)."""
         return self._clip[0] / np.maximum(self._clip[1], 1.0)
 
-    def fusion_weights(self, x_m: np.ndarray, r: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    def fusion_weights(self, x_m: np.ndarray, r: np.ndarray, valid: np.ndarray,
+                       final_ns: np.ndarray | None = None) -> np.ndarray:
         """Weights (points × wheels) for the fusion of these grid points (increasing), then learn from them.
 
-        A point's weights are the decisions made before its segment started."""
+        A point's weights are the decisions made before its segment started. ``final_ns``: the
+        stamp at which each point became final; a segment closes with the raw samples up to its
+        successor's first (without: with every sample given so far)."""
         if not self.cfg.enabled or not x_m.size:
             return np.ones_like(r)
         first, last = (round(float(v) / self.dx) // self.seg_pts for v in (x_m[0], x_m[-1]))
         if first == last:                                # one segment (x increasing: the grid's points)
             if self._seg_index is not None and first != self._seg_index:
-                self._close_segment()
+                self._close_segment(None if final_ns is None else int(final_ns[0]))
             self._seg_index = first
             self._learn(r, valid)
             out = np.empty_like(r)
@@ -149,7 +183,7 @@ class SensorHealth:
         cuts = np.flatnonzero(seg[1:] != seg[:-1]) + 1
         for a, b in zip([0, *cuts.tolist()], [*cuts.tolist(), seg.size]):
             if self._seg_index is not None and seg[a] != self._seg_index:
-                self._close_segment()
+                self._close_segment(None if final_ns is None else int(final_ns[a]))
             self._seg_index = int(seg[a])
             out[a:b] = self.weight
             self._learn(r[a:b], valid[a:b])
@@ -241,8 +275,39 @@ class SensorHealth:
                     dj = d[use, j]
                 self._seg[:, j] += (dj @ ref, ref @ ref, dj @ dj)
 
-    def _close_segment(self) -> None:
+    def _take_raw(self, until_ns: int | None) -> None:
+        """The raw samples and clipped values stamped up to ``until_ns`` (None: all) into the decisions."""
+        while self._raw_due:
+            st, a, ok, near = self._raw_due[0]
+            k = st.size if until_ns is None or st[-1] <= until_ns else int(np.searchsorted(st, until_ns, "right"))
+            if not k:
+                break
+            if k < st.size:                              # a block across the cutoff: its rows up to it
+                self._raw_due[0] = (st[k:], a[k:], None if ok is None else ok[k:], near[k:])
+                a, ok, near = a[:k], None if ok is None else ok[:k], near[:k]
+            else:
+                self._raw_due.pop(0)
+            self._dec[0] += k if ok is None else ok.sum(axis=0)
+            self._dec[1] += a.sum(axis=0)
+            self._dec[2] += (a * a).sum(axis=0)
+            self._seg_clip[0] += near.sum(axis=0)
+            self._seg_clip[1] += k
+            if k < st.size:
+                break
+        while self._clip_due:
+            st, counts = self._clip_due[0]
+            k = st.size if until_ns is None or st[-1] <= until_ns else int(np.searchsorted(st, until_ns, "right"))
+            if not k:
+                break
+            self._seg_clip[0] += counts[:k].sum(axis=0)
+            if k < st.size:
+                self._clip_due[0] = (st[k:], counts[k:])
+                break
+            self._clip_due.pop(0)
+
+    def _close_segment(self, until_ns: int | None = None) -> None:
         self._learn_pending()
+        self._take_raw(until_ns)
         c = self.cfg
         self._S = c.forget * self._S + self._seg
         self.run_sums += self._seg[:2]
@@ -252,8 +317,10 @@ class SensorHealth:
         self._seg_count = 0
         self.segments += 1
         s, nr = self.sensitivity(), self.noise_ratio()
-        rms = self.rms_mps2()
-        bias = np.abs(self.bias_mps2())
+        n_dec = np.maximum(self._dec[0], 1)
+        signed_bias = self._dec[1] / n_dec               # bias and RMS of the samples up to the cutoff
+        rms = np.sqrt(self._dec[2] / n_dec)
+        bias = np.abs(signed_bias)
         self._clip = c.forget * self._clip + self._seg_clip
         self._seg_clip[:] = 0.0
         clip = self.clip_share()
@@ -263,7 +330,7 @@ class SensorHealth:
         at_m = float((self._seg_index + 1) * self.seg_pts * self.dx)
         # as Python floats: the same doubles, without a NumPy scalar's cost per comparison
         s, nr, rms, bias, clip, clip_peer, valid_frac, signed_bias = (
-            v.tolist() for v in (s, nr, rms, bias, clip, clip_peer, self.valid_frac, self.bias_mps2()))
+            v.tolist() for v in (s, nr, rms, bias, clip, clip_peer, self.valid_frac, signed_bias))
         for j in range(len(self.names)):
             reasons = []
             limit = c.clear_gain_error if self.suspect[j] and "sensitivity" in self.reasons[j] else c.max_gain_error

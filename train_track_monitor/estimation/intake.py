@@ -783,6 +783,6 @@ def drive(est, segments: list[tuple[bool, np.ndarray, np.ndarray]]) -> list:
         if restart:
             out += est.restart()
         if getattr(est, "health", None) is not None and hasattr(seg, "clipped"):
-            est.health.add_clipped(seg.clipped)
+            est.health.add_clipped(seg.clipped, st, getattr(seg, "saturated", None))
         out += est.add_samples(st, a, getattr(seg, "saturated", None))
     return out

@@ -415,7 +415,7 @@ class StreamingEstimator:
         accel = np.asarray(accel, dtype=float)
         if self.health is not None:                      # a saturated value (filled with the limit) is not
             #                                              the channel clipping: one deep defect
-            self.health.add_raw(np.where(sat, np.nan, accel) if sat.any() else accel)
+            self.health.add_raw(np.where(sat, np.nan, accel) if sat.any() else accel, stamps_ns)
         if self._gains is not None:
             accel = accel / self._gains                  # calibrated relative sensitivities
         self.samples_in += accel.shape[0]
@@ -538,8 +538,9 @@ class StreamingEstimator:
         n = len(self.delay)
         # where the estimate depends on saturated input: each wheel's saturated flag at the points too
         r, measured, sat = self._wheels_at(x, saturated=bool(self._win.v[:, n:].any() or self.guard.stretches))
+        final_ns = self._final_stamps(x)
         if self.health is not None:                      # a suspect channel's wheel leaves its rail's fusion
-            fw = self.health.fusion_weights(x, r, measured)
+            fw = self.health.fusion_weights(x, r, measured, final_ns)
             if not fw.all():                             # (weights are 0 or 1)
                 measured = measured & (fw > 0)
         fused, wheels = {}, {}
@@ -562,7 +563,7 @@ class StreamingEstimator:
         settled = bool(valid.all())
         sig = {rail: fused[rail][1] if settled else np.where(valid, fused[rail][1], np.hypot(fused[rail][1], z))
                for rail, z in (("left", left), ("right", right))}   # unsettled: as uncertain as the value itself
-        blk = ProfileBlock(x, left, right, sig["left"], sig["right"], self._final_stamps(x), valid=valid)
+        blk = ProfileBlock(x, left, right, sig["left"], sig["right"], final_ns, valid=valid)
         if self.detector is not None:
             blk.defects = self._settled(self.guard.screen(self.detector.add(x, blk.left_m, blk.right_m),
                                                           self.detector.judged_to_m))
