@@ -20,6 +20,14 @@ subscribes), and the input lag (how far processing is behind the input,
 backlog. ``--load`` keeps one of the cores busy with a competing process for
 the run (the input lag shows whether the node keeps up).
 
+``--replay`` runs no simulator: the estimator node in this process, its callbacks called
+with the messages of an S2 run (``run_messages``, 20-sample blocks, odometry at 100 Hz) in
+their order, a burst (the odometry and the block it precedes) every ``--gap-ms`` of wall time
+(20: as live; 0: back to back), a subscriber to the profile in another process (publishing
+costs what it costs live); prints the callbacks' CPU (this thread's) per second of data,
+the profile messages per second of data, and with ``--profile FILE`` a cProfile of the
+callbacks (``python -m pstats FILE``).
+
 ``--vs TREE`` runs the estimator alternately from this source tree and from
 TREE (another checkout, e.g. main's: its package on PYTHONPATH; the
 simulator always from this one), ``--repeat`` times each, and prints each
@@ -147,6 +155,105 @@ def run_once(node, args, tree: Path) -> dict:
     }
 
 
+def _listener(duration_s: float) -> None:
+    """--replay's subscriber to the profile (another process: the estimator publishes to a reader)."""
+    import rclpy
+    from sensor_msgs.msg import PointCloud2
+
+    from train_track_monitor.io import messages as m
+    from train_track_monitor.nodes.common import qos_profile
+    rclpy.init()
+    node = rclpy.create_node("bench_replay_listener")
+    node.create_subscription(PointCloud2, m.PROFILE_TOPIC, lambda _: None, qos_profile(100), raw=True)
+    end = time.monotonic() + duration_s
+    while time.monotonic() < end:
+        rclpy.spin_once(node, timeout_sec=0.1)
+
+
+def replay(args) -> None:
+    """The estimator's callbacks in this process over an S2 run's messages (see the module docstring)."""
+    import cProfile
+
+    import rclpy
+
+    from train_track_monitor.io import messages as m
+    from train_track_monitor.nodes.estimator import EstimatorNode
+    from train_track_monitor.pipeline.recording import DEFAULT_START_NS, run_messages
+    from train_track_monitor.sim.scenarios import SCENARIOS, simulate_scenario
+    run = simulate_scenario(SCENARIOS["S2"], seed=1, duration_s=args.duration)
+    bursts, burst = [], []
+    for _, msgs in run_messages(run, args.input, 20, DEFAULT_START_NS):
+        for topic, _, data in msgs:
+            if topic == m.ODOM_TOPIC or topic == m.ACCEL_TOPIC:
+                burst.append((topic == m.ACCEL_TOPIC, data))
+            if topic == m.ACCEL_TOPIC:
+                bursts.append(burst)
+                burst = []
+    if args.input != "block":
+        raise SystemExit("--replay: block input only (the Imu form is polled from DDS)")
+    rclpy.init()
+    est = EstimatorNode()
+    listener = subprocess.Popen([sys.executable, "-c", f"import sys; sys.path.insert(0, {str(HERE / 'bench')!r}); "
+                                 f"import realtime; realtime._listener({args.duration * 3 + 30})"], env=os.environ)
+    end = time.monotonic() + 10
+    while est.pub_profile.get_subscription_count() == 0 and time.monotonic() < end:
+        time.sleep(0.05)
+    pub_cpu = [0.0]
+
+    def timed(publish):
+        def wrapper(data):
+            c = time.thread_time()
+            publish(data)
+            pub_cpu[0] += time.thread_time() - c
+        return wrapper
+    est.pub_profile.publish = timed(est.pub_profile.publish)     # what publishing the profile costs
+    polled = None
+    if not hasattr(est, "_on_odom"):                   # a tree whose node takes odometry with the input
+
+        class Waiting:                                  # its polled subscription, fed from here
+            waiting: list = []
+
+            def take(self):
+                out, self.waiting[:] = list(self.waiting), []
+                return out
+        est._odom_sub.destroy()
+        polled = est._odom_sub = Waiting()
+    prof = cProfile.Profile() if args.profile else None
+    cpu, gap = 0.0, args.gap_ms * 1e-3
+    next_t = time.monotonic()
+    try:
+        for k, burst in enumerate(bursts):
+            next_t += gap
+            while time.monotonic() < next_t:
+                time.sleep(max(0.0, next_t - time.monotonic()))
+            c0 = time.thread_time()
+            if prof is not None:
+                prof.enable()
+            for is_block, data in burst:
+                if is_block:
+                    est._on_block(data)
+                elif polled:
+                    polled.waiting.append(data)         # taken with the next block
+                else:
+                    est._on_odom(data)
+            if k % 50 == 49:
+                est.diagnostics.publish()               # the 1 s diagnostics timer's work
+            if prof is not None:
+                prof.disable()
+            cpu += time.thread_time() - c0
+    finally:
+        listener.kill()
+        est.destroy_node()
+        rclpy.try_shutdown()
+    data_s = est.intake.count.accepted / 1000.0
+    print(f"replay of {args.duration:.0f} s S2 ({len(bursts)} blocks, gap {args.gap_ms:g} ms): callbacks "
+          f"{1000 * cpu / data_s:.1f} ms CPU per data s (publishing the profile {1000 * pub_cpu[0] / data_s:.1f}), "
+          f"{est.blocks_published / data_s:.1f} profile messages "
+          f"per data s, {est.points_published} points")
+    if prof is not None:
+        prof.dump_stats(args.profile)
+
+
 def report(args, r: dict) -> None:
     n = int(args.duration * 1000)
     print(f"{args.input} input, {args.duration:.0f} s of 8 x 1 kHz, {os.cpu_count()} cores, load average "
@@ -180,6 +287,9 @@ def main() -> None:
     ap.add_argument("--load", action="store_true", help="a competing process keeps one core busy")
     ap.add_argument("--vs", type=Path, help="another source tree: its estimator alternately with this one's")
     ap.add_argument("--repeat", type=int, default=3, help="runs per tree with --vs")
+    ap.add_argument("--replay", action="store_true", help="the node's callbacks in this process, no simulator")
+    ap.add_argument("--gap-ms", type=float, default=20.0, help="--replay: wall time between bursts")
+    ap.add_argument("--profile", help="--replay: a cProfile of the callbacks to this file")
     args = ap.parse_args()
     from train_track_monitor.estimation.setup import build_estimator
     build_estimator(None, 16, 1000.0)            # the node's model into the cache (as after a first start)
@@ -188,6 +298,8 @@ def main() -> None:
                         "build_estimator(None, 16, 1000.0)"], check=True, env=tree_env(args.vs.resolve()))
     os.environ.update(ROS_DOMAIN_ID=str(args.domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                       ROS_LOG_DIR=tempfile.mkdtemp(prefix="ttm_rt_"))
+    if args.replay:
+        return replay(args)
     import rclpy
     rclpy.init()
     node = rclpy.create_node("bench_realtime")
