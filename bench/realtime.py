@@ -198,15 +198,24 @@ def replay(args) -> None:
     end = time.monotonic() + 10
     while est.pub_profile.get_subscription_count() == 0 and time.monotonic() < end:
         time.sleep(0.05)
-    pub_cpu = [0.0]
+    spent: dict[str, float] = {}
 
-    def timed(publish):
-        def wrapper(data):
+    def timed(name, fn):
+        def wrapper(*a):
             c = time.thread_time()
-            publish(data)
-            pub_cpu[0] += time.thread_time() - c
+            try:
+                return fn(*a)
+            finally:
+                spent[name] = spent.get(name, 0.0) + time.thread_time() - c
         return wrapper
-    est.pub_profile.publish = timed(est.pub_profile.publish)     # what publishing the profile costs
+    # where the callbacks' CPU goes ("outputs" holds "encode profile" and "publish profile")
+    for name, obj, attr in (("decode", est._block_layout, "read"), ("conditioner", est.cond, "add"),
+                            ("core: samples", est.est, "add_samples"), ("core: odometry", est.est, "add_odometry"),
+                            ("core: odometry", est.est, "add_odometry_many"), ("encode profile", m, "encode_rails"),
+                            ("encode profile", getattr(est, "_profile_writer", None), "encode"),
+                            ("publish profile", est.pub_profile, "publish"), ("outputs", est, "_publish")):
+        if obj is not None:
+            setattr(obj, attr, timed(name, getattr(obj, attr)))
     polled = None
     if not hasattr(est, "_on_odom"):                   # a tree whose node takes odometry with the input
 
@@ -247,9 +256,11 @@ def replay(args) -> None:
         rclpy.try_shutdown()
     data_s = est.intake.count.accepted / 1000.0
     print(f"replay of {args.duration:.0f} s S2 ({len(bursts)} blocks, gap {args.gap_ms:g} ms): callbacks "
-          f"{1000 * cpu / data_s:.1f} ms CPU per data s (publishing the profile {1000 * pub_cpu[0] / data_s:.1f}), "
+          f"{1000 * cpu / data_s:.1f} ms CPU per data s, "
           f"{est.blocks_published / data_s:.1f} profile messages "
           f"per data s, {est.points_published} points")
+    print("  of which (ms CPU per data s): " + ", ".join(f"{k} {1000 * v / data_s:.1f}" for k, v in spent.items())
+          + " (outputs: encoding, publishing, latency and defects)")
     if prof is not None:
         prof.dump_stats(args.profile)
 
