@@ -94,7 +94,6 @@ class InputLag:
 
 IMU_POLL_S = 0.01      # the Imu form: how often the eight subscriptions are drained
 IMU_BEHIND_S = 0.1     # more than this much data of a channel waiting at a poll: WARN, behind the input
-ODOM_POLL_S = 0.05     # the block form: how often odometry that no block took is processed
 
 
 class PolledSubscription:
@@ -235,11 +234,8 @@ class EstimatorNode(Node):
             self._imu_subs = [PolledSubscription(self, Imu, m.imu_topic(c), q) for c in m.CHANNELS]
             self.inputs += self._imu_subs
             self.inputs.append(self.create_timer(IMU_POLL_S, self._drain_imu))
-        # odometry is taken with the axle-box input (``_odometry``), not one callback per message
-        self._odom_sub = PolledSubscription(self, Odometry, m.ODOM_TOPIC, qos_profile(self.p["odom_qos_depth"]))
-        self.inputs.append(self._odom_sub)
-        if self.p["input"] == "block":                  # odometry that no block took (the Imu form's poll takes it)
-            self.inputs.append(self.create_timer(ODOM_POLL_S, self._drain_odom))
+        self.inputs.append(self.create_subscription(Odometry, m.ODOM_TOPIC, self._on_odom,
+                                                    qos_profile(self.p["odom_qos_depth"]), raw=True))
         self.get_logger().info(f"estimating from {self.p['input']} input at {self.p['fs_Hz']:g} Hz, "
                                f"{self.info['model']} ({self.info['states']} states)")
 
@@ -307,8 +303,6 @@ class EstimatorNode(Node):
         except Exception as exc:  # noqa: BLE001 - any undecodable message: count it, keep running
             self._reject(f"block: {exc}" if isinstance(exc, m.MessageError) else
                          f"block: undecodable ({type(exc).__name__}: {exc})")
-            self._odometry(samples_follow=False)
-            self.proc_s += time.perf_counter() - t0
             return
         stamps = blk.stamp_ns + np.round(blk.t_s * 1e9).astype(np.int64)
         self._feed(stamps, blk.accel)
@@ -372,79 +366,47 @@ class EstimatorNode(Node):
         self.intake.count.incomplete = self.aligner.incomplete
         if st.size:
             self._feed(st, rows)
-        self._odometry(samples_follow=False)            # odometry that came with no samples to feed
         self.proc_s += time.perf_counter() - t0
 
     @_guarded
-    def _drain_odom(self) -> None:
-        """Block form, every ODOM_POLL_S: odometry that came without a block (a block takes it first)."""
+    def _on_odom(self, data: bytes) -> None:
         t0 = time.perf_counter()
-        self._odometry(samples_follow=False)
-        self.proc_s += time.perf_counter() - t0
-
-    def _odometry(self, samples_follow: bool) -> None:
-        """The odometry that arrived since the last take: read, through the gate, into the estimator
-        as ``estimate`` gives it (pipeline/estimate.py ``_gated``): the accepted messages together,
-        a confirmed jump re-localises. With ``samples_follow`` the samples fed next map what the
-        odometry covers (one mapping, one profile message with theirs); else the last message maps
-        what waits for it."""
-        accepted: list[tuple[int, float, float, float]] = []
-        for data in self._odom_sub.take():
-            got = self._read_odom(data)
-            if got is None:
-                continue
-            stamp, s, v, var = got
-            verdict, msgs = self.gate.check(stamp, s, v)
-            if verdict == ODOM_REJECT:
-                self.odom_rejected += 1
-                self.last_odom_rejected_wall = time.monotonic()
-                self._reject(f"odom: {self.gate.count.last_reason}")
-                continue
-            self.odom_received += len(msgs)
-            self.last_odom_stamp = self.gate.last[0]
-            self.last_odom_wall = time.monotonic()
-            if verdict == ODOM_ACCEPT:
-                accepted.append((*msgs[0], var))
-                continue
-            self._add_odometry(accepted, map_now=False)
-            accepted = []
+        fast = cdr.read_odometry(data)                  # the usual message: struct reads at fixed offsets
+        try:
+            if fast is not None:
+                stamp, s, v, var = fast
+            else:
+                msg = m.deserialize(data, m.ODOMETRY)
+                if msg.header.frame_id != "track":
+                    raise m.MessageError(f"wrong frame: odom in '{msg.header.frame_id}', expected 'track'")
+                stamp, s, v = m.decode_odometry(msg)
+                var = float(msg.pose.covariance[0])
+        except Exception as exc:  # noqa: BLE001
+            self.odom_rejected += 1
+            self.last_odom_rejected_wall = time.monotonic()
+            self._reject(f"odom: {exc}")
+            return
+        verdict, msgs = self.gate.check(stamp, s, v)
+        if verdict == ODOM_REJECT:
+            self.odom_rejected += 1
+            self.last_odom_rejected_wall = time.monotonic()
+            self._reject(f"odom: {self.gate.count.last_reason}")
+            return
+        self.odom_received += len(msgs)
+        self.last_odom_stamp = self.gate.last[0]
+        self.last_odom_wall = time.monotonic()
+        if verdict == ODOM_ACCEPT:
+            self._publish(self.est.add_odometry(*msgs[0], var))
+        else:
             before = self.est.relocalisations
             self._publish(self.est.relocalise(msgs))
             if self.est.relocalisations > before:      # else a fix the corrected chainage agreed with
                 self.get_logger().warning(f"odometry moved to {msgs[-1][1]:.1f} m ({len(msgs)} consistent "
                                           f"messages after {self.gate.count.last_reason}): the profile restarts there")
-        self._add_odometry(accepted, map_now=not samples_follow)
-
-    def _read_odom(self, data: bytes) -> tuple[int, float, float, float] | None:
-        """(stamp ns, chainage m, speed m/s, pose.covariance[0]) of one message, or None (rejected, counted)."""
-        fast = cdr.read_odometry(data)                  # the usual message: struct reads at fixed offsets
-        if fast is not None:
-            return fast
-        try:
-            msg = m.deserialize(data, m.ODOMETRY)
-            if msg.header.frame_id != "track":
-                raise m.MessageError(f"wrong frame: odom in '{msg.header.frame_id}', expected 'track'")
-            return (*m.decode_odometry(msg), float(msg.pose.covariance[0]))
-        except Exception as exc:  # noqa: BLE001
-            self.odom_rejected += 1
-            self.last_odom_rejected_wall = time.monotonic()
-            self._reject(f"odom: {exc}")
-            return None
-
-    def _add_odometry(self, msgs: list[tuple[int, float, float, float]], map_now: bool) -> None:
-        """Accepted odometry into the estimator; with ``map_now`` the last message maps the samples
-        waiting for it (``add_odometry``), the others go in without mapping (``add_odometry_many``)."""
-        head = msgs[:-1] if map_now else msgs
-        if head:
-            cols = [np.array(c) for c in zip(*head)]
-            self.est.add_odometry_many(cols[0].astype(np.int64), cols[1], cols[2], cols[3])
-        if map_now and msgs:
-            self._publish(self.est.add_odometry(*msgs[-1]))
+        self.proc_s += time.perf_counter() - t0
 
     def _feed(self, stamps: np.ndarray, accel: np.ndarray) -> None:
-        """Samples in, after the odometry that came before them (taken now: one mapping for both)."""
         segments = self.cond.add(stamps, accel)
-        self._odometry(samples_follow=any(st.size for _, st, _ in segments))
         if stamps.size:
             self.input_lag.update(int(stamps[-1]))
         self.last_sample_wall = time.monotonic()
