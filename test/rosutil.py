@@ -1,9 +1,13 @@
 """Launch-free ROS 2 test harness: nodes on their own rclpy Context and executor."""
 from __future__ import annotations
 
+import fcntl
 import os
+import tempfile
 import time
+from collections import deque
 from contextlib import contextmanager
+from pathlib import Path
 
 import pytest
 
@@ -13,11 +17,29 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
 _domain = [int(os.environ.get("ROS_DOMAIN_ID", "0"))]
+_LOCKS = Path(tempfile.gettempdir()) / "ttm_ros_domains"   # one lock file a domain, shared by every run here
+_HELD: deque = deque()                                     # this process's newest claims: (domain, open lock file)
+_HOLD = 4                                                  # claims kept at once (a test's contexts and children)
 
 
 def next_domain() -> int:
-    """A domain per test, derived from the run's ROS_DOMAIN_ID (0-101)."""
-    _domain[0] = (_domain[0] % 101) + 1
+    """A domain per test (1-101), from the run's ROS_DOMAIN_ID on, that no other run on this machine
+    holds: each claim is an exclusive flock on its lock file, kept for this process's newest few
+    claims, so two suites run side by side never share a domain (their nodes would hear each
+    other's topics). If every domain is held, the next one is used as before."""
+    _LOCKS.mkdir(exist_ok=True)
+    for _ in range(101):
+        _domain[0] = (_domain[0] % 101) + 1
+        f = open(_LOCKS / f"{_domain[0]}.lock", "a")
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:                                    # held by another run (or by us, still in use)
+            f.close()
+            continue
+        _HELD.append((_domain[0], f))
+        if len(_HELD) > _HOLD:
+            _HELD.popleft()[1].close()                     # closing the file releases its lock
+        return _domain[0]
     return _domain[0]
 
 
