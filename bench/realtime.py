@@ -212,7 +212,6 @@ def replay(args) -> None:
     for name, obj, attr in (("decode", est._block_layout, "read"), ("conditioner", est.cond, "add"),
                             ("core: samples", est.est, "add_samples"), ("core: odometry", est.est, "add_odometry"),
                             ("core: odometry", est.est, "add_odometry_many"), ("encode profile", m, "encode_rails"),
-                            ("encode profile", getattr(est, "_profile_writer", None), "encode"),
                             ("publish profile", est.pub_profile, "publish"), ("outputs", est, "_publish")):
         if obj is not None:
             setattr(obj, attr, timed(name, getattr(obj, attr)))

@@ -1,20 +1,27 @@
-"""estimator_node's profile messages written at their fixed CDR layout (io/cdr.ProfileWriter) are the codec's bytes."""
+"""The profile message as the node and ``estimate`` write it (``messages.encode_rails``, its points
+written in place) is ``encode_profile``'s bytes on the two rails' columns joined (``encode_cloud``'s
+bytes are the type store's: test_bags)."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from train_track_monitor.io import cdr, messages as m
+from train_track_monitor.io import messages as m
 
 
 @pytest.mark.parametrize("n", [0, 1, 9, 10, 37])
 @pytest.mark.parametrize("stamp", [0, 1_700_000_000_123_456_789, -1_500_000_001])
-def test_profile_writer_gives_encode_rails_bytes(n, stamp):
+@pytest.mark.parametrize("sigma", [True, False])
+@pytest.mark.parametrize("valid", [True, False])
+def test_encode_rails_gives_encode_profile_bytes(n, stamp, sigma, valid):
     rng = np.random.default_rng(n)
     x, left, right, ls, rs = (rng.normal(size=n) for _ in range(5))
-    w = cdr.ProfileWriter(0.7175)
-    assert w.ok
-    assert w.encode(stamp, x, left, right, ls, rs) == m.encode_rails(stamp, x, left, right, 0.7175, ls, rs)
-    got = m.decode_profile(m.deserialize(w.encode(stamp, x, left, right, ls, rs), m.POINTCLOUD2))
-    np.testing.assert_array_equal(got["z"], np.concatenate([left, right]))
-    np.testing.assert_array_equal(got["y"], np.r_[np.full(n, 0.7175), np.full(n, -0.7175)])
+    ok = rng.random(n) > 0.3 if valid else None
+    got = m.encode_rails(stamp, x, left, right, 0.7175, *((ls, rs) if sigma else (None, None)), ok)
+    zeros = np.zeros(n)
+    want = m.encode_profile(stamp, np.r_[x, x], np.r_[np.full(n, 0.7175), np.full(n, -0.7175)], np.r_[left, right],
+                            np.r_[ls, rs] if sigma else np.r_[zeros, zeros], None if ok is None else np.r_[ok, ok])
+    assert got == want
+    back = m.decode_profile(m.deserialize(got, m.POINTCLOUD2))
+    np.testing.assert_array_equal(back["z"], np.concatenate([left, right]))
+    np.testing.assert_array_equal(back["valid"], np.r_[ok, ok] if valid else np.ones(2 * n, bool))

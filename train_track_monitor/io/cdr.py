@@ -385,37 +385,3 @@ def decode_odometry_batch(datas: "list[bytes | memoryview] | Grouped",
         v[sel] = raw[:, twist:twist + 8].copy().view("<f8")[:, 0]
         var[sel] = raw[:, cov:cov + 8].copy().view("<f8")[:, 0]
     return (st, s, v, var) if variance else (st, s, v)
-
-
-class ProfileWriter:
-    """``messages.encode_rails`` (x, y, z, σ; no ``valid``) at its fixed CDR layout: the bytes the codec
-    makes for an empty profile, with the stamp, width, row step and data length written in, then the
-    points as one array (≈ 10 µs instead of ≈ 120 µs a message: the node publishes 50 a second).
-    ``ok`` is False when a check against the codec at construction differs (then use ``encode_rails``)."""
-
-    def __init__(self, half_gauge_m: float):
-        from .messages import encode_rails
-        self.half_gauge_m = half_gauge_m
-        z = np.zeros(0)
-        empty = encode_rails(0, z, z, z, half_gauge_m, z, z)
-        self._head = bytearray(empty[:-1])                 # without is_dense (the last byte)
-        flen = int.from_bytes(empty[12:16], "little")      # header: stamp, frame id (length, bytes + NUL)
-        self._width_at = 4 + (12 + flen + 3) // 4 * 4 + 4  # height, then width (uint32, 4-aligned)
-        x = np.array([1.5, 1.75])
-        want = encode_rails(-1_234_567_891, x, -x, 2 * x, half_gauge_m, x / 3, x / 7)
-        self.ok = empty[-1:] == b"\x01" and self.encode(-1_234_567_891, x, -x, 2 * x, x / 3, x / 7) == want
-
-    def encode(self, stamp: int, x_m: np.ndarray, left_m: np.ndarray, right_m: np.ndarray,
-               left_sigma_m: np.ndarray, right_sigma_m: np.ndarray) -> bytes:
-        n = x_m.size
-        pts = np.empty((2, n, 4), "<f8")                   # the left rail's points, then the right's
-        pts[:, :, 0] = x_m
-        pts[0, :, 1], pts[1, :, 1] = self.half_gauge_m, -self.half_gauge_m
-        pts[0, :, 2], pts[1, :, 2] = left_m, right_m
-        pts[0, :, 3], pts[1, :, 3] = left_sigma_m, right_sigma_m
-        out = self._head.copy()
-        sec, nsec = divmod(int(stamp), 1_000_000_000)
-        out[4:12] = sec.to_bytes(4, "little", signed=True) + nsec.to_bytes(4, "little")
-        out[self._width_at:self._width_at + 4] = (2 * n).to_bytes(4, "little")
-        out[-8:] = (64 * n).to_bytes(4, "little") * 2      # row step, data length (bytes)
-        return bytes(out + pts.tobytes() + b"\x01")

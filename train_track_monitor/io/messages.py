@@ -107,15 +107,20 @@ def encode_cloud(stamp: int, frame_id: str, columns: dict[str, np.ndarray]) -> b
     """A PointCloud2 (height 1, little endian, dense) of float64 fields, in order: the CDR bytes
     ``serialize`` gives (a test holds them equal), laid out from a cached prefix."""
     names = tuple(columns)
-    arr = np.column_stack([np.asarray(columns[n], dtype="<f8") for n in names])
+    return _cloud_bytes(stamp, frame_id, names, np.column_stack([np.asarray(columns[n], dtype="<f8") for n in names]))
+
+
+def _cloud_bytes(stamp: int, frame_id: str, names: tuple[str, ...], points: np.ndarray) -> bytes:
+    """``encode_cloud``'s bytes of ``points``: float64, C order, one point per row of its last axis
+    (the fields ``names``, in order)."""
     prefix, at_width, at_row = _cloud_prefix(frame_id, names)
     sec, nsec = divmod(int(stamp), 1_000_000_000)
     head = bytearray(prefix)
     _STAMP.pack_into(head, 4, sec, nsec)
-    n_bytes = arr.shape[0] * 8 * len(names)
-    _U32.pack_into(head, at_width, arr.shape[0])
+    n_bytes = points.size * 8
+    _U32.pack_into(head, at_width, points.size // len(names))
     _U32X2.pack_into(head, at_row, n_bytes, n_bytes)         # row_step, then the data's length
-    return b"".join((head, arr.tobytes(), b"\x01"))          # the data, is_dense
+    return b"".join((head, points.tobytes(), b"\x01"))       # the data, is_dense
 
 
 _STAMP, _U32, _U32X2 = struct.Struct("<iI"), struct.Struct("<I"), struct.Struct("<II")
@@ -222,14 +227,21 @@ def encode_rails(stamp: int, x_m: np.ndarray, left_m: np.ndarray, right_m: np.nd
                  valid: np.ndarray | None = None) -> bytes:
     """Both rails on one chainage grid as one profile message: the left rail's points at
     y = +half gauge, then the right rail's at −half gauge (σ = 0 where not given: truth;
-    ``valid`` per grid point, the same for both rails; no field where not given)."""
-    n = x_m.size
-    zeros = np.zeros(n)
-    both = lambda a, b: np.concatenate((a, b))  # noqa: E731 - np.r_ costs 15 µs, the node calls this 100/s
-    return encode_profile(stamp, both(x_m, x_m), both(np.full(n, half_gauge_m), np.full(n, -half_gauge_m)),
-                          both(left_m, right_m), both(zeros if left_sigma_m is None else left_sigma_m,
-                                                      zeros if right_sigma_m is None else right_sigma_m),
-                          None if valid is None else both(valid, valid))
+    ``valid`` per grid point, the same for both rails; no field where not given). The bytes of
+    ``encode_profile`` on the two rails' columns joined, the points written in place (the node
+    publishes 100 a second: 3 µs against 14 for 10 points)."""
+    names = ("x", "y", "z", "sigma") if valid is None else ("x", "y", "z", "sigma", "valid")
+    pts = np.zeros((2, x_m.size, len(names)), "<f8")     # the left rail's points, then the right's
+    pts[:, :, 0] = x_m
+    pts[0, :, 1], pts[1, :, 1] = half_gauge_m, -half_gauge_m
+    pts[0, :, 2], pts[1, :, 2] = left_m, right_m
+    if left_sigma_m is not None:
+        pts[0, :, 3] = left_sigma_m
+    if right_sigma_m is not None:
+        pts[1, :, 3] = right_sigma_m
+    if valid is not None:
+        pts[:, :, 4] = np.asarray(valid, dtype=float)
+    return _cloud_bytes(stamp, "track", names, pts)
 
 
 def decode_profile(msg: Any) -> dict[str, np.ndarray]:

@@ -210,7 +210,6 @@ class EstimatorNode(Node):
         self.pub_defects = self.make_publisher(DiagnosticArray, m.DEFECTS_TOPIC, qos_profile(100))
         self.pub_markers = self.make_publisher(MarkerArray, MARKERS_TOPIC, qos_profile(100))
         self.markers = DefectMarkers(self.half_gauge)
-        self._profile_writer = cdr.ProfileWriter(self.half_gauge)   # encode_rails' bytes at its fixed layout
         self.defects_published = 0
         self.quality_segments: list[dict] = []
         self.triggers = [self.create_service(Trigger, "~/reset", self._on_reset),
@@ -434,11 +433,8 @@ class EstimatorNode(Node):
             if not n:
                 continue
             stamp = int(b.final_stamp_ns.max())
-            if self._profile_writer.ok and b.left_sigma_m is not None and b.right_sigma_m is not None:
-                data = self._profile_writer.encode(stamp, b.x_m, b.left_m, b.right_m, b.left_sigma_m, b.right_sigma_m)
-            else:
-                data = m.encode_rails(stamp, b.x_m, b.left_m, b.right_m, self.half_gauge, b.left_sigma_m,
-                                      b.right_sigma_m)
+            data = m.encode_rails(stamp, b.x_m, b.left_m, b.right_m, self.half_gauge, b.left_sigma_m,
+                                  b.right_sigma_m)
             self.pub_profile.publish(data)
             now_ns = time.time_ns()
             lat = (now_ns - b.final_stamp_ns) * 1e-6
