@@ -238,3 +238,30 @@ def test_a_1_hz_bag_is_noted_as_too_poor(run, clean, capsys):
             it[2], it[3] = it[2][:1], it[3][:1]
     bag = write_bag(its, root / "one_hz")
     _estimate(capsys, bag, root / "one_hz_est", ["the data are too poor: sampled at 1 Hz"])
+
+
+@pytest.mark.parametrize("name", ["standstill", "reversing", "chainage back 100 m", "clock 2 s back"])
+def test_gathered_calls_give_the_estimate_of_one_call_per_block(run, clean, monkeypatch, name):
+    """estimate gathers the estimator's calls (pipeline/estimate.Gathered); where the order of
+    odometry and samples matters (a stop, a reversal, a re-localisation, a clock step), it gives
+    what it holds first: the same profile, valid flags and defects as one call per intake block."""
+    from train_track_monitor.pipeline import estimate
+    _, _, root = clean
+    if name in ("standstill", "reversing"):
+        fn = {"standstill": lambda t: 0.0, "reversing": lambda t: -10.0 * np.sin(2 * np.pi * t / 3.0)}[name]
+        bag = _insert_stop(run, root, "gather_" + name, fn, 3.0)
+    else:
+        edit = {"chainage back 100 m": _jump_back, "clock 2 s back": _clock_back}[name]
+        bag = _faulty(run, root, "gather_" + name.replace(" ", "_"), edit)
+    got = {}
+    for call_samples in (1, estimate.OFFLINE_CALL_SAMPLES):
+        monkeypatch.setattr(estimate, "OFFLINE_CALL_SAMPLES", call_samples)
+        out = root / f"gather_{name.replace(' ', '_')}_{call_samples}"
+        assert main(["estimate", str(bag), "--out", str(out)]) == 0
+        prof = np.loadtxt(out / "profile.csv", delimiter=",", skiprows=1, ndmin=2)
+        got[call_samples] = (prof, (out / "defects.csv").read_text())
+    (p1, d1), (pn, dn) = got.values()
+    assert p1.shape == pn.shape and p1.shape[0] > 1000
+    np.testing.assert_array_equal(p1[:, [0, 5]], pn[:, [0, 5]])           # chainage, valid
+    assert np.abs(p1[:, 1:3] - pn[:, 1:3]).max() <= 1e-9
+    assert d1 == dn

@@ -108,6 +108,24 @@ def test_streaming_is_independent_of_block_size_and_interleaving(runs):
         assert np.abs(o.left_m[:n] - outs[0].left_m[:n]).max() <= 1e-10
 
 
+def test_a_block_longer_than_the_odometry_wait_loses_no_sample(runs):
+    """One call with more samples than ``max_unmapped_s`` spans: cut inside add_samples, it
+    maps every sample, as blocks of 500 do (without the cut its first seconds were dropped as
+    waiting too long for odometry)."""
+    from train_track_monitor.pipeline.recording import Recording
+    rec = Recording.from_run(runs["S1"])
+    span_s = (rec.stamps_ns[-1] - rec.stamps_ns[0]) * 1e-9
+    outs = []
+    for block in (500, rec.stamps_ns.size):
+        _, est, _ = build_estimator(None, 16, 1000.0)
+        est.cfg.limits.max_unmapped_s = span_s / 3          # the whole run is three waits long
+        outs.append(ProfileBlock.concat(feed_recording(rec, est, block=block)))
+        assert est.unmapped["waited_too_long"] == 0
+    assert outs[1].x_m.size == outs[0].x_m.size
+    np.testing.assert_array_equal(outs[1].x_m, outs[0].x_m)
+    assert np.abs(outs[1].left_m - outs[0].left_m).max() <= 1e-10
+
+
 # ------------------------------------------------------------ the command
 @pytest.fixture(scope="module")
 def s2_bag(runs, tmp_path_factory):

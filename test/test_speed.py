@@ -320,6 +320,7 @@ def test_a_killed_output_process_is_one_line_and_exit_2(tmp_path, s5_bag, monkey
     import signal
     from train_track_monitor.cli.main import main
     from train_track_monitor.pipeline import estimate
+    monkeypatch.setattr(estimate, "OFFLINE_CALL_SAMPLES", 500)   # calls of 0.5 s: many outputs' adds
     n = [0]
 
     def dies(self, blocks):
@@ -356,6 +357,7 @@ def test_ctrl_c_stops_both_processes_and_leaves_nothing(tmp_path, s5_bag, monkey
     import os
     import signal
     from train_track_monitor.pipeline import estimate
+    monkeypatch.setattr(estimate, "OFFLINE_CALL_SAMPLES", 500)   # calls of 0.5 s: many outputs' adds
     n = [0]
 
     def interrupted(self, blocks):

@@ -403,6 +403,14 @@ class StreamingEstimator:
         (L×8 bool): values the intake found saturated (the profile there is marked, ``guard``)."""
         sat = np.zeros(np.shape(accel), bool) if saturated is None else np.asarray(saturated, bool)
         stamps_ns = np.asarray(stamps_ns, dtype=np.int64)
+        span_ns = self.cfg.limits.max_unmapped_s * 0.25e9
+        if stamps_ns.size > 1 and stamps_ns[-1] - stamps_ns[0] > span_ns:
+            # a block longer than a quarter of max_unmapped_s goes in pieces: its oldest samples
+            # would otherwise be dropped as waiting too long before the block's odometry is mapped
+            k = min(max(int(np.searchsorted(stamps_ns, stamps_ns[0] + span_ns, side="right")), 1),
+                    stamps_ns.size - 1)
+            return self.add_samples(stamps_ns[:k], accel[:k], sat[:k]) + \
+                self.add_samples(stamps_ns[k:], accel[k:], sat[k:])
         if self._resume_ns is not None and stamps_ns.size and stamps_ns[-1] >= self._resume_ns:
             # motion resumed after a standstill (or a reversal): the filter restarts cold there
             k = int(np.searchsorted(stamps_ns, self._resume_ns))

@@ -31,14 +31,25 @@ from ..detection.limits import load_limits
 PROCESSES = "1"          # estimate's processes: 1, 2 or auto (split.processes_for); the CLI's --processes
 
 
-def feed_recording(rec: Recording, est: StreamingEstimator, block: int = 500, progress=None) -> list[ProfileBlock]:
+INTAKE_BLOCK_SAMPLES = 500       # samples per block through the intake and the odometry gate offline
+# Samples per call of the streaming estimator offline (``Gathered``). Each call costs some 150 small
+# numpy operations whatever its size: 10 s calls run the 600 s S5 bag in 7.1 s where 0.5 s calls
+# took 9.8 s (one sitting), for 40 MB more peak RSS. The result does not depend on it beyond
+# round-off (test_streaming_is_independent_of_block_size_and_interleaving: 1e-10 m).
+OFFLINE_CALL_SAMPLES = 10_000
+
+
+def feed_recording(rec: Recording, est: StreamingEstimator, block: int = INTAKE_BLOCK_SAMPLES,
+                   progress=None, call_samples: int | None = None) -> list[ProfileBlock]:
     """Drive the streaming estimator with a recording: odometry and sample
     blocks in file order, each odometry message before the first block that
     reaches its stamp, as the node receives them, through the same
     ``InputConditioner`` and ``OdometryGate`` as the node (holes, NaN,
     saturation, dead channels; odometry outliers, re-localisations).
-    ``StreamFeed`` does the same over a bag read as a stream (the same result: test_speed)."""
+    ``StreamFeed`` does the same over a bag read as a stream (the same result: test_speed).
+    The estimator's calls are gathered into about ``call_samples`` samples each (``Gathered``)."""
     c = est.cfg
+    est = Gathered(est, call_samples)
     cond = InputConditioner.from_config(rec.fs_Hz, rec.accel.shape[1], c.intake, c.limits)
     gate = OdometryGate(c.limits)
     ot, os_, ov = rec.odom_stamps_ns, rec.odom_chainage_m, rec.odom_speed_mps
@@ -71,9 +82,65 @@ def feed_recording(rec: Recording, est: StreamingEstimator, block: int = 500, pr
         b0 = s_end
     out += drive(est, cond.finish())
     out += est.finish()
-    est.conditioner = cond
-    est.odometry_gate = gate
+    est.est.conditioner = cond
+    est.est.odometry_gate = gate
     return [b for b in out if b.x_m.size or b.defects or b.quality]
+
+
+class Gathered:
+    """The streaming estimator's calls from an offline driver, gathered into fewer, larger ones:
+    the odometry messages the gate accepts and the conditioned samples are held, and given as one
+    ``add_odometry_many`` then one ``add_samples`` once ``call_samples`` samples are held. The
+    result is the estimator's for any interleaving of odometry and samples (to round-off:
+    test_streaming_is_independent_of_block_size_and_interleaving); what depends on the order is
+    not held: before a re-localisation, a restart, odometry below ``min_speed_mps`` (a standstill
+    or a reversal, where the filter restarts at the resumption) and the end, the held calls are
+    given first, the odometry that came after the last samples after them (what those samples
+    were mapped without: the last point of a stretch). Stands in for the estimator in ``drive``
+    and ``_gated`` (test_bad_input: the same profile and defects as one call per intake block)."""
+
+    def __init__(self, est: StreamingEstimator, call_samples: int | None = None):
+        self.est = est
+        self.call_samples = OFFLINE_CALL_SAMPLES if call_samples is None else call_samples
+        self.health = est.health
+        self._odo: list[tuple] = []                    # odometry before the last samples held
+        self._odo_after: list[tuple] = []              # and after them
+        self._smp: list[tuple] = []
+        self._n = 0
+
+    def add_odometry_many(self, stamps_ns, chainage_m, speed_mps, variance_m2=None) -> list[ProfileBlock]:
+        if np.size(speed_mps) and np.abs(speed_mps).min() < self.est.cfg.limits.min_speed_mps:
+            return self.flush() + self.est.add_odometry_many(stamps_ns, chainage_m, speed_mps, variance_m2)
+        self._odo_after.append((stamps_ns, chainage_m, speed_mps,
+                                np.zeros(np.size(stamps_ns)) if variance_m2 is None else variance_m2))
+        return []
+
+    def add_samples(self, stamps_ns, accel, saturated=None) -> list[ProfileBlock]:
+        self._odo += self._odo_after
+        self._odo_after = []
+        self._smp.append((np.asarray(stamps_ns, np.int64), np.asarray(accel, float),
+                          np.zeros(np.shape(accel), bool) if saturated is None else np.asarray(saturated, bool)))
+        self._n += len(stamps_ns)
+        return self.flush() if self._n >= self.call_samples else []
+
+    def relocalise(self, msgs) -> list[ProfileBlock]:
+        return self.flush() + self.est.relocalise(msgs)
+
+    def restart(self) -> list[ProfileBlock]:
+        return self.flush() + self.est.restart()
+
+    def finish(self) -> list[ProfileBlock]:
+        return self.flush() + self.est.finish()
+
+    def flush(self) -> list[ProfileBlock]:
+        """Give what is held: the odometry, the samples, the odometry after them, each in one call."""
+        out = []
+        for held in (self._odo, self._smp, self._odo_after):
+            if held:
+                cols = [np.concatenate(col) for col in zip(*held)]
+                out += self.est.add_samples(*cols) if held is self._smp else self.est.add_odometry_many(*cols)
+        self._odo, self._smp, self._odo_after, self._n = [], [], [], 0
+        return out
 
 
 def _gated(est: StreamingEstimator, gate: OdometryGate, ot: np.ndarray, os_: np.ndarray, ov: np.ndarray,
@@ -113,9 +180,11 @@ class StreamFeed:
     ``MAX_AHEAD_SAMPLES``).
     """
 
-    def __init__(self, est: StreamingEstimator, fs_Hz: float, n_channels: int, sink, block: int = 500):
+    def __init__(self, est: StreamingEstimator, fs_Hz: float, n_channels: int, sink,
+                 block: int = INTAKE_BLOCK_SAMPLES, call_samples: int | None = None):
         c = est.cfg
-        self.est, self.sink, self.block = est, sink, block
+        self.base, self.sink, self.block = est, sink, block
+        self.est = Gathered(est, call_samples)
         self.cond = InputConditioner.from_config(fs_Hz, n_channels, c.intake, c.limits)
         self.gate = OdometryGate(c.limits)
         self._st, self._acc = np.zeros(0, np.int64), np.zeros((0, n_channels))
@@ -160,8 +229,8 @@ class StreamFeed:
         est = self.est
         self._emit(drive(est, self.cond.finish()))
         self._emit(est.finish())
-        est.conditioner = self.cond
-        est.odometry_gate = self.gate
+        self.base.conditioner = self.cond
+        self.base.odometry_gate = self.gate
 
     def _emit(self, blocks: list[ProfileBlock]) -> None:
         kept = [b for b in blocks if b.x_m.size or b.defects or b.quality]
