@@ -22,7 +22,7 @@ def _builds() -> int:
 def test_second_start_builds_nothing_and_gives_the_same_filter(cache_dir):
     b0 = _builds()
     _, est1, info1 = build_estimator(None, 16, 1000.0)
-    assert _builds() == b0 + 1 and len(list(cache_dir.glob("model-*.npz"))) == 1
+    assert _builds() == b0 + 1 and len(list(cache_dir.glob(f"model-*{cache.SUFFIX}"))) == 1
     hits = cache.stats.hits
     _, est2, info2 = build_estimator(None, 16, 1000.0)
     assert _builds() == b0 + 1 and cache.stats.hits == hits + 1
@@ -50,7 +50,7 @@ def test_every_input_is_in_the_key(cache_dir):
 
 def test_a_corrupt_cache_file_is_rebuilt_not_trusted(cache_dir):
     _, est, _ = build_estimator(None, 16, 1000.0)
-    (f,) = cache_dir.glob("model-*.npz")
+    (f,) = cache_dir.glob(f"model-*{cache.SUFFIX}")
     blob = bytearray(f.read_bytes())
     blob[len(blob) // 2] ^= 0x40                                     # one flipped bit in the payload
     f.write_bytes(bytes(blob))

@@ -10,10 +10,12 @@ instead (``estimate`` on a short bag, a node restart on the train).
   model choice, the rate, the whole ``EstimatorConfig``, any argument added
   later, e.g. a track model; a path to an existing file counts by its content)
   and the package version. A new input is in the key by construction.
-- **Verified on load**: a file is ``TTM-MODEL-CACHE 1 <sha256 of the payload>``
-  then the payload (an ``.npz`` without pickles); a payload that does not match
-  its checksum or its key, or cannot be read, is rebuilt and rewritten, never
-  used.
+- **Verified on load**: a file is ``TTM-MODEL-CACHE 2 <sha256 of the payload>``
+  then the payload: an 8-byte length, a JSON header (the key, the metadata, each
+  array's name, dtype, shape and offset) and the arrays' raw bytes (no pickles;
+  read with ``np.frombuffer``, no zip archive to open: format 1's ``.npz`` cost a
+  start ~3 ms of ``zipfile`` and ``np.load``); a payload that does not match its
+  checksum or its key, or cannot be read, is rebuilt and rewritten, never used.
 - **Folder**: ``$TTM_CACHE_DIR``, else ``~/.cache/train_track_monitor``; a
   folder that cannot be written only costs the rebuild (``stats.errors``).
 
@@ -23,7 +25,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import io
 import json
 import os
 import tempfile
@@ -35,7 +36,8 @@ import numpy as np
 
 from .. import __version__
 
-MAGIC = b"TTM-MODEL-CACHE 1 "
+MAGIC = b"TTM-MODEL-CACHE 2 "
+SUFFIX = ".ttm"                         # format 1 was .npz (another name: the two never overwrite each other)
 MAX_FILES = 64                          # oldest entries beyond this are removed
 
 
@@ -55,63 +57,86 @@ def cache_dir() -> Path:
     return Path(env) if env else Path.home() / ".cache" / "train_track_monitor"
 
 
-def _canon(obj: Any, h: "hashlib._Hash", depth: int = 0) -> None:
-    """Feed a canonical, type-tagged form of ``obj`` into the hash."""
+def _canon(obj: Any, put: Callable[[bytes], None], files: dict[str, bytes | None], depth: int = 0) -> None:
+    """Feed a canonical, type-tagged form of ``obj`` to ``put``; ``files``: each string's
+    content digest where it names an existing file (None where not), looked up once."""
     if depth > 12:
         raise ValueError("model cache key: object nested too deeply")
-    put = h.update
     if obj is None or isinstance(obj, (bool, int, str)):
-        if isinstance(obj, str) and obj and len(obj) < 4096 and _is_file(obj):
-            put(b"file:" + hashlib.sha256(Path(obj).read_bytes()).digest())
+        digest = _file_digest(obj, files) if isinstance(obj, str) else None
+        if digest is not None:
+            put(b"file:" + digest)
         else:
             put(f"{type(obj).__name__}:{obj!r};".encode())
     elif isinstance(obj, float):
         put(f"float:{obj!r};".encode())
     elif isinstance(obj, Path):
-        _canon(str(obj), h, depth + 1)
+        _canon(str(obj), put, files, depth + 1)
     elif isinstance(obj, np.ndarray):
         a = np.ascontiguousarray(obj)
         put(f"nd:{a.dtype.str}:{a.shape};".encode())
         put(a.tobytes() if a.dtype != object else repr(a.tolist()).encode())
     elif isinstance(obj, np.generic):
-        _canon(obj.item(), h, depth + 1)
+        _canon(obj.item(), put, files, depth + 1)
     elif isinstance(obj, (list, tuple)):
         put(f"{type(obj).__name__}[{len(obj)}]".encode())
         for x in obj:
-            _canon(x, h, depth + 1)
+            _canon(x, put, files, depth + 1)
     elif isinstance(obj, dict):
         put(f"dict[{len(obj)}]".encode())
         for k in sorted(obj, key=repr):
-            _canon(k, h, depth + 1)
-            _canon(obj[k], h, depth + 1)
+            _canon(k, put, files, depth + 1)
+            _canon(obj[k], put, files, depth + 1)
     elif dataclasses.is_dataclass(obj):
         put(f"dc:{type(obj).__qualname__}".encode())
-        _canon({f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)}, h, depth + 1)
+        _canon({f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)}, put, files, depth + 1)
     elif hasattr(obj, "__dict__"):
         put(f"obj:{type(obj).__qualname__}".encode())
-        _canon(vars(obj), h, depth + 1)
+        _canon(vars(obj), put, files, depth + 1)
     else:
         put(f"{type(obj).__qualname__}:{obj!r};".encode())
 
 
+def _file_digest(text: str, files: dict[str, bytes | None]) -> bytes | None:
+    """The SHA-256 of the file ``text`` names, None where it names none (a short,
+    non-empty string only); each string is looked up once per key."""
+    if not text or len(text) >= 4096:
+        return None
+    if text not in files:
+        files[text] = hashlib.sha256(Path(text).read_bytes()).digest() if _is_file(text) else None
+    return files[text]
+
+
 def _is_file(text: str) -> bool:
     try:
-        return Path(text).is_file()
+        return os.path.isfile(text)
     except (OSError, ValueError):
         return False
 
 
 def model_key(inputs: dict[str, Any]) -> str:
     """The cache key of a model built from ``inputs`` (the builder's arguments)."""
-    h = hashlib.sha256(f"train_track_monitor {__version__};".encode())
-    _canon(inputs, h)
-    return h.hexdigest()
+    parts = [f"train_track_monitor {__version__};".encode()]
+    _canon(inputs, parts.append, {})
+    return hashlib.sha256(b"".join(parts)).hexdigest()    # the digest of the parts fed one by one
+
+
+ALIGN = 64                              # each array's offset in the payload
 
 
 def _encode(key: str, arrays: dict[str, np.ndarray], meta: dict) -> bytes:
-    buf = io.BytesIO()
-    np.savez(buf, **arrays, __meta__=np.array(json.dumps({"key": key, **meta})))
-    payload = buf.getvalue()
+    index, raw, at = [], [], 0
+    for name, arr in arrays.items():
+        a = np.ascontiguousarray(arr)
+        if a.dtype.hasobject:
+            raise ValueError(f"model cache: {name} holds Python objects")
+        index.append([name, a.dtype.str, list(a.shape), at])
+        pad = -a.nbytes % ALIGN
+        raw += [a.tobytes(), bytes(pad)]
+        at += a.nbytes + pad
+    head = json.dumps({"key": key, "meta": {"key": key, **meta}, "arrays": index}).encode()
+    head += b" " * (-(8 + len(head)) % ALIGN)          # JSON allows the padding
+    payload = len(head).to_bytes(8, "little") + head + b"".join(raw)
     return MAGIC + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload
 
 
@@ -121,12 +146,21 @@ def _decode(key: str, blob: bytes) -> tuple[dict[str, np.ndarray], dict] | None:
     if not sep or not head.startswith(MAGIC) or head[len(MAGIC):] != hashlib.sha256(payload).hexdigest().encode():
         return None
     try:
-        with np.load(io.BytesIO(payload), allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-        meta = json.loads(str(arrays.pop("__meta__")))
+        n = int.from_bytes(payload[:8], "little")
+        index = json.loads(payload[8:8 + n])
+        if index["key"] != key:
+            return None
+        body = memoryview(payload)[8 + n:]
+        arrays = {}
+        for name, dtype, shape, at in index["arrays"]:
+            dt = np.dtype(dtype)
+            count = int(np.prod(shape, dtype=np.int64))
+            if dt.hasobject or at < 0 or at + count * dt.itemsize > len(body):
+                return None
+            arrays[name] = np.frombuffer(body, dt, count, at).reshape(shape).copy()   # writable, its own
+        return arrays, index["meta"]
     except Exception:  # noqa: BLE001 - unreadable payload: rebuild
         return None
-    return (arrays, meta) if meta.get("key") == key else None
 
 
 def cached(inputs: dict[str, Any], build: Callable[[], tuple[dict[str, np.ndarray], dict]]
@@ -135,7 +169,7 @@ def cached(inputs: dict[str, Any], build: Callable[[], tuple[dict[str, np.ndarra
     for ``inputs`` exists; otherwise built and stored."""
     key = model_key(inputs)
     folder = cache_dir()
-    path = folder / f"model-{key[:32]}.npz"
+    path = folder / f"model-{key[:32]}{SUFFIX}"
     try:
         blob = path.read_bytes()
     except OSError:
@@ -149,19 +183,20 @@ def cached(inputs: dict[str, Any], build: Callable[[], tuple[dict[str, np.ndarra
     stats.builds += 1
     arrays, meta = build()
     try:
+        blob = _encode(key, arrays, meta)
         folder.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=".model-", suffix=".tmp", dir=folder)
         with os.fdopen(fd, "wb") as fh:
-            fh.write(_encode(key, arrays, meta))
+            fh.write(blob)
         os.replace(tmp, path)                       # atomic: a reader never sees half a file
         _prune(folder)
-    except OSError:
+    except (OSError, ValueError):                   # not writable, or an array of objects: not stored
         stats.errors += 1
     return arrays, meta
 
 
 def _prune(folder: Path) -> None:
-    files = sorted(folder.glob("model-*.npz"), key=lambda p: p.stat().st_mtime, reverse=True)
+    files = sorted(folder.glob(f"model-*{SUFFIX}"), key=lambda p: p.stat().st_mtime, reverse=True)
     for old in files[MAX_FILES:]:
         old.unlink(missing_ok=True)
 
