@@ -384,25 +384,36 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The whole command line; with ``command`` one of this file's sub-commands, only that
+    one (``main`` builds only the sub-command asked for: the parsers of all cost a start
+    ~10 ms, the fleet's import included; its help and errors are the same)."""
     parser = _Parser(prog="train-track-monitor", description=__doc__.splitlines()[0].replace("``", ""),
                      epilog="The contract (topics, frames, units, scenarios, metrics) and how to connect real "
                             "sensors: docs/ in the repository (interfaces.md, evaluation.md, vehicle.md, "
                             "architecture.md, connecting_sensors.md, demo.md).")
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    for add in (_add_model, _add_simulate, _add_estimate, _add_tune, _add_recover, _add_report):
+    if command in COMMANDS:
+        COMMANDS[command](sub)
+        return parser
+    for add in COMMANDS.values():
         add(sub)
     from ..fleet.commands import add_fleet_commands    # fleet, map, simulate-fleet (fleet/)
     add_fleet_commands(sub, _positive)
     return parser
 
 
+COMMANDS = {"model": _add_model, "simulate": _add_simulate, "estimate": _add_estimate, "tune": _add_tune,
+            "recover": _add_recover, "report": _add_report}      # this file's sub-commands (fleet/ adds its own)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the exit code."""
     from ..model.track import TrackError
     from ..model.vehicle import VehicleError
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv[0] if argv else None)
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # bad usage (2) or --help/--version (0)
