@@ -58,3 +58,14 @@ def band_filter(dx_m: float, band_m: tuple[float, float], order: int = 4) -> Zer
 def bandpass(z: np.ndarray, dx_m: float, band_m: tuple[float, float], order: int = 4) -> np.ndarray:
     """Zero-phase Butterworth band-pass between two wavelengths (m) of a profile on a dx grid."""
     return band_filter(float(dx_m), (float(band_m[0]), float(band_m[1])), order)(np.asarray(z, dtype=float))
+
+
+def median(a: np.ndarray) -> float:
+    """``float(np.median(a))`` of a 1-D float array, to the last bit (numpy's partition, NaN
+    when any is), without the import of numpy.ma its NaN check makes (8 ms a start; the
+    chainage and the scoring take one each)."""
+    n, h = a.size, a.size // 2
+    p = np.partition(a, [h - 1, h, n - 1] if n % 2 == 0 else [h, n - 1])
+    if np.isnan(p[-1]):
+        return float("nan")
+    return float(p[h]) if n % 2 else float((p[h - 1] + p[h]) / 2)

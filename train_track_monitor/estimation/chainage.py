@@ -56,6 +56,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..detection.filters import median        # np.median without its import of numpy.ma
+
 SOLVE_EVERY = 2           # cells between two fits (cells are frozen in groups of this many, or per point)
 WINDOW_POINTS = 16        # quadrature points of the window average
 
@@ -187,7 +189,7 @@ class ChainageFusion:
         self._steps = np.arange(self.n_win + self.n_maxlag + 1)
         self._steps_f, self._steps_nw = self._steps.astype(float), self._steps * self.n_wheels
         # the running sums of the signals and their squares: of the front wheels only (column _fcol[i])
-        self._fronts = np.unique(self._pi)
+        self._fronts = np.array(sorted(set(self._pi.tolist())), np.int64)   # np.unique's; it imports numpy.ma
         self._fcol = np.zeros(self.n_wheels, np.int64)
         self._fcol[self._fronts] = np.arange(self._fronts.size)
         self._steps_nf = self._steps * self._fronts.size
@@ -306,7 +308,7 @@ class ChainageFusion:
         ratios = self._ratios if last is None else self._ratios[-last:]
         if not ratios:
             return float("nan")
-        return float(np.median(ratios))
+        return median(np.asarray(ratios, float))
 
     def scale_error(self) -> float:
         """ε: the odometry reads (1 + ε) × the distance run (median over the whole run so far)."""

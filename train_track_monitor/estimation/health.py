@@ -47,6 +47,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..detection.filters import median        # np.median without its import of numpy.ma
+
 
 RAW_HOLD_NS = 60_000_000_000      # raw samples wait for a segment's close at most this long (60 s of data)
 
@@ -204,7 +206,7 @@ class SensorHealth:
         """Relative gains over the whole run, normalised to a median of 1 per rail."""
         g = np.where(self.run_sums[1] > 0, self.run_sums[0] / np.maximum(self.run_sums[1], 1e-300), 1.0)
         for cols in self.rail_cols.values():
-            g[cols] = g[cols] / np.median(g[cols])
+            g[cols] = g[cols] / median(g[cols])
         return g
 
     def bias_mps2(self) -> np.ndarray:

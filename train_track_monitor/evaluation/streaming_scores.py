@@ -34,7 +34,7 @@ import numpy as np
 
 from ..detection import iir as signal   # scipy.signal's filters without importing it (start-up)
 
-from ..detection.filters import BANDS_M, band_filter
+from ..detection.filters import BANDS_M, band_filter, median
 from .scoring import EDGE_M, WINDOW_M, WINDOW_START_M, WINDOW_STEP_M, third_octave_bands
 
 MIN_POINTS = 64                          # a piece with fewer kept points is not scored (score_profile)
@@ -199,7 +199,7 @@ class RailScore:
             if x.size < 2:
                 self._held = (x, est, truth, valid)
                 return
-            self.dx = float(np.median(np.diff(x)))
+            self.dx = median(np.diff(x))
             self._sums = {name: _BandSums(self.dx, band) for name, band in self.bands.items()}
             self._worst = {name: WorstWindow(self.dx, band) for name, band in self.bands.items()
                            if band[1] <= WINDOW_M}
