@@ -24,7 +24,6 @@ instead (``estimate`` on a short bag, a node restart on the train).
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import os
 import tempfile
@@ -35,6 +34,14 @@ from typing import Any, Callable
 import numpy as np
 
 from .. import __version__
+
+try:     # CPython's own SHA-256 (3.10, 3.11; _sha2 from 3.12): hashlib loads OpenSSL, 6-12 ms of a start,
+    from _sha256 import sha256          # for the key's parts and one file (~0.1-0.2 MB: ~1 ms here, 0.1 in OpenSSL)
+except ImportError:  # pragma: no cover - another Python
+    try:
+        from _sha2 import sha256
+    except ImportError:
+        from hashlib import sha256
 
 MAGIC = b"TTM-MODEL-CACHE 2 "
 SUFFIX = ".ttm"                         # format 1 was .npz (another name: the two never overwrite each other)
@@ -103,7 +110,7 @@ def _file_digest(text: str, files: dict[str, bytes | None]) -> bytes | None:
     if not text or len(text) >= 4096:
         return None
     if text not in files:
-        files[text] = hashlib.sha256(Path(text).read_bytes()).digest() if _is_file(text) else None
+        files[text] = sha256(Path(text).read_bytes()).digest() if _is_file(text) else None
     return files[text]
 
 
@@ -118,7 +125,7 @@ def model_key(inputs: dict[str, Any]) -> str:
     """The cache key of a model built from ``inputs`` (the builder's arguments)."""
     parts = [f"train_track_monitor {__version__};".encode()]
     _canon(inputs, parts.append, {})
-    return hashlib.sha256(b"".join(parts)).hexdigest()    # the digest of the parts fed one by one
+    return sha256(b"".join(parts)).hexdigest()    # the digest of the parts fed one by one
 
 
 ALIGN = 64                              # each array's offset in the payload
@@ -137,13 +144,13 @@ def _encode(key: str, arrays: dict[str, np.ndarray], meta: dict) -> bytes:
     head = json.dumps({"key": key, "meta": {"key": key, **meta}, "arrays": index}).encode()
     head += b" " * (-(8 + len(head)) % ALIGN)          # JSON allows the padding
     payload = len(head).to_bytes(8, "little") + head + b"".join(raw)
-    return MAGIC + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload
+    return MAGIC + sha256(payload).hexdigest().encode() + b"\n" + payload
 
 
 def _decode(key: str, blob: bytes) -> tuple[dict[str, np.ndarray], dict] | None:
     """The arrays and metadata of a cache file, or None when it does not verify."""
     head, sep, payload = blob.partition(b"\n")
-    if not sep or not head.startswith(MAGIC) or head[len(MAGIC):] != hashlib.sha256(payload).hexdigest().encode():
+    if not sep or not head.startswith(MAGIC) or head[len(MAGIC):] != sha256(payload).hexdigest().encode():
         return None
     try:
         n = int.from_bytes(payload[:8], "little")
