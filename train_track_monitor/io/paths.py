@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import Iterator
 
 PACKAGE = "train_track_monitor"
 _SOURCE_ROOT = Path(__file__).resolve().parents[2]
@@ -17,19 +18,25 @@ _SOURCE_ROOT = Path(__file__).resolve().parents[2]
 
 def share_dirs() -> list[Path]:
     """Candidate roots holding ``config/`` and ``bags/``, most specific first."""
-    dirs = [_SOURCE_ROOT]
+    return list(_share_dirs())
+
+
+def _share_dirs() -> Iterator[Path]:
+    """``share_dirs`` one by one: the ament index (its import ~5 ms of a start) only when asked."""
+    yield _SOURCE_ROOT
     try:  # only present with a ROS/colcon install
         from ament_index_python.packages import get_package_share_directory
-        dirs.append(Path(get_package_share_directory(PACKAGE)))
+        found = Path(get_package_share_directory(PACKAGE))
     except Exception:  # noqa: BLE001 - not found or not installed: fall through
         pass
-    dirs.append(Path(sys.prefix) / "share" / PACKAGE)
-    return dirs
+    else:
+        yield found
+    yield Path(sys.prefix) / "share" / PACKAGE
 
 
 def config_path(name: str) -> Path:
     """Path of a shipped config file, e.g. ``config_path('vehicle_ice3.yaml')``."""
-    for root in share_dirs():
+    for root in _share_dirs():
         p = root / "config" / name
         if p.is_file():
             return p
