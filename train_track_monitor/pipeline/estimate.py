@@ -511,7 +511,8 @@ def run_estimate(bag: str, out: str, modes: int | None = 16, vehicle: str | None
     from .split import OutputsProcessDied, processes_for
     out_dir = output_folder(out, overwrite)
     args = (bag, modes, vehicle, params, method, track)
-    n_proc = processes_for(processes, _metadata_duration_s(Path(bag)))
+    duration_s = _metadata_duration_s(Path(bag)) if processes == "auto" else None   # only 'auto' needs it
+    n_proc = processes_for(processes, duration_s)
     try:
         return _run_stream(out_dir, *args, progress=progress, processes=n_proc)
     except (OutputsProcessDied, KeyboardInterrupt):
@@ -667,7 +668,7 @@ def _summary(out_dir: Path, bag, run_in: RunInput, est, info, params, cfg, veh, 
         "defects": defects,
         "track_quality": quality,
         "nis_mean": _nis(est),
-        "run": _run_facts(run_in, prof, veh, cfg),
+        "run": _run_facts(run_in, prof, veh, cfg, getattr(est, "detector", None)),
         "chainage": est.chain.summary() if est.chain is not None else None,
         "sensor_health": est.health.report() if est.health is not None else None,
         **truth_part,
@@ -904,7 +905,7 @@ def _metadata_duration_s(path: Path) -> float | None:
         return None
 
 
-def _run_facts(run_in: RunInput, prof: ProfileFacts, veh, cfg) -> dict:
+def _run_facts(run_in: RunInput, prof: ProfileFacts, veh, cfg, detector=None) -> dict:
     """What the report needs to say what was run: dates, train, speeds, direction, the
     chainage judged, the detection thresholds and the severity limits."""
     import datetime as dt
@@ -925,4 +926,4 @@ def _run_facts(run_in: RunInput, prof: ProfileFacts, veh, cfg) -> dict:
             "judged_chainage_m": [prof.ends[0] + d.margin_m, prof.ends[1] - d.margin_m] if prof.ends else None,
             "detector": {"threshold": d.threshold, "min_amplitude_mm": d.min_amplitude_mm, "margin_m": d.margin_m,
                          "dx_m": cfg.dx_m, "squats_resolved": cfg.dx_m * 4 <= 0.08},
-            "limits": load_limits(d.limits_file or None).as_dict()}
+            "limits": (detector.limits if detector is not None else load_limits(d.limits_file or None)).as_dict()}
