@@ -2,7 +2,7 @@
 
     python bench/estimate_speed.py [--duration 600] [--input block|imu|both] [--repeat 1] [--keep DIR]
                                    [--no-truth] [--dkf-check] [--startup] [--scenario F3]
-                                   [--processes 1,2] [--bag BAG [--track YAML]]
+                                   [--processes 1,2] [--bag BAG [--track YAML]] [--fixed]
 
 1. Synthesises S5 (150 km/h, 8 x 1 kHz, 1 % noise, welds every ~250 m) for
    --duration s *as a stream* (``simulate_chunks`` → ``run_messages`` → the
@@ -20,6 +20,12 @@
    scenario gives the estimator (issue 12: ``estimate`` >= 100x real time on 60 s of F3).
 3. ``--startup``: the whole process on a 1 s bag (median of 5, the model cached), and the
    floor under it: the interpreter alone, with numpy, and with the command's imports.
+   ``--fixed``: what does not grow with the data, part by part, in CPU ms (medians of
+   ``--repeat``, at least 5, fresh processes; each part's functions timed in the process
+   itself, their lazy imports and first calls included): the interpreter, the command's
+   imports, the settings, the vehicle, the cached model's load and check, the estimator's
+   construction, the outputs' set-up, their close (files, scores), summary.json; on the
+   1 s bag, or on ``--bag``/``--scenario`` where given.
 4. ``--dkf-check``: the time-varying DKF (the reference) against the
    steady-state DKF over 4 s: largest difference after 2 s and the speed-up.
 
@@ -123,6 +129,8 @@ def main() -> None:
     ap.add_argument("--bag", help="an existing bag to estimate (e.g. /tmp/speed5/bags/s5_block_3600s) in place of "
                                   "synthesising one; its duration from its metadata")
     ap.add_argument("--track", help="with --bag: the estimator's track (estimate --track)")
+    ap.add_argument("--fixed", action="store_true",
+                    help="the fixed costs part by part (CPU ms; on the 1 s bag, or on --bag / --scenario)")
     args = ap.parse_args()
     args.processes = args.processes.split(",")
     # as an installed package starts: its bytecode compiled (tools/env.sh sets PYTHONDONTWRITEBYTECODE,
@@ -133,6 +141,14 @@ def main() -> None:
     tmp = tempfile.TemporaryDirectory(prefix="ttm_speed_")
     folder = Path(args.keep) if args.keep else Path(tmp.name)
     folder.mkdir(parents=True, exist_ok=True)
+    if args.fixed:
+        bag, extra = startup_bag(folder), []
+        if args.bag:
+            bag, extra = Path(args.bag), (["--track", args.track] if args.track else [])
+        elif args.scenario:
+            bag, extra = field_bag(folder / f"{args.scenario}_{args.duration:.0f}s", args.scenario, args.duration)
+        fixed_parts(bag, extra, Path(tmp.name), max(5, args.repeat))
+        return
     if args.bag:
         forms = ()
         from train_track_monitor.pipeline.estimate import _metadata_duration_s
@@ -181,13 +197,19 @@ def report(args, what: str, runs: list[dict], processes: str = "auto") -> None:
              else ""))
 
 
-def startup(folder: Path, runs: int = 5) -> None:
-    """The whole process on a 1 s bag (S0): start-up (imports, the cached model, the first block)."""
+def startup_bag(folder: Path) -> Path:
+    """A 1 s bag (S0), made once in ``folder``."""
     from train_track_monitor.pipeline.recording import write_run_bag
     from train_track_monitor.sim.scenarios import simulate_scenario
     bag = folder / "s0_block_1s"
     if not (bag / "metadata.yaml").is_file():
         write_run_bag(simulate_scenario(SCENARIOS["S0"], seed=1, duration_s=1.0), bag)
+    return bag
+
+
+def startup(folder: Path, runs: int = 5) -> None:
+    """The whole process on a 1 s bag (S0): start-up (imports, the cached model, the first block)."""
+    bag = startup_bag(folder)
     runs_ = [run_estimate_process(bag, folder / "out_1s") for _ in range(runs + 1)][1:]   # the first fills the cache
     wall = float(np.median([r["wall_s"] for r in runs_]))
     cpu = float(np.median([r["cpu_s"] for r in runs_]))
@@ -203,6 +225,82 @@ def startup(folder: Path, runs: int = 5) -> None:
             subprocess.run([sys.executable, "-c", code], check=True)
             walls.append(time.perf_counter() - t0)
         print(f"  floor, {what}: wall {float(np.median(walls)):.2f} s (median of {runs})")
+
+
+# the parts of --fixed: (name, the functions timed, by module and qualified name); a part's time is
+# the sum of its functions' (inclusive) CPU time, each counted once where they nest
+FIXED_PARTS = (
+    ("settings (params file, schema)", [("pipeline.estimate", "load_params")]),
+    ("vehicle and track (YAML, build)", [("estimation.setup", "load_vehicle"), ("estimation.setup", "estimator_track"),
+                                         ("estimation.setup", "coupled_vehicle")]),
+    ("cached model: key, load, check", [("estimation.setup", "cache.estimator_model")]),
+    ("estimator construction", [("estimation.setup", "StreamingEstimator")]),
+    ("outputs' set-up (folder, CSVs, bag writer)",
+     [("pipeline.estimate", "output_folder"), ("pipeline.estimate", "EstimateOutputs.__init__")]),
+    ("outputs' close (files, bag, scores)", [("pipeline.estimate", "EstimateOutputs.finish")]),
+    ("summary.json", [("pipeline.estimate", "_summary")]),
+)
+_HARNESS = r"""
+import importlib, json, sys, time
+t0 = time.process_time()
+import train_track_monitor.cli.main, train_track_monitor.pipeline.estimate
+t_imp = time.process_time() - t0
+parts, depth = {}, [0]
+def timed(name, f):
+    def w(*a, **k):
+        depth[0] += 1
+        t = time.process_time()
+        try:
+            return f(*a, **k)
+        finally:
+            depth[0] -= 1
+            if depth[0] == 0:
+                parts[name] = parts.get(name, 0.0) + time.process_time() - t
+    return w
+for name, funcs in json.loads(sys.argv[1]):
+    for mod, qual in funcs:
+        obj = importlib.import_module("train_track_monitor." + mod)
+        *path, attr = qual.split(".")
+        for p in path:
+            obj = getattr(obj, p)
+        setattr(obj, attr, timed(name, getattr(obj, attr)))
+t1 = time.process_time()
+rc = sys.modules["train_track_monitor.cli.main"].main(sys.argv[2:])
+print(json.dumps({"rc": rc, "imports": t_imp, "main": time.process_time() - t1, **parts}), file=sys.stderr)
+"""
+
+
+def fixed_parts(bag: Path, extra: list[str], tmp: Path, runs: int) -> None:
+    """``--fixed``: the fixed costs of ``estimate`` on ``bag``, part by part (CPU ms, medians)."""
+    spec = json.dumps([[n, f] for n, f in FIXED_PARTS])
+    cmd = [sys.executable, "-c", _HARNESS, spec, "estimate", str(bag), "--out", str(tmp / "out_fixed"), "--overwrite",
+           *extra]
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)   # fills the cache
+    got: dict[str, list[float]] = {}
+    for _ in range(runs):
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        err = proc.stderr.read()
+        _, status, ru = os.wait4(proc.pid, 0)
+        row = json.loads(err.strip().splitlines()[-1])
+        if os.waitstatus_to_exitcode(status) != 0 or row["rc"] != 0:
+            raise SystemExit(f"estimate failed: {err.strip()}")
+        row["process"] = ru.ru_utime + ru.ru_stime
+        for k, v in row.items():
+            got.setdefault(k, []).append(v)
+    floor = []
+    for _ in range(runs):
+        proc = subprocess.Popen([sys.executable, "-c", "pass"])
+        _, _, ru = os.wait4(proc.pid, 0)
+        floor.append(ru.ru_utime + ru.ru_stime)
+    med = {k: 1e3 * float(np.median(v)) for k, v in got.items() if k != "rc"}
+    parted = sum(med[n] for n, _ in FIXED_PARTS if n in med)
+    print(f"estimate on {bag.name}, fixed costs, CPU ms, median of {runs} fresh processes:")
+    print(f"  {'the interpreter alone (python -c pass)':46s} {1e3 * float(np.median(floor)):7.1f}")
+    print(f"  {'the command imports (cli.main, pipeline.estimate)':46s} {med['imports']:7.1f}")
+    for name, _ in FIXED_PARTS:
+        print(f"  {name:46s} {med.get(name, 0.0):7.1f}")
+    print(f"  {'the rest of main (reading, estimating, writing)':46s} {med['main'] - parted:7.1f}")
+    print(f"  {'whole process (rusage)':46s} {med['process']:7.1f}")
 
 
 def dkf_check() -> None:
