@@ -194,7 +194,10 @@ class ChainageFusion:
         self._fcol[self._fronts] = np.arange(self._fronts.size)
         self._steps_nf = self._steps * self._fronts.size
         self._fcol_l = self._fcol.tolist()
-        self._csum = (np.zeros(0), np.zeros(0))
+        self._csum = np.zeros((2, 0))
+        self._sig_flat = self._win_flat = self._step_flat = np.zeros(0)
+        self._win_row = 0
+        self._sum_at: dict[tuple[int, int, int], np.ndarray] = {}
         self.measurements = 0
         self.rejected = 0
         self.fixes = 0
@@ -418,7 +421,8 @@ class ChainageFusion:
     def _measure_points(self, ms: np.ndarray, t_end: np.ndarray) -> None:
         """Measure at the points ms (cell starts t_end) in turn, fitting every SOLVE_EVERY cells (at
         every point when they are that far apart): what does
-        not depend on the pairs' tracks (the windows, the odometry's speed) for all of them at once."""
+        not depend on the pairs' tracks (the windows, the odometry's speed, the signals' steps and
+        running sums) for all of them at once."""
         c = self.cfg
         h = c.diff_samples
         st = self._st
@@ -429,10 +433,17 @@ class ChainageFusion:
         csum = np.zeros((2, sig.shape[0] + 1, front.shape[1]))
         np.cumsum(front, axis=0, out=csum[0, 1:])
         np.cumsum(front * front, axis=0, out=csum[1, 1:])
-        self._csum = (csum[0].reshape(-1), csum[1].reshape(-1))
+        self._csum = csum.reshape(2, -1)                   # [Σ x, Σ x²] from the first row, flat per row
         end = np.searchsorted(st, t_end, side="right") - 1
         a = end - self.n_win + 1
         full = (a >= 0) & (end > a) & (end < st.size)       # no full window: a slow rate, the start
+        # the signals flat (row-major: sample, wheel), and over the rear windows from row r0 on their
+        # steps sig[k + 1] − sig[k] (the rear's linear interpolation x0 + w·(x1 − x0) takes them as they are)
+        self._sig_flat = sig.reshape(-1)
+        if full.any():
+            r0, r1 = max(int(a[full].min()) - h, 0), int(end[full].max()) + 1 - h     # (a − h < 0: no front)
+            self._win_row = r0
+            self._win_flat, self._step_flat = sig[r0:r1].reshape(-1), (sig[r0 + 1:r1] - sig[r0:r1 - 1]).reshape(-1)
         ai, ei = np.minimum(np.maximum(a, 0), st.size - 1), np.minimum(np.maximum(end, 0), st.size - 1)
         dt = (st[ei] - st[ai]) * 1e-9 / (end - a)
         full &= ~(np.abs(dt * self.fs - 1.0) > 0.01)       # a hole inside the window
@@ -443,41 +454,40 @@ class ChainageFusion:
             rear_ok = [[True] * self.n_wheels] * ms.size
         else:
             rear_ok = (bad[np.maximum(end + 1 - h, 0)] - bad[np.where(full, a - h, 0)] == 0).tolist()
+        t_a, t_b = ((st[ai] - self.t0) * 1e-9).tolist(), ((st[ei] - self.t0) * 1e-9).tolist()
         found = []                                         # measurements not yet in the normal equations
         for p, (m, full_p, a_p, end_p, dt_p, v_p) in enumerate(zip(ms.tolist(), full.tolist(), a.tolist(),
                                                                    end.tolist(), dt.tolist(), v_odo.tolist())):
             if full_p:
-                rows = self._measure(a_p, end_p, dt_p, v_p, rear_ok[p], sig, bad)
-                if rows is not None:
-                    found.append(rows)
+                found += self._measure(a_p, end_p, dt_p, v_p, rear_ok[p], sig.shape[0], bad, (t_a[p], t_b[p]))
             self._next_point = m + self._every
             if (m // self._every) % self._fit_points == 0:
                 if found:
-                    self._add_measurements(np.concatenate(found) if len(found) > 1 else found[0])
+                    self._add_measurements(np.array(found))
                     found = []
                 self._solve(final_upto=m - self.lag_cells)
         if found:
-            self._add_measurements(np.concatenate(found) if len(found) > 1 else found[0])
+            self._add_measurements(np.array(found))
 
-    def _measure(self, a: int, end: int, dt: float, v_odo: float, rear_ok: list, sig: np.ndarray,
-                 bad: np.ndarray | None) -> np.ndarray | None:
-        """Correlate every pair over the rear window a…end (sample indices; ``sig``: the differenced
-        signals, ``bad`` the running count of their invalid samples per wheel, None when all are
-        valid; ``rear_ok`` whether each wheel is valid over the window), all pairs in one pass; the
-        measurements found (``_add_measurements``' rows), None if none."""
+    def _measure(self, a: int, end: int, dt: float, v_odo: float, rear_ok: list, n_sig: int,
+                 bad: np.ndarray | None, t_ab: tuple) -> list:
+        """Correlate every pair over the rear window a…end (sample indices; ``n_sig``: the
+        differenced signals' length, ``bad`` the running count of their invalid samples per wheel,
+        None when all are valid; ``rear_ok`` whether each wheel is valid over the window, ``t_ab``
+        its ends in s), all pairs in one pass; the measurements found (``_add_measurements``' rows)."""
         c = self.cfg
         h, ts, n_max_lag = c.diff_samples, c.track_samples, self.n_maxlag
         p_c = 0.5 * (a + end)                                  # window centre (sample index)
         has, lag0, rate0 = self._trk_has, self._trk_lag, self._trk_rate
         self._trk_has = [False] * len(has)                     # every track is taken: kept where found again
         slow = bool(v_odo < c.min_speed_mps)
-        st, t0, n_sig, ok_rear = self._st, self.t0, sig.shape[0], rear_ok
+        st, t0, ok_rear = self._st, self.t0, rear_ok
         # each pair's search: lags lo…hi (d / v_odo ± search the first time, then ± track_samples around
         # its last lag), and the rear window on the warped time u = p − rate·(p − p_c) (the delay drifts
         # across the window when the speed changes, braking: the rear sample p meets the front at
         # p − L − rate·(p − p_c); resampled once on u, the lags L are whole samples again)
-        jobs, rates = [], []
-        nw, nf, fcol = self.n_wheels, self._fronts.size, self._fcol_l
+        jobs, ints, geo = [], [], []
+        nw, nf, fcol, rear0 = self.n_wheels, self._fronts.size, self._fcol_l, (a - h - self._win_row) * self.n_wheels
         for q, (i, j, d) in enumerate(self.pairs):
             if has[q]:
                 r0 = round(lag0[q])
@@ -501,80 +511,82 @@ class ChainageFusion:
                 continue
             if bad is not None and bad[f1 - h, i] - bad[s0, i] != 0:
                 continue
-            # the batch's columns: pair, lags hi … hi − span, the rear's length and wheel, where the
-            # front starts in the signals and in their running sums; and the rear's start u − p_c, 1 − rate
-            jobs.append((q, hi_lag, hi_lag - lo_lag, n, j, s0 * nw + i, s0 * nf + fcol[i], n * nf))
-            rates.append((rate, k0 - p_c, 1.0 - rate))
+            # the batch: per pair (q, lags hi … hi − span, the rear's length, its rate) and its numpy
+            # columns: the rear's length and start in the flat signals, the front's start in them and
+            # in their running sums, n·fronts; the rear's start u − p_c and 1 − rate
+            jobs.append((q, hi_lag, hi_lag - lo_lag, n, rate))
+            ints += (n, rear0 + j, s0 * nw + i, s0 * nf + fcol[i], n * nf)
+            geo += (k0 - p_c, 1.0 - rate)
         if not jobs:
-            return None
-        t_ab = ((st[a] - t0) * 1e-9, (st[end] - t0) * 1e-9)   # the rear window's ends, s
-        if all(jb[2] == jobs[0][2] for jb in jobs):
-            rows = self._correlate(jobs, rates, has, lag0, sig, a, end, p_c, dt, t_ab)
-        else:                                                  # as many lags: one batch (the tracked pairs)
-            rows = []
-            for s_ in sorted({jb[2] for jb in jobs}):
-                sel = [n for n, jb in enumerate(jobs) if jb[2] == s_]
-                rows += self._correlate([jobs[n] for n in sel], [rates[n] for n in sel], has, lag0, sig, a, end,
-                                        p_c, dt, t_ab)
-            rows.sort(key=lambda r: r[0])
-        return np.array(rows)[:, 1:] if rows else None
+            return []
+        span = jobs[0][2]
+        if all(jb[2] == span for jb in jobs):
+            return self._correlate(jobs, ints, geo, has, lag0, a, p_c, dt, t_ab)
+        rows = []                                              # as many lags: one batch (the tracked pairs)
+        for s_ in sorted({jb[2] for jb in jobs}):
+            sel = [k for k, jb in enumerate(jobs) if jb[2] == s_]
+            rows += self._correlate([jobs[k] for k in sel], [x for k in sel for x in ints[5 * k:5 * k + 5]],
+                                    [x for k in sel for x in geo[2 * k:2 * k + 2]], has, lag0, a, p_c, dt, t_ab)
+        rows.sort(key=lambda r: r[-1])
+        return rows
 
-    def _correlate(self, grp: list, rates: list, had: list, lags: list, sig: np.ndarray, a: int, end: int,
-                   p_c: float, dt: float, t_ab: tuple) -> list:
+    def _correlate(self, jobs: list, ints: list, geo: list, had: list, lags: list, a: int, p_c: float,
+                   dt: float, t_ab: tuple) -> list:
         """Pearson correlation of a batch of pairs (``_measure``'s jobs: pair q, lags hi … hi − span,
-        the rear's n samples of wheel j from k0 on warped by its rate, the front's start in the
-        signals and in their running sums; ``rates``: rate, k0 − p_c, 1 − rate; ``had``, ``lags``: the
-        tracks before) over as many lags: the peak, refined by a parabola, tracked and kept where
-        it is clear (module docstring). The peaks kept as (pair, then ``_add_measurements``' row:
-        the rear window's ends ``t_ab``, τ s, rate, baseline m)."""
-        _, _, _, n, j, base, c_base, n_nf = np.array(grp, np.int64).T
-        geo = np.array(rates)
-        span = grp[0][2]
-        c = self.cfg
-        h = c.diff_samples
+        the rear's n samples from k0 on warped by its rate; ``ints``, ``geo``: their numpy columns,
+        flat; ``had``, ``lags``: the tracks before) over as many lags: the peak, refined by a
+        parabola, tracked and kept where it is clear (module docstring). The peaks kept as
+        ``_add_measurements``' rows: the rear window's ends ``t_ab``, τ s, rate, baseline m (and the
+        pair, last, where the batch is one of several)."""
+        P, span = len(jobs), jobs[0][2]
+        cols = np.array(ints, np.int64).reshape(P, 5)          # n, rear, front, front's sums, n·fronts
+        g = np.array(geo).reshape(P, 2)                         # k0 − p_c, 1 − rate
+        ns = [jb[3] for jb in jobs]
+        n_min, n_max = min(ns), max(ns)
         nw = self.n_wheels
-        n_max = int(n.max())
+        sig = self._sig_flat
         # the rear at uk = k0…k1: sample position p = p_c + (uk − p_c) / (1 − rate), linear between
         # samples; p ≥ a up to rounding (k0 ≥ a − rate·(a − p_c)): the index truncated is ≥ 0
-        pos = geo[:, 1:2] + self._steps_f[:n_max]
-        pos /= geo[:, 2:3]
+        pos = g[:, 0:1] + self._steps_f[:n_max]
+        pos /= g[:, 1:2]
         pos += p_c
         pos -= a
         i0 = pos.astype(np.int64)
         np.minimum(i0, self.n_win - 2, out=i0)
-        w = pos - i0
+        pos -= i0                                               # the weight of the next sample
         i0 *= nw
-        i0 += j[:, None]
-        win = sig[a - h:end + 1 - h].reshape(-1)
-        x0 = win.take(i0)
-        i0 += nw
-        rear = win.take(i0)
-        rear -= x0
-        rear *= w
-        rear += x0
-        if n.min() == n_max:
+        i0 += cols[:, 1:2]
+        rear = self._step_flat.take(i0)
+        rear *= pos
+        rear += self._win_flat.take(i0)
+        if n_min == n_max:
+            rear -= (rear.sum(axis=1) / n_max)[:, None]
+        else:                                                  # shorter windows (a sample or two): zero beyond
+            n = cols[:, 0]
+            tail = rear[:, n_min:]
+            beyond = self._steps[n_min:n_max] >= n[:, None]
+            np.copyto(tail, 0.0, where=beyond)
             rear -= (rear.sum(axis=1) / n)[:, None]
-        else:                                                  # shorter windows: zero beyond their end
-            beyond = self._steps[:n_max] >= n[:, None]
-            np.copyto(rear, 0.0, where=beyond)
-            rear -= (rear.sum(axis=1) / n)[:, None]
-            np.copyto(rear, 0.0, where=beyond)
+            np.copyto(tail, 0.0, where=beyond)
         # the front, and its sums and sums of squares over each lag's window (running sums)
-        at = base[:, None] + self._steps_nw[:n_max + span]
-        np.minimum(at, sig.size - 1, out=at)
-        front = sig.reshape(-1).take(at)
-        view = np.ndarray((n.size, span + 1, n_max), float, front, 0, (front.strides[0], 8, 8))
+        at = cols[:, 2:3] + self._steps_nw[:n_max + span]
+        if max(ints[2::5]) + (n_max + span - 1) * nw >= sig.size:      # past a shorter window's front: unused
+            np.minimum(at, sig.size - 1, out=at)
+        front = sig.take(at)
+        view = np.ndarray((P, span + 1, n_max), float, front, 0, (front.strides[0], 8, 8))
         num = np.einsum("pkn,pn->pk", view, rear)                                  # index k ↔ lag hi − k
-        lo_at = c_base[:, None] + self._steps_nf[:span + 1]
-        hi_at = lo_at + n_nf[:, None]
-        c1, c2 = self._csum
-        f1 = c1.take(hi_at) - c1.take(lo_at)
-        var_f = (c2.take(hi_at) - c2.take(lo_at)) - f1 ** 2 / n[:, None]
+        at = cols[:, 3:4, None] + (self._sum_steps(span, n_min, n_max)[0] if n_min == n_max else
+                                   self._sum_steps(span, n_min, n_max)[cols[:, 0] - n_min])
+        f = self._csum.take(at, axis=1)                         # [Σ, Σ²], pair, [lo, hi], lag
+        f = f[:, :, 1] - f[:, :, 0]
+        var_f = f[1] - f[0] ** 2 / (n_max if n_min == n_max else n[:, None])
         rho = num / np.sqrt(np.maximum(var_f * np.einsum("pn,pn->p", rear, rear)[:, None], 1e-300))
         out = []
+        c = self.cfg
         c_rate = self._every * c.cell_s * self.fs                 # samples between two measurement points
         min_corr, has, lag_now, rate_now, pairs = c.min_corr, self._trk_has, self._trk_lag, self._trk_rate, self.pairs
-        for (q_, hi_, *_), (rate_, *_), rr, k in zip(grp, rates, rho.tolist(), rho.argmax(axis=1).tolist()):
+        t_a, t_b = t_ab
+        for (q_, hi_, _, _, rate_), rr, k in zip(jobs, rho.tolist(), rho.argmax(axis=1).tolist()):
             y1 = rr[k]
             if y1 < min_corr or k == 0 or k == span:
                 self.rejected += 1
@@ -585,12 +597,21 @@ class ChainageFusion:
             lag = hi_ - k - frac
             rate_now[q_] = min(max((lag - lags[q_]) / c_rate, -0.1), 0.1) if had[q_] else 0.0
             has[q_], lag_now[q_] = True, lag
-            out.append((q_, *t_ab, lag * dt, rate_, pairs[q_][2]))
+            out.append([t_a, t_b, lag * dt, rate_, pairs[q_][2], q_])
         return out
+
+    def _sum_steps(self, span: int, n0: int, n1: int) -> np.ndarray:
+        """The running sums' offsets of a front window of n0…n1 samples at lags 0…span: [its start,
+        its end] × lag, per n (kept per span, n0 and n1)."""
+        key = (span, n0, n1)
+        if key not in self._sum_at:
+            lo = self._steps_nf[:span + 1]
+            self._sum_at[key] = np.stack([np.stack([lo, lo + n * self._fronts.size]) for n in range(n0, n1 + 1)])
+        return self._sum_at[key]
 
     def _add_measurements(self, rows: np.ndarray) -> None:
         """Add the rows Σ_c a_c v_c = d (per row: its rear window [t_a, t_b], the delay τ at the
-        window's centre, its drift rate s/s, the baseline d) to the normal equations."""
+        window's centre, its drift rate s/s, the baseline d; then the pair, unused) to the normal equations."""
         c = self.cfg
         t_a, t_b = rows[:, 0:1], rows[:, 1:2]
         ts = t_a + self._wpts * ((t_b - t_a) / WINDOW_POINTS)                          # (rows, points)
