@@ -185,6 +185,7 @@ class ChainageFusion:
         self._top = -1
         self._next_point: int | None = None
         self._smooth: dict[tuple[int, int], tuple] = {}   # the smoothness prior's matrices per (open, prev) cells
+        self._vo_kept = (0, np.zeros(0))  # (first cell, the odometry's mean speeds from it) for one _measure_points
         self._wpts = np.arange(WINDOW_POINTS) + 0.5
         self._steps = np.arange(self.n_win + self.n_maxlag + 1)
         self._steps_f, self._steps_nw = self._steps.astype(float), self._steps * self.n_wheels
@@ -455,6 +456,10 @@ class ChainageFusion:
         else:
             rear_ok = (bad[np.maximum(end + 1 - h, 0)] - bad[np.where(full, a - h, 0)] == 0).tolist()
         t_a, t_b = ((st[ai] - self.t0) * 1e-9).tolist(), ((st[ei] - self.t0) * 1e-9).tolist()
+        # the odometry's mean speed over every cell this call's fits can reach (the open ones up to the
+        # last point or the highest cell measured: no odometry comes in meanwhile), worked out once
+        first = len(self.cell_v_mps)
+        self._vo_kept = (first, self._odom_speed(first, max(int(ms[-1]), self._top) + 2 - first))
         found = []                                         # measurements not yet in the normal equations
         for p, (m, full_p, a_p, end_p, dt_p, v_p) in enumerate(zip(ms.tolist(), full.tolist(), a.tolist(),
                                                                    end.tolist(), dt.tolist(), v_odo.tolist())):
@@ -468,6 +473,7 @@ class ChainageFusion:
                 self._solve(final_upto=m - self.lag_cells)
         if found:
             self._add_measurements(np.array(found))
+        self._vo_kept = (0, np.zeros(0))
 
     def _measure(self, a: int, end: int, dt: float, v_odo: float, rear_ok: list, n_sig: int,
                  bad: np.ndarray | None, t_ab: tuple) -> list:
@@ -650,7 +656,11 @@ class ChainageFusion:
             self._cnt = np.pad(self._cnt, (0, g))
 
     def _odom_speed(self, c0: int, n: int) -> np.ndarray:
-        """The odometry's mean speed over cells c0 … c0 + n − 1 (m/s)."""
+        """The odometry's mean speed over cells c0 … c0 + n − 1 (m/s): of the cells ``_measure_points``
+        worked out for its fits where they are among them (the same odometry, the same figures)."""
+        k0, kept = self._vo_kept
+        if k0 <= c0 and c0 + n <= k0 + kept.size:
+            return kept[c0 - k0:c0 - k0 + n]
         edges = np.rint(np.arange(c0, c0 + n + 1) * self.cfg.cell_s * 1e9)    # _cell_starts − t0 (ns)
         tf = self._odo.tf
         q = np.interp(edges, tf, self._odo.q)
@@ -660,14 +670,14 @@ class ChainageFusion:
     def _smoothness(self, n: int, n_prev: int) -> tuple:
         """The speed's second differences over n_prev final cells and n open ones: their
         information matrix on the open cells, and the maps from the final cells' speeds to the
-        right-hand side, and the diagonal's flat indices (the same for every fit of that size: kept)."""
+        right-hand side (the same for every fit of that size: kept)."""
         key = (n, n_prev)
         if key not in self._smooth:
             rows = n + n_prev
             D = (np.eye(rows, k=0) - 2 * np.eye(rows, k=1) + np.eye(rows, k=2))[:max(rows - 2, 0)]
             D_open = D[:, n_prev:]
             ws = np.full(D.shape[0], self.cfg.smooth_mps ** -2)
-            self._smooth[key] = (D_open.T @ (D_open * ws[:, None]), D[:, :n_prev], D_open.T, ws, np.arange(n) * (n + 1))
+            self._smooth[key] = (D_open.T @ (D_open * ws[:, None]), D[:, :n_prev], D_open.T, ws)
         return self._smooth[key]
 
     def _solve(self, final_upto: int | None) -> None:
@@ -699,14 +709,15 @@ class ChainageFusion:
             prior, sp = np.where(known, prior, fill), np.where(known, sp, 1e-6)
         # smoothness: second differences, the first ones against the last final cells
         prev = self.cell_v_mps[-2:].tolist()
-        S, D_prev, D_open_T, ws, diag = self._smoothness(n, len(prev))
+        S, D_prev, D_open_T, ws = self._smoothness(n, len(prev))
         dz = -D_prev @ np.array(prev) if prev else np.zeros(D_prev.shape[0])
         lam_S = self._lam[:n, :n] + S
         rhs = self._eta[:n] + D_open_T @ (ws * dz)
-        lam_diag = lam_S.flat[diag]
+        diag = lam_S.reshape(-1)[::n + 1]                       # a view of the diagonal
+        lam_diag = diag.copy()
         M, wp, hub = lam_S, sp, None                           # the first pass: every Huber weight 1 (sp · 1)
         for _ in range(8):                                     # IRLS: Huber on the odometry residuals
-            M.flat[diag] = lam_diag + wp
+            np.add(lam_diag, wp, out=diag)
             v = np.linalg.solve(M, rhs + wp * prior)
             res = np.abs(v - prior) * np.sqrt(sp)
             if hub is None:
@@ -729,12 +740,13 @@ class ChainageFusion:
             cum = cum + vi * c.cell_s
             self._cum.append(cum)
         # the frozen cells leave the normal equations: their coupling goes to the right-hand side
+        # (beyond the highest cell measured every entry is 0: only the block up to it moves)
         self._eta[k:] -= self._lam[k:, :k] @ v[:k]
-        size = self._lam.shape[0]
-        self._lam[:size - k, :size - k] = self._lam[k:, k:]
-        self._lam[size - k:], self._lam[:, size - k:] = 0.0, 0.0
-        self._eta[:size - k], self._eta[size - k:] = self._eta[k:].copy(), 0.0
-        self._cnt[:size - k], self._cnt[size - k:] = self._cnt[k:].copy(), 0
+        live = min(max(self._top - first + 1, k), self._lam.shape[0])
+        self._lam[:live - k, :live - k] = self._lam[k:live, k:live]
+        self._lam[live - k:live, :live], self._lam[:live, live - k:live] = 0.0, 0.0
+        self._eta[:live - k], self._eta[live - k:live] = self._eta[k:live].copy(), 0.0
+        self._cnt[:live - k], self._cnt[live - k:live] = self._cnt[k:live].copy(), 0
 
     def _keep_recent(self, ratio: float) -> None:
         """A new ratio into the sorted last ``scale_cells`` (the oldest leaves)."""
