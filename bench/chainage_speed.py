@@ -1,20 +1,21 @@
 """Benchmark: the cost of chainage from the data (estimation/chainage.py) per second of data (issue 15).
 
     python bench/chainage_speed.py [--scenario T2] [--duration 60] [--seed 2] [--repeat 3] [--measure-cells 1 2 4]
-    python bench/chainage_speed.py --bag BAG [--track YAML] [--repeat 3] [--block 10000] [--vs /work/main]
+    python bench/chainage_speed.py --bag BAG [--track YAML] [--repeat 3] [--call-samples 10000] [--vs /work/main]
 
 Runs the scenario (or a recorded bag, ``--bag``) through ``estimate``'s driver once, recording what
 the ChainageFusion gets (the odometry in the batches the offline driver gives, the wheels'
 roughness estimates as the filter releases them), then replays that into fresh ChainageFusions:
 
-- offline: the batches as recorded (``add_odometry_many``, ``add_signals`` of 500 samples);
+- offline: the batches as recorded (``add_odometry_many``, ``add_signals`` as the estimator calls it);
 - node: one odometry message at a time and 50 samples at a time, as ``estimator_node`` feeds it.
 
 Prints the CPU time of each (best of ``--repeat``) in ms per second of data, in CPU-s per hour of
 data and as a real-time factor, the measurement points, and the largest difference between the two replays' corrected
 chainage (the node must equal ``estimate`` to 1e-9 m) and scale error. ``--measure-cells``: the
 offline replay's cost at other measurement cadences (ChainageConfig.measure_cells), the same data.
-``--block``: the samples per block of the recording run (the offline driver's, as ``estimate`` feeds).
+``--call-samples``: the samples per estimator call of the recording run (default: ``estimate``'s,
+pipeline/estimate.OFFLINE_CALL_SAMPLES).
 ``--vs TREE``: the same replays also through TREE's estimation/chainage.py (another checkout, e.g.
 /work/main), the two in turn (A B A B ...): medians, the median of the paired ratios, and the
 largest difference between the two's corrected chainage and fused cell speeds (0: bit-identical).
@@ -33,33 +34,29 @@ import numpy as np
 from train_track_monitor.estimation.chainage import ChainageFusion
 from train_track_monitor.estimation.setup import build_estimator
 from train_track_monitor.model.modal import default_modes
-from train_track_monitor.pipeline import estimate as _estimate
 from train_track_monitor.pipeline.estimate import feed_recording
 from train_track_monitor.pipeline.recording import Recording, load_recording
 from train_track_monitor.sim.scenarios import SCENARIOS, simulate_scenario
 
 
-BLOCK = getattr(_estimate, "OFFLINE_BLOCK_SAMPLES", 500)     # the samples per block estimate feeds
-
-
-def record(name: str, seed: int, duration_s: float, block: int = BLOCK) -> tuple[tuple, list, float]:
+def record(name: str, seed: int, duration_s: float, call_samples: int | None = None) -> tuple[tuple, list, float]:
     """The fusion's constructor arguments and every call it got in one offline run of a scenario."""
     scn = SCENARIOS[name]
     res = simulate_scenario(scn, seed=seed, duration_s=duration_s)
     track = scn.estimator_track or None
     _, est, _ = build_estimator(None, None if scn.estimator_model == "full" else default_modes(track), res.fs_Hz,
                                 track=track)
-    return record_run(est, Recording.from_run(res), block)
+    return record_run(est, Recording.from_run(res), call_samples)
 
 
-def record_bag(bag: str, track: str | None, block: int = BLOCK) -> tuple[tuple, list, float]:
+def record_bag(bag: str, track: str | None, call_samples: int | None = None) -> tuple[tuple, list, float]:
     """The same for a recorded bag (the reference vehicle, the default model for the track)."""
     rec = load_recording(bag)
     _, est, _ = build_estimator(None, default_modes(track), rec.fs_Hz, track=track)
-    return record_run(est, rec, block)
+    return record_run(est, rec, call_samples)
 
 
-def record_run(est, rec: Recording, block: int = BLOCK) -> tuple[tuple, list, float]:
+def record_run(est, rec: Recording, call_samples: int | None = None) -> tuple[tuple, list, float]:
     """Feed a recording to an estimator as ``estimate``'s driver does, keeping every call its fusion gets."""
     chain = est.chain
     calls: list = []
@@ -75,7 +72,7 @@ def record_run(est, rec: Recording, block: int = BLOCK) -> tuple[tuple, list, fl
         return signals(t, r, valid)
 
     chain.add_odometry_many, chain.add_signals = add_odometry_many, add_signals
-    feed_recording(rec, est, block=block)
+    feed_recording(rec, est, call_samples=call_samples)
     args = (est.delay, ["left" if j in est.left else "right" for j in range(len(est.delay))], 1.0 / est.model.dt,
             est.cfg.chainage)
     return args, calls, float(rec.stamps_ns[-1] - rec.stamps_ns[0]) * 1e-9
@@ -120,10 +117,12 @@ def main() -> None:
                     help="also replay offline with these measurement cadences (cells), to compare the cost")
     ap.add_argument("--bag", help="a recorded bag in place of the scenario (e.g. /tmp/speed5/bags/s5_block_600s)")
     ap.add_argument("--track", help="with --bag: the track YAML estimate is given (e.g. config/track_ballasted.yaml)")
-    ap.add_argument("--block", type=int, default=BLOCK, help="samples per block of the recording run")
+    ap.add_argument("--call-samples", type=int, help="samples per estimator call of the recording run "
+                    "(default: estimate's)")
     ap.add_argument("--vs", metavar="TREE", help="also replay through TREE's chainage.py, in turn: paired ratios")
     a = ap.parse_args()
-    args, calls, dur = record_bag(a.bag, a.track, a.block) if a.bag else record(a.scenario, a.seed, a.duration, a.block)
+    args, calls, dur = record_bag(a.bag, a.track, a.call_samples) if a.bag else \
+        record(a.scenario, a.seed, a.duration, a.call_samples)
     label = a.bag.rstrip("/").split("/")[-1] if a.bag else a.scenario
     for n in a.measure_cells:
         alt = (*args[:3], dataclasses.replace(args[3], measure_cells=n))
