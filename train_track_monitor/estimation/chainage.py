@@ -185,7 +185,7 @@ class ChainageFusion:
         self._top = -1
         self._next_point: int | None = None
         self._smooth: dict[tuple[int, int], tuple] = {}   # the smoothness prior's matrices per (open, prev) cells
-        self._vo_kept = (0, np.zeros(0))  # (first cell, the odometry's mean speeds from it) for one _measure_points
+        self._vo_kept = (0, 0, None)      # cells k0 … k1 − 1 whose odometry speeds one _measure_points keeps (or None)
         self._wpts = np.arange(WINDOW_POINTS) + 0.5
         self._steps = np.arange(self.n_win + self.n_maxlag + 1)
         self._steps_f, self._steps_nw = self._steps.astype(float), self._steps * self.n_wheels
@@ -458,8 +458,7 @@ class ChainageFusion:
         t_a, t_b = ((st[ai] - self.t0) * 1e-9).tolist(), ((st[ei] - self.t0) * 1e-9).tolist()
         # the odometry's mean speed over every cell this call's fits can reach (the open ones up to the
         # last point or the highest cell measured: no odometry comes in meanwhile), worked out once
-        first = len(self.cell_v_mps)
-        self._vo_kept = (first, self._odom_speed(first, max(int(ms[-1]), self._top) + 2 - first))
+        self._vo_kept = (len(self.cell_v_mps), max(int(ms[-1]), self._top) + 2, None)
         found = []                                         # measurements not yet in the normal equations
         for p, (m, full_p, a_p, end_p, dt_p, v_p) in enumerate(zip(ms.tolist(), full.tolist(), a.tolist(),
                                                                    end.tolist(), dt.tolist(), v_odo.tolist())):
@@ -473,7 +472,7 @@ class ChainageFusion:
                 self._solve(final_upto=m - self.lag_cells)
         if found:
             self._add_measurements(np.array(found))
-        self._vo_kept = (0, np.zeros(0))
+        self._vo_kept = (0, 0, None)
 
     def _measure(self, a: int, end: int, dt: float, v_odo: float, rear_ok: list, n_sig: int,
                  bad: np.ndarray | None, t_ab: tuple) -> list:
@@ -658,9 +657,15 @@ class ChainageFusion:
     def _odom_speed(self, c0: int, n: int) -> np.ndarray:
         """The odometry's mean speed over cells c0 … c0 + n − 1 (m/s): of the cells ``_measure_points``
         worked out for its fits where they are among them (the same odometry, the same figures)."""
-        k0, kept = self._vo_kept
-        if k0 <= c0 and c0 + n <= k0 + kept.size:
+        k0, k1, kept = self._vo_kept
+        if k0 <= c0 and c0 + n <= k1:
+            if kept is None:                                   # the first fit of the batch works them out
+                self._vo_kept = k0, k1, (kept := self._odom_speed_of(k0, k1 - k0))
             return kept[c0 - k0:c0 - k0 + n]
+        return self._odom_speed_of(c0, n)
+
+    def _odom_speed_of(self, c0: int, n: int) -> np.ndarray:
+        """The odometry's mean speed over cells c0 … c0 + n − 1 (m/s), from the odometry."""
         edges = np.rint(np.arange(c0, c0 + n + 1) * self.cfg.cell_s * 1e9)    # _cell_starts − t0 (ns)
         tf = self._odo.tf
         q = np.interp(edges, tf, self._odo.q)
