@@ -79,9 +79,10 @@ def record_run(est, rec: Recording, call_samples: int | None = None) -> tuple[tu
 
 
 def fusion_of(tree: str) -> type:
-    """ChainageFusion as another checkout's estimation/chainage.py defines it (``--vs``)."""
+    """ChainageFusion as another checkout's estimation/chainage.py defines it (``--vs``), loaded as a
+    module of this package (its relative imports are this checkout's modules)."""
     path = Path(tree) / "train_track_monitor/estimation/chainage.py"
-    spec = importlib.util.spec_from_file_location("_vs_chainage", path)
+    spec = importlib.util.spec_from_file_location("train_track_monitor.estimation._vs_chainage", path)
     mod = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = mod                                 # dataclasses look their module up
     spec.loader.exec_module(mod)
