@@ -114,7 +114,9 @@ class SensorHealth:
         # what the decisions have seen: Σ measured, Σ a, Σ a² of the raw samples stamped up to the
         # last close's cutoff; the later ones wait (stamps, values, finite or None, near the level)
         self._dec = np.zeros((3, n))
-        self._raw_due: list[tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]] = []
+        # (stamps, values, finite or None, near the level, and the block's own sums: measured, Σ a, Σ a²,
+        # near: added as they are where a close takes the whole block)
+        self._raw_due: list[tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray, tuple | None]] = []
         self._clip_due: list[tuple[np.ndarray, np.ndarray]] = []   # (stamps, counts per row) clipped
         self.run_sums = np.zeros((2, n))             # Σ d r, Σ r r over the run (the fitted gains)
 
@@ -124,17 +126,19 @@ class SensorHealth:
         ok = np.isfinite(accel)
         if ok.all():                                     # (the usual block: nothing to zero)
             a = np.array(accel, float)                   # (kept until a close takes it: a copy)
-            self.raw_n += accel.shape[0]
+            n_ok = accel.shape[0]
             ok = None
         else:
             a = np.where(ok, accel, 0.0)
-            self.raw_n += ok.sum(axis=0)
-        self.raw_sum += a.sum(axis=0)
-        self.raw_sq += (a * a).sum(axis=0)
+            n_ok = ok.sum(axis=0)
         near = np.abs(a) >= self.clip_level
-        self.clipped += near.sum(axis=0)
+        sums = (n_ok, a.sum(axis=0), (a * a).sum(axis=0), near.sum(axis=0))
+        self.raw_n += sums[0]
+        self.raw_sum += sums[1]
+        self.raw_sq += sums[2]
+        self.clipped += sums[3]
         st = np.asarray(stamps_ns, np.int64)
-        self._raw_due.append((st, a, ok, near))
+        self._raw_due.append((st, a, ok, near, sums))
         if st.size and self._raw_due[0][0][0] < st[-1] - RAW_HOLD_NS:   # no point final for so long (standing,
             self._take_raw(int(st[-1] - RAW_HOLD_NS))                   # no odometry): bounded, taken by age
 
@@ -196,9 +200,10 @@ class SensorHealth:
         S = self._S
         return np.where(S[1] > 0, S[0] / np.where(S[1] > 0, S[1], 1.0), np.nan)
 
-    def noise_ratio(self) -> np.ndarray:
+    def noise_ratio(self, s: np.ndarray | None = None) -> np.ndarray:
+        """n_j (module docstring); ``s``: ``sensitivity()`` when the caller has it already."""
         S = self._S
-        s = self.sensitivity()
+        s = self.sensitivity() if s is None else s
         res = S[2] - 2 * s * S[0] + s * s * S[1]
         return np.where(S[1] > 0, np.sqrt(np.maximum(res, 0) / np.where(S[1] > 0, S[1], 1.0)), np.nan)
 
@@ -260,12 +265,19 @@ class SensorHealth:
         d = r[2 * h:] - 2 * r[h:-h] + r[:-2 * h]
         ok = valid[2 * h:] & valid[h:-h] & valid[:-2 * h]
         every = bool(ok.all())                           # every point usable (the usual case): no selection
+        refs = self._references()
+        if every and len({len(o) for o in refs}) == 1 and refs[0]:
+            # every channel's reference at once: one gather of (points × channels × others) and one
+            # sum over the others (each row's sum as for one channel alone); the products are the
+            # same contiguous dot products as below, each added once to its channel's column
+            ref_all = np.add.reduce(d[:, np.array(refs)], axis=2) / len(refs[0])
+            refT, dT = np.ascontiguousarray(ref_all.T), np.ascontiguousarray(d.T)
+            self._seg += np.array([[dj @ rj for dj, rj in zip(dT, refT)], [rj @ rj for rj in refT],
+                                   [dj @ dj for dj in dT]])
+            return
         for cols in self.rail_cols.values():
             for j in cols:
-                # the reference: the others not suspect; if none, those not out for a fault of their own
-                # (dead, noisy, biased, clipping: one such channel must not keep condemning its rail)
-                others = ([k for k in cols if k != j and not self.suspect[k]]
-                          or [k for k in cols if k != j and not self.faulty[k]] or [k for k in cols if k != j])
+                others = refs[j]
                 # (the mean as np.mean makes it, without its cost: the sum, over the count)
                 if every:
                     ref, dj = np.add.reduce(d[:, others], axis=1) / len(others), d[:, j].copy()   # (contiguous)
@@ -277,22 +289,36 @@ class SensorHealth:
                     dj = d[use, j]
                 self._seg[:, j] += (dj @ ref, ref @ ref, dj @ dj)
 
+    def _references(self) -> list[list[int]]:
+        """Each channel's reference channels: the others of its rail not suspect; if none, those not
+        out for a fault of their own (dead, noisy, biased, clipping: one such channel must not keep
+        condemning its rail); if none either, all the others."""
+        out: list[list[int]] = [[] for _ in self.names]
+        for cols in self.rail_cols.values():
+            for j in cols:
+                out[j] = ([k for k in cols if k != j and not self.suspect[k]]
+                          or [k for k in cols if k != j and not self.faulty[k]] or [k for k in cols if k != j])
+        return out
+
     def _take_raw(self, until_ns: int | None) -> None:
         """The raw samples and clipped values stamped up to ``until_ns`` (None: all) into the decisions."""
         while self._raw_due:
-            st, a, ok, near = self._raw_due[0]
+            st, a, ok, near, sums = self._raw_due[0]
             k = st.size if until_ns is None or st[-1] <= until_ns else int(np.searchsorted(st, until_ns, "right"))
             if not k:
                 break
             if k < st.size:                              # a block across the cutoff: its rows up to it
-                self._raw_due[0] = (st[k:], a[k:], None if ok is None else ok[k:], near[k:])
+                self._raw_due[0] = (st[k:], a[k:], None if ok is None else ok[k:], near[k:], None)
                 a, ok, near = a[:k], None if ok is None else ok[:k], near[:k]
+                sums = None
             else:
                 self._raw_due.pop(0)
-            self._dec[0] += k if ok is None else ok.sum(axis=0)
-            self._dec[1] += a.sum(axis=0)
-            self._dec[2] += (a * a).sum(axis=0)
-            self._seg_clip[0] += near.sum(axis=0)
+            if sums is None:                             # (else the whole block's, as add_raw summed it)
+                sums = (k if ok is None else ok.sum(axis=0), a.sum(axis=0), (a * a).sum(axis=0), near.sum(axis=0))
+            self._dec[0] += sums[0]
+            self._dec[1] += sums[1]
+            self._dec[2] += sums[2]
+            self._seg_clip[0] += sums[3]
             self._seg_clip[1] += k
             if k < st.size:
                 break
@@ -318,7 +344,8 @@ class SensorHealth:
         self._seg_valid[:] = 0.0
         self._seg_count = 0
         self.segments += 1
-        s, nr = self.sensitivity(), self.noise_ratio()
+        s = self.sensitivity()
+        nr = self.noise_ratio(s)
         n_dec = np.maximum(self._dec[0], 1)
         signed_bias = self._dec[1] / n_dec               # bias and RMS of the samples up to the cutoff
         rms = np.sqrt(self._dec[2] / n_dec)

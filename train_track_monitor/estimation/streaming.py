@@ -54,6 +54,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy._core.multiarray import interp as _interp   # np.interp's compiled routine (real values), without
+#                                                        its wrapper's checks (a few µs a call, the node's)
 from ..detection.defects import DefectDetector
 from ..detection.filters import BANDS_M
 from ..detection.quality import QualityIndex
@@ -499,7 +501,7 @@ class StreamingEstimator:
         # what is not mapped: samples of an old frame (before a relocalisation), standstill and
         # creeping (the model's band is not excited), reversing (chainage mapped already; this also
         # drops a restarted stream's samples until the odometry follows it)
-        slow = np.abs(np.interp(t, ot, ov)) < lim.min_speed_mps
+        slow = np.abs(_interp(t, ot, ov)) < lim.min_speed_mps
         prev = -np.inf if self._s_max is None else self._s_max
         ahead = s > np.maximum.accumulate(np.concatenate(([prev], s[:-1])))
         keep = ~slow & ahead
@@ -520,7 +522,7 @@ class StreamingEstimator:
             self._odom = self._odom[first:]
         out: list[ProfileBlock] = []
         # a chainage gap wider than max_gap_mapped_m is not bridged: close the stretch, start afresh
-        wide = np.diff(s) > lim.max_gap_mapped_m
+        wide = s[1:] - s[:-1] > lim.max_gap_mapped_m          # (np.diff, without its wrapper)
         if (s.size and np.isfinite(prev) and s[0] - prev > lim.max_gap_mapped_m) or wide.any():
             gaps = np.flatnonzero(np.diff(np.concatenate(([prev] if np.isfinite(prev) else s[:1], s)))
                                   > lim.max_gap_mapped_m)
@@ -661,7 +663,7 @@ class StreamingEstimator:
 
     def _final_stamps(self, x: np.ndarray) -> np.ndarray:
         """Stamp (ns) at which each point became final: when the last wheel passed it."""
-        return np.interp(x, self._win.c[:, self._last_wheel], self._win.t.astype(float)).astype(np.int64)
+        return _interp(x, self._win.c[:, self._last_wheel], self._win.t.astype(float)).astype(np.int64)
 
     def _trim(self, x_last_m: float) -> None:
         """Keep only the mapped samples that later grid points still need."""
