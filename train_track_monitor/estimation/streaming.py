@@ -67,7 +67,7 @@ from .rows import Rows
 from .uncertainty import BandSigma
 from .config import METHODS, EstimatorConfig
 from .dkf import SteadyStateDKF
-from .fusion import DriftHighpass, fuse_rail, fusion_weights, vote_weights
+from .fusion import DriftHighpass, fuse_rail, fusion_weights, vote_weights, wheel_sum
 from ..model.sensor import AccelLowpass
 from ..model.statespace import DiscreteModel
 from ..model.vehicle import Vehicle
@@ -183,13 +183,17 @@ class StreamingEstimator:
         self.settle_s = fast_transient_s(self.filter)
         self.sigma_r = self.filter.sigma_p / self.kH
         self._w = fusion_weights(self.sigma_r)        # 1/σ² (fusion.py)
-        # the rails fused as one stack (rails × wheels: wheels, 1/σ², σ), or one by one where their
+        # the rails fused as one stack (rails × wheels: wheels, 1/σ², σ; and where every wheel votes,
+        # Σ w_j and the fused σ, the same sums as fuse_rail's at each point), or one by one where their
         # wheel counts differ
         groups = [("left", "right")] if len(self.left) == len(self.right) else [("left",), ("right",)]
         self._rails = []
         for names in groups:
             cols = np.array([self.left if rail == "left" else self.right for rail in names])
-            self._rails.append((names, cols.reshape(-1), self._w[cols], self.sigma_r[cols]))
+            w, sigma_r = self._w[cols], self.sigma_r[cols]
+            one = np.ones((1,) + w.shape, bool)
+            self._rails.append((names, cols.reshape(-1), w, sigma_r, wheel_sum(w),
+                                fuse_rail(np.zeros(one.shape), one, sigma_r, w)[1]))
         self._odom: list[tuple[int, float, float]] = []
         self._frame_ns: int | None = None
         self._s_max: float | None = None             # furthest leading chainage mapped (reversing check)
@@ -240,6 +244,7 @@ class StreamingEstimator:
             self.health.restart()                        # the filter's restart is not a profile step
         self._vw_last: dict[str, tuple] = {}             # the fusion weights of the last point, per rail:
         #                                                  normalised, and as given
+        self._vw_is_w: dict[str, bool] = {}              # … and whether they were w (every wheel voted)
         self._offset: dict[str, float] = {}
         self._dkf_t = np.zeros(0, np.int64)          # stamps of samples inside the filter's block buffer
         self._dkf_v = np.zeros((0, 2 * n_wheels), bool)   # measured, then saturated (intake.Segment), per wheel
@@ -553,19 +558,28 @@ class StreamingEstimator:
             fw = self.health.fusion_weights(x, r, measured, final_ns)
             if not fw.all():                             # (weights are 0 or 1)
                 measured = measured & (fw > 0)
+        every = bool(measured.all())                     # every wheel votes at every point (the usual case)
         fused, wheels = {}, {}
-        for names, cols, w, sigma_r in self._rails:          # points × rails × wheels
+        for names, cols, w, sigma_r, w_sum, sigma_all in self._rails:   # points × rails × wheels
             shape = (x.size, len(names), w.shape[1])
-            r_rails, m_rails = r[:, cols].reshape(shape), measured[:, cols].reshape(shape)
-            vw = vote_weights(m_rails, w)
-            mean, sigma = fuse_rail(r_rails, m_rails, sigma_r, w, vw)
+            r_rails = r[:, cols].reshape(shape)
+            if every:                                    # the vote weights are w at each point: fuse_rail's
+                mean = wheel_sum(r_rails * w) / w_sum    # sums on one row (r̂ = Σ w_j r_j / Σ w_j), σ̂ made once
+                sigma = np.repeat(sigma_all, x.size, axis=0) if self.band_sigma is None else None
+                vw = np.broadcast_to(w, shape)
+            else:
+                m_rails = measured[:, cols].reshape(shape)
+                vw = vote_weights(m_rails, w)
+                mean, sigma = fuse_rail(r_rails, m_rails, sigma_r, w, vw)
             for i, rail in enumerate(names):
                 wheels[rail] = r_rails[:, i]
-                fused[rail] = (mean[:, i] + self._level_offset(rail, r_rails[:, i], vw[:, i]), sigma[:, i], vw[:, i])
+                fused[rail] = (mean[:, i] + self._level_offset(rail, r_rails[:, i], vw[:, i], every),
+                               None if sigma is None else sigma[:, i], vw[:, i])
         left, right = self._drift.apply(fused["left"][0], fused["right"][0])
         if self.band_sigma is not None:                  # σ in the scored band (uncertainty.py), both rails
             sl, sr = self.band_sigma.sigma_rails(("left", "right"), [wheels["left"], wheels["right"]],
-                                                 [fused["left"][2], fused["right"][2]], [left, right])
+                                                 [fused["left"][2], fused["right"][2]], [left, right],
+                                                 same_rows=every)
             fused = {"left": (left, sl), "right": (right, sr)}
         valid = x >= self._settled_x
         if sat is not None:
@@ -584,7 +598,16 @@ class StreamingEstimator:
         self._trim(x[-1])
         return [blk]
 
-    def _level_offset(self, rail: str, r: np.ndarray, vw: np.ndarray) -> np.ndarray:
+    def _level_offset(self, rail: str, r: np.ndarray, vw: np.ndarray, every: bool = False) -> np.ndarray:
+        """``_level_change``, where ``every``: vw is w at every point; when it was at the last point too,
+        nothing changes (no comparison needed)."""
+        if every and self._vw_is_w.get(rail, False):
+            return self._offset.get(rail, 0.0)
+        off = self._level_change(rail, r, vw)
+        self._vw_is_w[rail] = every
+        return off
+
+    def _level_change(self, rail: str, r: np.ndarray, vw: np.ndarray) -> np.ndarray:
         """Keep the fused profile continuous where a rail's fusion weights change (a channel that
         dies or is judged suspect leaves, or comes back).
 

@@ -71,40 +71,19 @@ _TINY = 1e-300
 
 class _Filter:
     """scipy's sosfilt along the points of rows, in place: x signals × points, z signals × sections × 2
-    (C-contiguous float64). A block longer than ``max_n`` goes to scipy's compiled kernel itself
-    (iir.kernel: bit for bit ``sosfilt``, without its argument handling, ≈ 50 µs a call); a shorter one,
-    as the node emits (≈ 10 points), is one product [y, z'] = [z, x] Mₙ with Mₙ the kernel's responses
-    to each state and input impulse, made once per n (equal to the kernel to round-off)."""
+    (C-contiguous float64): scipy's compiled kernel itself (iir.kernel: bit for bit ``sosfilt``, without
+    its argument handling), so σ is the same however the points come (the node's ≈ 10-point blocks
+    or estimate's long ones); 1.6 µs for 10 signals of 10 points (a product with the block's impulse
+    responses, which this replaced: 3.7 µs, and 1e-15 apart from the kernel)."""
 
-    def __init__(self, sos: np.ndarray, max_n: int = 64):
+    def __init__(self, sos: np.ndarray):
         self.sos = np.ascontiguousarray(sos, dtype=float)
         self.m = 2 * self.sos.shape[0]
-        self.max_n = max_n
-        self._M: dict[int, np.ndarray] = {}
 
     def __call__(self, x: np.ndarray, z: np.ndarray) -> None:
         """x (…, points), z (…, sections, 2): any leading shape (a stack of signals), C-contiguous."""
         n = x.shape[-1]
-        if n > self.max_n:
-            signal.kernel()(self.sos, x.reshape(-1, n), z.reshape(-1, self.m // 2, 2))   # (views: in place)
-            return
-        M = self._M.get(n)
-        if M is None:
-            M = self._M[n] = self._responses(n)
-        # a stack is one product per 2-D slice (numpy's batched matmul): the same as each slice alone
-        out = np.concatenate([z.reshape(x.shape[:-1] + (self.m,)), x], axis=-1) @ M
-        x[:] = out[..., :n]
-        z[:] = out[..., n:].reshape(z.shape)
-
-    def _responses(self, n: int) -> np.ndarray:
-        m = self.m
-        x = np.zeros((m + n, n))
-        x[m:] = np.eye(n)                                   # input impulses
-        z = np.zeros((m + n, m))
-        z[:m] = np.eye(m)                                   # state impulses
-        z = z.reshape(m + n, m // 2, 2)
-        signal.kernel()(self.sos, x, z)
-        return np.concatenate([x, z.reshape(m + n, m)], axis=1)
+        signal.kernel()(self.sos, x.reshape(-1, n), z.reshape(-1, self.m // 2, 2))   # (views: in place)
 
 
 @dataclass
@@ -128,12 +107,11 @@ class UncertaintyConfig:
 class _Mean:
     """Means along the chainage of rows of signals, row i over ``n_points[i]`` points: the plain
     mean of what has come for its first n points after a reset, an exponential mean (weight
-    a = 1/n) after, y_j = a x_j + (1 − a) y_{j−1}; state kept between blocks. A block longer than
-    ``max_n`` runs scipy's sosfilt kernel on that one section (lfilter([a], [1, a − 1])); a
-    shorter one, as the node emits, is one product with the block's impulse responses,
-    T_ij = a (1 − a)^(j−i) (j ≥ i) and (1 − a)^(j+1) for the last mean, made once per n."""
+    a = 1/n) after, y_j = a x_j + (1 − a) y_{j−1}; state kept between blocks. The exponential mean
+    is scipy's sosfilt kernel on that one section (lfilter([a], [1, a − 1])), one call per run of
+    rows of one weight: the same however the points come (``_Filter``)."""
 
-    def __init__(self, n_points: list[float], max_n: int = 64):
+    def __init__(self, n_points: list[float]):
         self.a = np.minimum(1.0, 1.0 / np.asarray(n_points, float))
         self.n0 = np.ceil(1.0 / self.a).astype(int)
         self._grown = int(self.n0.max())                   # points after which every row is exponential
@@ -141,9 +119,8 @@ class _Mean:
         self._sos = [np.array([[a, 0.0, 0.0, 1.0, -(1.0 - a), 0.0]]) for a in self.a]
         # runs of consecutive rows of one weight: one kernel call each (the kernel runs row by row)
         edges = [0] + [i for i in range(1, self.a.size) if self.a[i] != self.a[i - 1]] + [self.a.size]
-        self._runs = list(zip(edges[:-1], edges[1:]))
-        self.max_n = max_n
-        self._T: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._runs = [(lo, hi, self._sos[lo]) for lo, hi in zip(edges[:-1], edges[1:])]
+        self._c = 1.0 - self.a
 
     def __call__(self, v: np.ndarray) -> np.ndarray:
         """v (rows × points), C-contiguous, is overwritten with its means and returned."""
@@ -151,12 +128,12 @@ class _Mean:
         if self.k < self._grown:                          # a row still in its growing window
             for i in range(self.a.size):
                 self._row(i, v[i:i + 1])
-        elif n > self.max_n:
-            for lo, hi in self._runs:
-                self._ema(lo, v[lo:hi])
         else:
-            T, P = self._T.get(n) or self._responses(n)
-            v[:] = (v[:, None, :] @ T)[:, 0, :] + self.m[:, None] * P
+            z = np.zeros((self.a.size, 1, 2))
+            z[:, 0, 0] = self._c * self.m                 # the section's state after the last mean: (1 − a) m
+            kernel = signal.kernel()
+            for lo, hi, sos in self._runs:
+                kernel(sos, v[lo:hi], z[lo:hi])
         self.m, self.k = v[:, -1].copy(), self.k + n
         return v
 
@@ -177,13 +154,6 @@ class _Mean:
         z[:, 0, 0] = (1.0 - self.a[i]) * self.m[i:i + v.shape[0]]
         signal.kernel()(self._sos[i], v, z)
 
-    def _responses(self, n: int) -> tuple[np.ndarray, np.ndarray]:
-        d = np.arange(n)[None, :] - np.arange(n)[:, None]  # j − i
-        c = (1.0 - self.a)[:, None, None]
-        T = np.where(d >= 0, self.a[:, None, None] * c ** np.maximum(d, 0), 0.0)
-        P = (1.0 - self.a)[:, None] ** np.arange(1, n + 1)[None, :]
-        self._T[n] = (T, P)
-        return T, P
 
 
 class _History:
@@ -261,15 +231,18 @@ class BandSigma:
         return self.sigma_rails((rail,), [r], [weights], [published])[0]
 
     def sigma_rails(self, rails: tuple[str, ...], r: list[np.ndarray], weights: list[np.ndarray],
-                    published: list[np.ndarray]) -> list[np.ndarray]:
+                    published: list[np.ndarray], same_rows: bool = False) -> list[np.ndarray]:
         """``sigma`` of several rails' blocks of the same points at once (one stack of signals:
-        each rail's σ as ``sigma`` gives it; the rails always come together, their state is one)."""
+        each rail's σ as ``sigma`` gives it; the rails always come together, their state is one).
+        ``same_rows``: each rail's weights are the same at every point (the fusion's usual case: the
+        normalised weights made from its first row, the same numbers)."""
         n = published[0].size
         if not n:
             return [np.zeros(0) for _ in rails]
         nw = r[0].shape[1]
         if len(rails) > 1 and any(x.shape[1] != nw for x in r):   # rails of unequal wheel counts: one by one
-            return [self.sigma_rails((rl,), [x], [w], [p])[0] for rl, x, w, p in zip(rails, r, weights, published)]
+            return [self.sigma_rails((rl,), [x], [w], [p], same_rows)[0]
+                    for rl, x, w, p in zip(rails, r, weights, published)]
         R = len(rails)
         work = np.empty((R, nw + 1, n))                  # rails × signals × points: the kernel's layout, in place
         for i in range(R):
@@ -280,7 +253,7 @@ class BandSigma:
             st = self._state[rails] = self._start(work[:, :, 0].copy())
         self.band(work, st["z"])                                                # b_j = BP(r_j), BP(p)
         b, bp = work[:, :nw], work[:, nw]
-        W = np.array(weights, dtype=float)                                      # rails × points × wheels
+        W = np.array([w[:1] for w in weights] if same_rows else weights, dtype=float)   # rails × points × wheels
         wn = W.transpose(0, 2, 1) / wheel_sum(W)[:, None, :]
         bbar = (wn * b).sum(axis=1)                                                     # b̄ = Σ ŵ_j b_j
         g = bbar - bp                       # = BP(u) while the weights stay, and the switch's transient
