@@ -13,7 +13,8 @@ conditioner, the DKF, mapping, the grid, the wheels' interpolation, fusion, heal
 high-pass. ``streaming s`` is everything but the other helpers' modules (the chainage fusion, the
 detector, the quality index, the saturation guard, the sensor health): the streaming core's own
 cost with σ and the odometry gate (estimation/streaming, intake, dkf, fusion, uncertainty, rows,
-model/statespace). ``--alone``: those others switched off instead (the chainage fusion, detection,
+model/statespace); ``health s`` the sensor health's own (estimation/health), and ``s.+h. CPU-s/h``
+the two together per hour of data (the streaming core's owner's files). ``--alone``: those others switched off instead (the chainage fusion, detection,
 the quality index, σ). Reading the bag and building the model are not timed.
 
 ``--node``: fed as ``estimator_node`` feeds it instead: each odometry message alone as it comes
@@ -126,6 +127,8 @@ def run_once(bag: str, block: int, out_npz: str | None = None, alone: bool = Fal
     foreign = {"other": 0.0}
     _wrap_classes([(ChainageFusion, None), (DefectDetector, None), (QualityIndex, None), (SaturationGuard, None),
                    (SensorHealth, None)], foreign)
+    health = {"other": 0.0}
+    _wrap_classes([(SensorHealth, None)], health)
     rec = load_recording(bag)
     cfg = load_params(None)
     if alone:
@@ -150,7 +153,7 @@ def run_once(bag: str, block: int, out_npz: str | None = None, alone: bool = Fal
                  valid=p.valid_mask, stamps=p.final_stamp_ns,
                  defects=json.dumps(defects, sort_keys=True, default=float))
     return {"block": block, "total_s": total, "other_s": acc["other"], "core_s": total - acc["other"],
-            "streaming_s": total - foreign["other"],
+            "streaming_s": total - foreign["other"], "health_s": health["other"],
             "data_s": data_s, "calls": calls[0]}
 
 
@@ -172,8 +175,25 @@ def _compare(a: str, b: str) -> str:
         d = np.abs(A[k].astype(float) - B[k].astype(float))
         lines.append(f"{k}: max |d| {d.max() if d.size else 0.0:.3g}")
     lines.append(f"valid: {'same' if np.array_equal(A['valid'], B['valid']) else 'DIFFERENT'}")
-    lines.append(f"defects: {'same' if str(A['defects']) == str(B['defects']) else 'DIFFERENT'}")
+    lines.append(f"defects: {_compare_defects(json.loads(str(A['defects'])), json.loads(str(B['defects'])))}")
     return ", ".join(lines)
+
+
+def _compare_defects(a: list[dict], b: list[dict]) -> str:
+    """'same', or the largest relative difference of their numbers where only numbers differ."""
+    if a == b:
+        return "same"
+    if len(a) != len(b) or any(set(x) != set(y) for x, y in zip(a, b)):
+        return "DIFFERENT"
+    rel = 0.0
+    for x, y in zip(a, b):
+        for k in x:
+            if x[k] == y[k]:
+                continue
+            if not all(isinstance(v, (int, float)) for v in (x[k], y[k])):
+                return "DIFFERENT"
+            rel = max(rel, abs(x[k] - y[k]) / max(abs(x[k]), abs(y[k])))
+    return f"numbers only, max relative |d| {rel:.2g}"
 
 
 def main() -> None:
@@ -197,7 +217,8 @@ def main() -> None:
           ("; chainage fusion, detection, quality, σ off" if a.alone else "") +
           ("; fed as the node feeds it" if a.node else ""))
     print(f"{'side':4} {'block':>5} {'calls':>6} {'total s':>8} {'other s':>8} {'core s':>8} "
-          f"{'core ms/s data':>14} {'core us/call':>12} {'streaming s':>11} {'s. CPU-s/h':>10} {'s. us/call':>10}")
+          f"{'core ms/s data':>14} {'core us/call':>12} {'streaming s':>11} {'s. CPU-s/h':>10} {'s. us/call':>10} "
+          f"{'health s':>8} {'s.+h. CPU-s/h':>13}")
     for block in (int(b) for b in a.blocks.split(",")):
         res = {s: [] for s, _ in sides}
         for r in range(a.repeat):
@@ -206,19 +227,24 @@ def main() -> None:
                 res[s].append(_child(pp, a.bag, block, npz, a.alone, a.node))
         for s, _ in sides:
             med = {k: float(np.median([x[k] for x in res[s]])) for k in ("total_s", "other_s", "core_s",
-                                                                         "streaming_s")}
+                                                                         "streaming_s", "health_s")}
+            own = float(np.median([x["streaming_s"] + x["health_s"] for x in res[s]]))
             x = res[s][0]
             print(f"{s:4} {block:5d} {x['calls']:6d} {med['total_s']:8.3f} {med['other_s']:8.3f} "
                   f"{med['core_s']:8.3f} {1e3 * med['core_s'] / x['data_s']:14.2f} "
                   f"{1e6 * med['core_s'] / x['calls']:12.1f} {med['streaming_s']:11.3f} "
-                  f"{3600 * med['streaming_s'] / x['data_s']:10.2f} {1e6 * med['streaming_s'] / x['calls']:10.1f}")
+                  f"{3600 * med['streaming_s'] / x['data_s']:10.2f} {1e6 * med['streaming_s'] / x['calls']:10.1f} "
+                  f"{med['health_s']:8.3f} {3600 * own / x['data_s']:13.2f}")
         if a.vs:
             ratios = [b["core_s"] / m["core_s"] for m, b in zip(res["A"], res["B"])]
             tot = [b["total_s"] / m["total_s"] for m, b in zip(res["A"], res["B"])]
             own = [b["streaming_s"] / m["streaming_s"] for m, b in zip(res["A"], res["B"])]
+            sh = [(b["streaming_s"] + b["health_s"]) / (m["streaming_s"] + m["health_s"])
+                  for m, b in zip(res["A"], res["B"])]
             print(f"     block {block}: core B/A median {np.median(ratios):.2f}x "
                   f"(runs {', '.join(f'{q:.2f}' for q in ratios)}); streaming B/A {np.median(own):.2f}x "
-                  f"(runs {', '.join(f'{q:.2f}' for q in own)}); total B/A {np.median(tot):.2f}x")
+                  f"(runs {', '.join(f'{q:.2f}' for q in own)}); streaming + health B/A {np.median(sh):.2f}x "
+                  f"(runs {', '.join(f'{q:.2f}' for q in sh)}); total B/A {np.median(tot):.2f}x")
             if a.check:
                 print(f"     block {block}: A vs B: "
                       + _compare(*(f"/tmp/core_speed_{os.getpid()}_{s}_{block}.npz" for s in "AB")))

@@ -89,6 +89,7 @@ class SensorHealth:
         self.dx = dx_m
         self.clip_level = self.cfg.clip_fraction * saturation_mps2
         self.weight = np.ones(n)
+        self._all_in = True                          # every weight 1 (no channel left out)
         self.suspect = np.zeros(n, bool)
         self.faulty = np.zeros(n, bool)              # suspect for a reason other than its sensitivity
         self.reasons: list[str] = [""] * n
@@ -173,17 +174,28 @@ class SensorHealth:
         A point's weights are the decisions made before its segment started. ``final_ns``: the
         stamp at which each point became final; a segment closes with the raw samples up to its
         successor's first (without: with every sample given so far)."""
+        m = self.fusion_mask(x_m, r, valid, final_ns)
+        return np.ones_like(r) if m is None else m.astype(r.dtype)
+
+    def fusion_mask(self, x_m: np.ndarray, r: np.ndarray, valid: np.ndarray,
+                    final_ns: np.ndarray | None = None) -> np.ndarray | None:
+        """``fusion_weights`` > 0 (points × wheels), or None where every weight is 1 (the usual block:
+        nothing to make)."""
         if not self.cfg.enabled or not x_m.size:
-            return np.ones_like(r)
-        first, last = (round(float(v) / self.dx) // self.seg_pts for v in (x_m[0], x_m[-1]))
+            return None
+        first, last = round(float(x_m[0]) / self.dx) // self.seg_pts, round(float(x_m[-1]) / self.dx) // self.seg_pts
         if first == last:                                # one segment (x increasing: the grid's points)
             if self._seg_index is not None and first != self._seg_index:
                 self._close_segment(None if final_ns is None else int(final_ns[0]))
             self._seg_index = first
             self._learn(r, valid)
-            out = np.empty_like(r)
-            out[:] = self.weight
-            return out
+            return None if self._all_in else np.broadcast_to(self.weight > 0, r.shape)
+        out = self._weights_by_segment(x_m, r, valid, final_ns)
+        return None if out.all() else out > 0
+
+    def _weights_by_segment(self, x_m: np.ndarray, r: np.ndarray, valid: np.ndarray,
+                            final_ns: np.ndarray | None) -> np.ndarray:
+        """``fusion_weights`` of points across segment boundaries, closing each segment in turn."""
         out = np.ones_like(r)
         seg = np.round(x_m / self.dx).astype(np.int64) // self.seg_pts
         cuts = np.flatnonzero(seg[1:] != seg[:-1]) + 1
@@ -384,6 +396,7 @@ class SensorHealth:
         for cols in self.rail_cols.values():           # a rail whose every wheel is suspect: all vote
             if not self.weight[cols].any():
                 self.weight[cols] = 1.0
+        self._all_in = bool(self.weight.all())
 
 
 def _median_rows(a: np.ndarray) -> np.ndarray:

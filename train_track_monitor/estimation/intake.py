@@ -299,7 +299,7 @@ class SampleIntake:
         first = t[0] - (self.last_ns if self.last_ns is not None else t[0] - round(self.dt_ns))
         self.count.accepted += t.size
         last_ns, self.last_ns = self.last_ns, int(t[-1])
-        if first <= 1.5 * self.dt_ns and (t.size == 1 or np.diff(t).max() <= 1.5 * self.dt_ns):
+        if first <= 1.5 * self.dt_ns and (t.size == 1 or (t[1:] - t[:-1]).max() <= 1.5 * self.dt_ns):   # (np.diff)
             return t, a                                 # no hole (the usual block)
         full_t = np.concatenate([[last_ns if last_ns is not None else t[0] - round(self.dt_ns)], t])
         d = np.diff(full_t)
@@ -498,7 +498,7 @@ class GapRepair:
         # segments: cut where the dead set changes or the stamps jump (a hole)
         prev_t = self._last_t
         step0 = t[0] - prev_t if prev_t is not None else round(self.dt_ns)
-        steps = np.diff(t)
+        steps = t[1:] - t[:-1]                          # (np.diff, without its wrapper's cost)
         out = []
         if dead is None and not self.dead.any() and 0 < step0 <= 1.5 * self.dt_ns and \
                 (hold == 1 or (steps.min() > 0 and steps.max() <= 1.5 * self.dt_ns)):

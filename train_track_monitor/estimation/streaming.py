@@ -555,9 +555,9 @@ class StreamingEstimator:
         r, measured, sat = self._wheels_at(x, saturated=bool(self._win.v[:, n:].any() or self.guard.stretches))
         final_ns = self._final_stamps(x)
         if self.health is not None:                      # a suspect channel's wheel leaves its rail's fusion
-            fw = self.health.fusion_weights(x, r, measured, final_ns)
-            if not fw.all():                             # (weights are 0 or 1)
-                measured = measured & (fw > 0)
+            fw = self.health.fusion_mask(x, r, measured, final_ns)
+            if fw is not None:                           # (None: every weight 1)
+                measured = measured & fw
         every = bool(measured.all())                     # every wheel votes at every point (the usual case)
         fused, wheels = {}, {}
         for names, cols, w, sigma_r, w_sum, sigma_all in self._rails:   # points × rails × wheels
