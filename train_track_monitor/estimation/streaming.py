@@ -566,7 +566,7 @@ class StreamingEstimator:
             if every:                                    # the vote weights are w at each point: fuse_rail's
                 mean = wheel_sum(r_rails * w) / w_sum    # sums on one row (r̂ = Σ w_j r_j / Σ w_j), σ̂ made once
                 sigma = np.repeat(sigma_all, x.size, axis=0) if self.band_sigma is None else None
-                vw = np.broadcast_to(w, shape)
+                vw = w[None]                             # (one row for every point)
             else:
                 m_rails = measured[:, cols].reshape(shape)
                 vw = vote_weights(m_rails, w)
@@ -594,15 +594,17 @@ class StreamingEstimator:
         if self.quality is not None:
             blk.quality = self.quality.add(x, blk.left_m, blk.right_m)
         self._add_bounds(blk)
-        self._next_i = int(round(x[-1] / self.cfg.dx_m)) + 1
+        self._next_i = int(round(float(x[-1]) / self.cfg.dx_m)) + 1
         self._trim(x[-1])
         return [blk]
 
     def _level_offset(self, rail: str, r: np.ndarray, vw: np.ndarray, every: bool = False) -> np.ndarray:
-        """``_level_change``, where ``every``: vw is w at every point; when it was at the last point too,
-        nothing changes (no comparison needed)."""
-        if every and self._vw_is_w.get(rail, False):
-            return self._offset.get(rail, 0.0)
+        """``_level_change``, where ``every``: vw (one row) is w at every point; when it was at the last
+        point too, nothing changes (no comparison needed)."""
+        if every:
+            if self._vw_is_w.get(rail, False):
+                return self._offset.get(rail, 0.0)
+            vw = np.broadcast_to(vw, r.shape)
         off = self._level_change(rail, r, vw)
         self._vw_is_w[rail] = every
         return off
