@@ -207,6 +207,7 @@ class BandSigma:
                                           fs=1.0 / dx_m, output="sos"))
         self._zi = signal.sosfilt_zi(self.band.sos)                                  # sections × 2, a unit step's
         self.rail_cols = rail_cols
+        self._rows: dict[bytes, tuple] = {}          # sigma_rails' same_rows: the weights' forms by their bytes
         self.reset()
 
     def reset(self) -> None:
@@ -253,8 +254,20 @@ class BandSigma:
             st = self._state[rails] = self._start(work[:, :, 0].copy())
         self.band(work, st["z"])                                                # b_j = BP(r_j), BP(p)
         b, bp = work[:, :nw], work[:, nw]
-        W = np.array([w[:1] for w in weights] if same_rows else weights, dtype=float)   # rails × points × wheels
-        wn = W.transpose(0, 2, 1) / wheel_sum(W)[:, None, :]
+        if same_rows:                    # one row of weights a rail: its normalised weights made once for it
+            key = b"".join(np.asarray(w[:1], float).tobytes() for w in weights)
+            made = self._rows.get(key)
+            if made is None:
+                if len(self._rows) > 16:
+                    self._rows.clear()
+                W = np.array([w[:1] for w in weights], dtype=float)                 # rails × 1 × wheels
+                wn = W.transpose(0, 2, 1) / wheel_sum(W)[:, None, :]
+                made = self._rows[key] = (W, wn, bool(W.all()), (wn * wn).sum(axis=1))
+            W, wn, all_in, wn2 = made
+        else:
+            W = np.array(weights, dtype=float)                                      # rails × points × wheels
+            wn = W.transpose(0, 2, 1) / wheel_sum(W)[:, None, :]
+            all_in, wn2 = bool(W.all()), None
         bbar = (wn * b).sum(axis=1)                                                     # b̄ = Σ ŵ_j b_j
         g = bbar - bp                       # = BP(u) while the weights stay, and the switch's transient
         q = np.empty((3, R, n))                                 # g², g′², s² Σ ŵ_j² (× rails × points)
@@ -264,9 +277,9 @@ class BandSigma:
         q[1] *= q[1] / self.dx_m ** 2
         st["g"] = g[:, -1].copy()
         d2 = (b - bbar[:, None, :]) ** 2                                                # (b_j − b̄)²
-        if W.all():                                             # every wheel in (the same sums, fewer steps)
+        if all_in:                                              # every wheel in (the same sums, fewer steps)
             s2 = d2.sum(axis=1) / max(nw - 1, 1)                                        # s²
-            q[2] = s2 * (wn * wn).sum(axis=1)
+            q[2] = s2 * ((wn * wn).sum(axis=1) if wn2 is None else wn2)
         else:
             use = W.transpose(0, 2, 1) > 0
             s2 = (d2 * use).sum(axis=1) / np.maximum(use.sum(axis=1) - 1, 1)
