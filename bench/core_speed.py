@@ -14,8 +14,9 @@ high-pass. ``streaming s`` is everything but the other helpers' modules (the cha
 detector, the quality index, the saturation guard, the sensor health): the streaming core's own
 cost with σ and the odometry gate (estimation/streaming, intake, dkf, fusion, uncertainty, rows,
 model/statespace); ``health s`` the sensor health's own (estimation/health), and ``s.+h. CPU-s/h``
-the two together per hour of data (the streaming core's owner's files). ``--alone``: those others switched off instead (the chainage fusion, detection,
-the quality index, σ). Reading the bag and building the model are not timed.
+the two together per hour of data (the streaming core's owner's files). ``--alone``: those others
+switched off instead (the chainage fusion, detection, the quality index, σ). Reading the bag and
+building the model are not timed.
 
 ``--node``: fed as ``estimator_node`` feeds it instead: each odometry message alone as it comes
 (the gate's ``check``, then ``add_odometry``, which maps and emits what waited for it; timed as core),

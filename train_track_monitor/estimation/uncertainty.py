@@ -155,7 +155,6 @@ class _Mean:
         signal.kernel()(self._sos[i], v, z)
 
 
-
 class _History:
     """The spread term of σ (one column per rail) of the points within ``history_m`` behind the
     newest, for defects found late. Rows go into a preallocated array and, while the chainage
