@@ -1,8 +1,10 @@
 """Benchmark: the streaming defect detector's own cost per second of data (issue 15).
 
-    python bench/detection_speed.py BAG [--track YAML] [--repeat 5] [--inputs FILE] [--vs PYTHONPATH] [--check]
+    python bench/detection_speed.py BAG [--track YAML] [--block N] [--repeat 5] [--inputs FILE] [--vs PYTHONPATH]
+                                        [--check]
 
-Feeds the bag to the streaming estimator as ``estimate`` does (``feed_recording``) once, recording
+Feeds the bag to the streaming estimator as ``estimate`` does (``feed_recording``, ``--block`` samples
+a call: 10 000 as the offline command, 50 as the node's calls) once, recording
 every call the estimator makes to its ``DefectDetector`` (construction, ``add`` with the fused
 profile's points, ``finish``); ``--inputs FILE`` keeps that record (pickle) and reuses it when it
 exists. Then replays the record into fresh detectors, ``--repeat`` times after one untimed warm-up
@@ -32,7 +34,7 @@ limit_blas_threads()            # one BLAS thread, as the commands and nodes run
 import numpy as np
 
 
-def record(bag: str, track: str | None) -> dict:
+def record(bag: str, track: str | None, block: int) -> dict:
     """The bag fed through the estimator once; the calls into its detector(s), in order."""
     from train_track_monitor.detection.defects import DefectDetector
     from train_track_monitor.estimation.setup import build_estimator, load_params
@@ -59,7 +61,7 @@ def record(bag: str, track: str | None) -> dict:
     try:
         rec = load_recording(bag)
         _, est, _ = build_estimator(None, default_modes(track), rec.fs_Hz, load_params(None), track=track)
-        feed_recording(rec, est)                   # its end: est.finish()
+        feed_recording(rec, est, block=block)      # its end: est.finish()
     finally:
         DefectDetector.__init__, DefectDetector.add, DefectDetector.finish = init, add, finish
     return {"calls": calls, "data_s": rec.stamps_ns.size / rec.fs_Hz}
@@ -115,6 +117,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("bag")
     ap.add_argument("--track", default=None, help="track YAML (as estimate's --track)")
+    ap.add_argument("--block", type=int, default=10_000, help="samples a call of the estimator (recording only)")
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--inputs", default=None, help="the detector's recorded inputs (made when missing)")
     ap.add_argument("--vs", default=None, help="PYTHONPATH of the package to compare with (B)")
@@ -127,7 +130,7 @@ def main() -> None:
     inputs = a.inputs or f"/tmp/detection_speed_{os.getpid()}.pkl"
     if not Path(inputs).exists():
         with open(inputs, "wb") as f:
-            pickle.dump(record(a.bag, a.track), f)
+            pickle.dump(record(a.bag, a.track, a.block), f)
     mine = os.environ.get("PYTHONPATH", str(Path(__file__).resolve().parents[1]))
     sides = [("A", mine)] + ([("B", a.vs)] if a.vs else [])
     print(f"bag {a.bag}; A = {mine}" + (f", B = {a.vs}" if a.vs else ""))

@@ -266,8 +266,8 @@ class _Bank:
     def correlate(self, zb: np.ndarray) -> np.ndarray:
         """Correlation of zb with every template, 'same' alignment: (templates, samples) for
         one profile, (profiles, templates, samples) for rows of profiles of one length. One
-        forward FFT per profile, the templates' spectra cached per FFT length, every row and
-        template in one inverse FFT; a bank of one short template (the unresolved squat,
+        forward FFT per profile, the templates' spectra cached per FFT length, every template
+        of a row in one inverse FFT; a bank of one short template (the unresolved squat,
         7 taps at 1 kHz) directly."""
         rows = np.atleast_2d(zb)
         n = rows.shape[-1]
@@ -281,11 +281,12 @@ class _Bank:
             # correlation = convolution with the reversed template
             spec = np.array([np.fft.rfft(t.g[::-1], nfft) for t in self.templates])
             self._spec[nfft] = spec
-        full = np.fft.irfft(np.fft.rfft(rows, nfft, axis=-1)[:, None, :] * spec[None], nfft, axis=-1)
         out = np.empty((rows.shape[0], len(self.templates), n))
-        for k, t in enumerate(self.templates):
-            h = t.g.size // 2
-            out[:, k] = full[:, k, h:h + n]
+        for q, r in enumerate(rows):       # a row at a time: two rows' spectra at once took 1.8x as long
+            full = np.fft.irfft(np.fft.rfft(r, nfft)[None, :] * spec, nfft, axis=-1)
+            for k, t in enumerate(self.templates):
+                h = t.g.size // 2
+                out[q, k] = full[k, h:h + n]
         return out if zb.ndim > 1 else out[0]
 
 
@@ -538,7 +539,8 @@ class DefectDetector:
         limit = c.screen_factor * c.threshold
         # each rail and filter's best score: |c| / σ rounds monotonically, so the largest |c|
         # gives the largest score, to the last bit
-        up = np.abs(span).max(axis=-1) / sigma[..., 0] >= limit
+        # (max |c| as the larger of max c and −min c: no |c| array; the same value)
+        up = np.maximum(span.max(axis=-1), -span.min(axis=-1)) / sigma[..., 0] >= limit
         hit = up[:, ~f.squat].any(axis=1)
         check = ~hit & up[:, f.squat].any(axis=1)                   # squats alone: their depths decide
         if check.any():
@@ -620,7 +622,18 @@ class DefectDetector:
         Δ(c²/E) / 2σ² with σ² the whitened window's robust variance). Returns (template,
         centre index, explained energy, confidence, other kind). One matrix product per
         kind: the whitened templates (rows, ``_whitened_bank``) against the window's
-        samples around i (``cache`` keeps them for the window)."""
+        samples around i (``cache`` keeps them for the window, and each search's result: a
+        candidate left as a misfit can send the pursuit to the same centre of the same
+        whitened window again)."""
+        done = cache.setdefault("searched", {})            # i: (zw, var, result); w is the cache's
+        if i in done and done[i][0] is zw and done[i][1] == var:
+            return done[i][2]
+        r = done[i] = (zw, var, self._gls_search(bank, zw, w, i, var, cache))
+        return r[2]
+
+    def _gls_search(self, bank: _Bank, zw: np.ndarray, w: np.ndarray, i: int, var: float, cache: dict
+                    ) -> tuple[_Template, int, float, float, str | None]:
+        """``_refine_ar``'s search itself."""
         best: dict[str, tuple[float, float, int]] = {}
         for kind, lengths, G, E, reach in self._whitened_bank(bank, w, cache):
             h, s = G.shape[1] // 2, int(reach.max())
@@ -1170,8 +1183,10 @@ def _median_rows(a: np.ndarray, scratch: bool = False) -> np.ndarray:
 
 def _mad_rows(a: np.ndarray) -> np.ndarray:
     """MAD along the last axis, keepdims: ``_median_rows(np.abs(a - _median_rows(a)))``, the
-    deviations made and partitioned in one scratch array."""
-    d = a - _median_rows(a)
+    deviations made from the median's own contiguous, partitioned copy (a median does not
+    depend on the order: the same values to the last bit) and partitioned in one scratch array."""
+    p = np.array(a, order="C")
+    d = p - _median_rows(p, scratch=True)
     np.abs(d, out=d)
     return _median_rows(d, scratch=True)
 

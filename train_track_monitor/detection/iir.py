@@ -23,6 +23,8 @@ the simulator import it where they run).
 """
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 _KERNEL = None
@@ -296,7 +298,7 @@ def welch(x: np.ndarray, fs: float = 1.0, nperseg: int = 256) -> tuple[np.ndarra
     x = np.asarray(x, dtype=float)
     nperseg = min(int(nperseg), x.size)
     step = nperseg - nperseg // 2
-    win = 0.5 - 0.5 * np.cos(2 * np.pi * np.arange(nperseg) / nperseg) if nperseg > 1 else np.ones(1)
+    win, energy = _hann(nperseg)
     n_seg = (x.size - nperseg) // step + 1
     segs = np.lib.stride_tricks.sliding_window_view(x, nperseg)[::step][:n_seg]
     total = np.zeros(nperseg // 2 + 1)
@@ -306,9 +308,18 @@ def welch(x: np.ndarray, fs: float = 1.0, nperseg: int = 256) -> tuple[np.ndarra
         seg = seg - seg.mean(axis=1, keepdims=True)
         spec = np.fft.rfft(seg * win, n=nperseg, axis=1)
         total += (np.conjugate(spec) * spec).real.sum(axis=0)
-    p = total / n_seg / (fs * float((win * win).sum()))
+    p = total / n_seg / (fs * energy)
     if nperseg % 2:
         p[1:] *= 2
     else:
         p[1:-1] *= 2
     return np.fft.rfftfreq(nperseg, 1.0 / fs), p
+
+
+@lru_cache(maxsize=16)
+def _hann(nperseg: int) -> tuple[np.ndarray, float]:
+    """``welch``'s periodic Hann window of nperseg (read-only) and its energy Σw², made once a
+    length: the detector's whitener takes a spectrum of every window it fits."""
+    win = 0.5 - 0.5 * np.cos(2 * np.pi * np.arange(nperseg) / nperseg) if nperseg > 1 else np.ones(1)
+    win.flags.writeable = False
+    return win, float((win * win).sum())
