@@ -349,7 +349,7 @@ class DefectDetector:
         # the farthest a defect's centre can be from one it overlaps (longest shape, a sub-sample shift)
         self._reach = max(max(t.length_m for t in self.templates), *c.joint_lengths_m, *c.weld_lengths_m) + 2 * dx_m
         self._x0: float | None = None                 # chainage of buffer index 0
-        self._buf = {"left": np.zeros(0), "right": np.zeros(0)}
+        self._buf = _Kept(0, np.zeros((2, 0)))        # the rails' profiles (left, right), appendable
         self._next_end: float | None = None           # end of the next analysis window
         self._judged_to: float | None = None          # chainage judged so far
         self._off = 0                                 # buffer samples no later window needs (dropped by add)
@@ -407,22 +407,20 @@ class DefectDetector:
             c = self.cfg
             self._judged_to = self._x0 + c.margin_m
             self._next_end = (np.floor((self._x0 + c.window_m) / c.hop_m) + 1) * c.hop_m
-        for rail, z in (("left", left_m), ("right", right_m)):
-            self._buf[rail] = np.concatenate([self._buf[rail], np.asarray(z, float)])
+        self._buf.append(np.array([left_m, right_m], float))   # no copy of what is kept (small calls)
         windows = []
         while self._x_end() >= self._next_end:
             windows.append(self._window(self._next_end, final=False))
             self._next_end += self.cfg.hop_m
         out = self._analyse(windows)
         if self._off:                                  # what no later window needs
-            for rail in self._buf:
-                self._buf[rail] = self._buf[rail][self._off:]
+            self._buf.drop_before(self._buf.g_begin + self._off)
             self._off = 0
         return out
 
     def finish(self) -> list[dict]:
         """End of data: judge what is left (to the last point)."""
-        if self._x0 is None or self._buf["left"].size < 3:
+        if self._x0 is None or self._buf.size < 3:
             return []
         return self._analyse([self._window(self._x_end(), final=True)])
 
@@ -432,12 +430,13 @@ class DefectDetector:
         return self._judged_to if self._x0 is not None else -np.inf
 
     def _x_end(self) -> float:
-        return (self._x0 + (self._buf["left"].size - self._off - 1) * self.dx if self._x0 is not None
+        return (self._x0 + (self._buf.size - self._off - 1) * self.dx if self._x0 is not None
                 else -np.inf)
 
     # ------------------------------------------------------------- analysis
     def _window(self, end_m: float, final: bool) -> tuple | None:
-        """The analysis window ending at end_m: (x, {rail: z}, lo, hi) to judge [lo, hi), or None
+        """The analysis window ending at end_m: (x, {rail: z}, lo, hi, Z) to judge [lo, hi), Z the
+        rails' rows (views of the buffer, left then right), or None
         when it judges nothing; the chainage judged so far advances to hi, and the samples no
         later window needs are marked dropped (``_off``; ``add`` drops them after its windows)."""
         c = self.cfg
@@ -449,7 +448,8 @@ class DefectDetector:
         win = None
         if hi > lo and i_end - i_start > 3 * max(t.g.size for t in self.templates):
             x = self._x0 + np.arange(i_start, i_end) * dx
-            win = (x, {r: self._buf[r][self._off + i_start:self._off + i_end] for r in self._buf}, lo, hi)
+            Z = self._buf.C[:, self._off + i_start:self._off + i_end]          # a view (rails, samples)
+            win = (x, {"left": Z[0], "right": Z[1]}, lo, hi, Z)
         self._judged_to = max(lo, hi)
         keep_from = max(0, i_end - int(round(c.window_m / dx)) + int(round(c.hop_m / dx)))
         if not final and keep_from > 0:
@@ -463,9 +463,9 @@ class DefectDetector:
         ``threshold`` there has nothing to report. (Screening several windows in one pass is no
         cheaper: the arrays outgrow the cache.)"""
         out: list[dict] = []
-        for x, zs, lo, hi in (w for w in windows if w is not None):
+        for x, zs, lo, hi, Z in (w for w in windows if w is not None):
             o0, o1 = self._gate(x, lo, hi)
-            rails = tuple(r for r, hit in zip(zs, self._stream_screen(x, zs, o0, o1)) if hit)
+            rails = tuple(r for r, hit in zip(zs, self._stream_screen(x, Z, o0, o1)) if hit)
             if not rails:
                 continue
             gate = np.zeros(x.size, bool)
@@ -506,7 +506,7 @@ class DefectDetector:
         o0, o1 = (int(k) for k in np.searchsorted(x, [a, b], side="left"))
         return o0, max(o0, o1)
 
-    def _stream_screen(self, x: np.ndarray, zs: dict, o0: int, o1: int) -> list[bool]:
+    def _stream_screen(self, x: np.ndarray, Z: np.ndarray, o0: int, o1: int) -> list[bool]:
         """Per rail, whether the window can hold a defect to fit: a bank scores at least
         ``screen_factor`` × ``threshold`` at a judged sample. Each sample is correlated once, by
         every bank's composite filters in one FFT (``_ScreenFilters``, where the window judges, not
@@ -514,13 +514,12 @@ class DefectDetector:
         window's span so far (kept per rail and filter, ``_Kept``; every sixth grid sample); only
         a window that passes is screened as it came (``_screen``) and judged, so the screen's
         approximations (truncated filters, no window edges, σ from the stream, single precision)
-        decide only which windows are looked at, with a margin. [o0, o1): the judged samples
-        near the reported centres (``_gate``)."""
+        decide only which windows are looked at, with a margin. Z: the window's rails (rows);
+        [o0, o1): the judged samples near the reported centres (``_gate``)."""
         c = self.cfg
         if o1 <= o0:
-            return [False] * len(zs)
+            return [False] * Z.shape[0]
         g0 = int(round((x[0] - self._x_first) / self.dx))          # the window's first grid index
-        Z = np.array([zs[r] for r in zs])
         if self._filters is None:
             self._filters = _ScreenFilters(self.banks, c.screen_half_m, self.dx)
         f, kept = self._filters, self._kept
@@ -1067,17 +1066,23 @@ _FAR: dict = {}
 
 
 class _Kept:
-    """The stream screen's correlations (rows, filters, samples) from grid index ``g_begin`` on,
-    in a buffer with room to append: the samples a window no longer needs are dropped by moving
-    a start, and the kept ones are moved to a new buffer only when it is full (every few
-    windows), not concatenated anew at every window."""
+    """Samples along the last axis from grid index ``g_begin`` on (the stream screen's
+    correlations: rows, filters, samples; the profiles: rails, samples), in a buffer with room
+    to append: the samples no later window needs are dropped by moving a start, and the kept
+    ones are moved to a new buffer only when it is full (every few windows), not concatenated
+    anew at every window or call. What was appended is never written again (views of it stay
+    valid)."""
 
     def __init__(self, g_begin: int, C: np.ndarray):
         self.g_begin, self.buf, self.i0, self.i1 = g_begin, C, 0, C.shape[-1]
 
     @property
     def C(self) -> np.ndarray:
-        return self.buf[:, :, self.i0:self.i1]
+        return self.buf[..., self.i0:self.i1]
+
+    @property
+    def size(self) -> int:
+        return self.i1 - self.i0
 
     @property
     def g_end(self) -> int:
@@ -1092,10 +1097,10 @@ class _Kept:
         n = new.shape[-1]
         if self.i1 + n > self.buf.shape[-1]:
             kept = self.i1 - self.i0
-            buf = np.empty(self.buf.shape[:2] + (4 * (kept + n),), self.buf.dtype)
-            buf[:, :, :kept] = self.buf[:, :, self.i0:self.i1]
+            buf = np.empty(self.buf.shape[:-1] + (4 * (kept + n),), self.buf.dtype)
+            buf[..., :kept] = self.buf[..., self.i0:self.i1]
             self.buf, self.i0, self.i1 = buf, 0, kept
-        self.buf[:, :, self.i1:self.i1 + n] = new
+        self.buf[..., self.i1:self.i1 + n] = new
         self.i1 += n
 
 
