@@ -1,10 +1,10 @@
 """Benchmark: the streaming defect detector's own cost per second of data (issue 15).
 
-    python bench/detection_speed.py BAG [--track YAML] [--block N] [--repeat 5] [--inputs FILE] [--vs PYTHONPATH]
-                                        [--check]
+    python bench/detection_speed.py BAG [--track YAML] [--call-samples N] [--repeat 5] [--inputs FILE]
+                                        [--vs PYTHONPATH] [--check]
 
-Feeds the bag to the streaming estimator as ``estimate`` does (``feed_recording``, ``--block`` samples
-a call: 10 000 as the offline command, 50 as the node's calls) once, recording
+Feeds the bag to the streaming estimator as ``estimate`` does (``feed_recording``; ``--call-samples``
+samples a call of the estimator: estimate's 10 000 by default, 50 as the node calls it) once, recording
 every call the estimator makes to its ``DefectDetector`` (construction, ``add`` with the fused
 profile's points, ``finish``); ``--inputs FILE`` keeps that record (pickle) and reuses it when it
 exists. Then replays the record into fresh detectors, ``--repeat`` times after one untimed warm-up
@@ -34,12 +34,12 @@ limit_blas_threads()            # one BLAS thread, as the commands and nodes run
 import numpy as np
 
 
-def record(bag: str, track: str | None, block: int) -> dict:
+def record(bag: str, track: str | None, call_samples: int | None) -> dict:
     """The bag fed through the estimator once; the calls into its detector(s), in order."""
     from train_track_monitor.detection.defects import DefectDetector
     from train_track_monitor.estimation.setup import build_estimator, load_params
     from train_track_monitor.model.modal import default_modes
-    from train_track_monitor.pipeline.estimate import feed_recording
+    from train_track_monitor.pipeline.estimate import INTAKE_BLOCK_SAMPLES, feed_recording
     from train_track_monitor.pipeline.recording import load_recording
 
     calls: list[tuple] = []
@@ -61,7 +61,10 @@ def record(bag: str, track: str | None, block: int) -> dict:
     try:
         rec = load_recording(bag)
         _, est, _ = build_estimator(None, default_modes(track), rec.fs_Hz, load_params(None), track=track)
-        feed_recording(rec, est, block=block)      # its end: est.finish()
+        if call_samples is None:                   # its end: est.finish()
+            feed_recording(rec, est)
+        else:                                      # calls below the intake's block: blocks of that size
+            feed_recording(rec, est, block=min(INTAKE_BLOCK_SAMPLES, call_samples), call_samples=call_samples)
     finally:
         DefectDetector.__init__, DefectDetector.add, DefectDetector.finish = init, add, finish
     return {"calls": calls, "data_s": rec.stamps_ns.size / rec.fs_Hz}
@@ -117,7 +120,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("bag")
     ap.add_argument("--track", default=None, help="track YAML (as estimate's --track)")
-    ap.add_argument("--block", type=int, default=10_000, help="samples a call of the estimator (recording only)")
+    ap.add_argument("--call-samples", type=int, default=None,
+                    help="samples a call of the estimator when recording (default: estimate's)")
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--inputs", default=None, help="the detector's recorded inputs (made when missing)")
     ap.add_argument("--vs", default=None, help="PYTHONPATH of the package to compare with (B)")
@@ -130,7 +134,7 @@ def main() -> None:
     inputs = a.inputs or f"/tmp/detection_speed_{os.getpid()}.pkl"
     if not Path(inputs).exists():
         with open(inputs, "wb") as f:
-            pickle.dump(record(a.bag, a.track, a.block), f)
+            pickle.dump(record(a.bag, a.track, a.call_samples), f)
     mine = os.environ.get("PYTHONPATH", str(Path(__file__).resolve().parents[1]))
     sides = [("A", mine)] + ([("B", a.vs)] if a.vs else [])
     print(f"bag {a.bag}; A = {mine}" + (f", B = {a.vs}" if a.vs else ""))
