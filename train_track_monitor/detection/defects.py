@@ -125,6 +125,7 @@ from functools import lru_cache
 import numpy as np
 
 from . import iir as signal           # scipy.signal's filters without importing it (start-up)
+from .iir import windows_of
 from .limits import DefectLimits, load_limits
 from .filters import ZeroPhase
 
@@ -380,13 +381,17 @@ class DefectDetector:
             return np.r_[1.0, -linalg.solve_toeplitz(r[:p], r[1:p + 1])]
         nseg = min(zb.size, int(round(c.whiten_segment_m / self.dx)))
         f, P = signal.welch(zb, nperseg=nseg)          # iir's: scipy.signal.welch's value, batched FFTs
-        if not P.max() > 0:
+        peak = P.max()
+        if not peak > 0:
             return np.array([1.0])
-        P = np.maximum(P, c.whiten_floor * P.max())
+        P = np.maximum(P, c.whiten_floor * peak)
         nfft = max(nseg, 4 * half)
         freq, taper = _whitener_grid(nfft, half)
-        h = np.roll(np.fft.irfft(1.0 / np.sqrt(np.interp(freq, f, P)), nfft), half)
-        return h[: 2 * half + 1] * taper
+        h = np.fft.irfft(1.0 / np.sqrt(np.interp(freq, f, P)), nfft)
+        out = np.empty(2 * half + 1)                   # np.roll(h, half)[:2·half + 1] × taper, in place
+        np.multiply(h[nfft - half:], taper[:half], out=out[:half])
+        np.multiply(h[:half + 1], taper[half:], out=out[half:])
+        return out
 
     def _whiten_half(self, length_m: float) -> int:
         """The whitener's half-length (taps each side; the AR model's order) for shapes up to
@@ -640,7 +645,7 @@ class DefectDetector:
             seg = zw[max(0, a0):min(zw.size, a1)]
             if a0 < 0 or a1 > zw.size:
                 seg = np.pad(seg, (max(0, -a0), max(0, a1 - zw.size)))
-            C = np.ascontiguousarray(np.lib.stride_tricks.sliding_window_view(seg, G.shape[1])) @ G.T  # BLAS
+            C = np.ascontiguousarray(windows_of(seg, G.shape[1])) @ G.T             # BLAS
             e = C * C
             e /= E
             e[_far(s, reach)] = 0.0                          # centres within ±½ of each length

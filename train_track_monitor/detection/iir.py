@@ -300,7 +300,7 @@ def welch(x: np.ndarray, fs: float = 1.0, nperseg: int = 256) -> tuple[np.ndarra
     step = nperseg - nperseg // 2
     win, energy = _hann(nperseg)
     n_seg = (x.size - nperseg) // step + 1
-    segs = np.lib.stride_tricks.sliding_window_view(x, nperseg)[::step][:n_seg]
+    segs = windows_of(x, nperseg, step)[:n_seg]
     total = np.zeros(nperseg // 2 + 1)
     batch = max(1, (1 << 18) // nperseg)                     # a few MB at a time, whatever the length
     for b in range(0, n_seg, batch):
@@ -314,6 +314,14 @@ def welch(x: np.ndarray, fs: float = 1.0, nperseg: int = 256) -> tuple[np.ndarra
     else:
         p[1:-1] *= 2
     return np.fft.rfftfreq(nperseg, 1.0 / fs), p
+
+
+def windows_of(x: np.ndarray, n: int, step: int = 1) -> np.ndarray:
+    """``sliding_window_view(x, n)[::step]`` of 1-D x, read-only, without its argument checks
+    (a third of its cost: the detector takes a thousand a minute of data)."""
+    count = (x.size - n) // step + 1
+    return np.lib.stride_tricks.as_strided(x, (max(count, 0), n), (step * x.strides[0], x.strides[0]),
+                                           writeable=False)
 
 
 @lru_cache(maxsize=16)
