@@ -125,6 +125,7 @@ from functools import lru_cache
 import numpy as np
 
 from . import iir as signal           # scipy.signal's filters without importing it (start-up)
+from .iir import windows_of
 from .limits import DefectLimits, load_limits
 from .filters import ZeroPhase
 
@@ -266,8 +267,8 @@ class _Bank:
     def correlate(self, zb: np.ndarray) -> np.ndarray:
         """Correlation of zb with every template, 'same' alignment: (templates, samples) for
         one profile, (profiles, templates, samples) for rows of profiles of one length. One
-        forward FFT per profile, the templates' spectra cached per FFT length, every row and
-        template in one inverse FFT; a bank of one short template (the unresolved squat,
+        forward FFT per profile, the templates' spectra cached per FFT length, every template
+        of a row in one inverse FFT; a bank of one short template (the unresolved squat,
         7 taps at 1 kHz) directly."""
         rows = np.atleast_2d(zb)
         n = rows.shape[-1]
@@ -281,11 +282,12 @@ class _Bank:
             # correlation = convolution with the reversed template
             spec = np.array([np.fft.rfft(t.g[::-1], nfft) for t in self.templates])
             self._spec[nfft] = spec
-        full = np.fft.irfft(np.fft.rfft(rows, nfft, axis=-1)[:, None, :] * spec[None], nfft, axis=-1)
         out = np.empty((rows.shape[0], len(self.templates), n))
-        for k, t in enumerate(self.templates):
-            h = t.g.size // 2
-            out[:, k] = full[:, k, h:h + n]
+        for q, r in enumerate(rows):       # a row at a time: two rows' spectra at once took 1.8x as long
+            full = np.fft.irfft(np.fft.rfft(r, nfft)[None, :] * spec, nfft, axis=-1)
+            for k, t in enumerate(self.templates):
+                h = t.g.size // 2
+                out[q, k] = full[k, h:h + n]
         return out if zb.ndim > 1 else out[0]
 
 
@@ -348,7 +350,7 @@ class DefectDetector:
         # the farthest a defect's centre can be from one it overlaps (longest shape, a sub-sample shift)
         self._reach = max(max(t.length_m for t in self.templates), *c.joint_lengths_m, *c.weld_lengths_m) + 2 * dx_m
         self._x0: float | None = None                 # chainage of buffer index 0
-        self._buf = {"left": np.zeros(0), "right": np.zeros(0)}
+        self._buf = _Kept(0, np.zeros((2, 0)))        # the rails' profiles (left, right), appendable
         self._next_end: float | None = None           # end of the next analysis window
         self._judged_to: float | None = None          # chainage judged so far
         self._off = 0                                 # buffer samples no later window needs (dropped by add)
@@ -379,13 +381,17 @@ class DefectDetector:
             return np.r_[1.0, -linalg.solve_toeplitz(r[:p], r[1:p + 1])]
         nseg = min(zb.size, int(round(c.whiten_segment_m / self.dx)))
         f, P = signal.welch(zb, nperseg=nseg)          # iir's: scipy.signal.welch's value, batched FFTs
-        if not P.max() > 0:
+        peak = P.max()
+        if not peak > 0:
             return np.array([1.0])
-        P = np.maximum(P, c.whiten_floor * P.max())
+        P = np.maximum(P, c.whiten_floor * peak)
         nfft = max(nseg, 4 * half)
         freq, taper = _whitener_grid(nfft, half)
-        h = np.roll(np.fft.irfft(1.0 / np.sqrt(np.interp(freq, f, P)), nfft), half)
-        return h[: 2 * half + 1] * taper
+        h = np.fft.irfft(1.0 / np.sqrt(np.interp(freq, f, P)), nfft)
+        out = np.empty(2 * half + 1)                   # np.roll(h, half)[:2·half + 1] × taper, in place
+        np.multiply(h[nfft - half:], taper[:half], out=out[:half])
+        np.multiply(h[:half + 1], taper[half:], out=out[half:])
+        return out
 
     def _whiten_half(self, length_m: float) -> int:
         """The whitener's half-length (taps each side; the AR model's order) for shapes up to
@@ -406,22 +412,20 @@ class DefectDetector:
             c = self.cfg
             self._judged_to = self._x0 + c.margin_m
             self._next_end = (np.floor((self._x0 + c.window_m) / c.hop_m) + 1) * c.hop_m
-        for rail, z in (("left", left_m), ("right", right_m)):
-            self._buf[rail] = np.concatenate([self._buf[rail], np.asarray(z, float)])
+        self._buf.append(np.array([left_m, right_m], float))   # no copy of what is kept (small calls)
         windows = []
         while self._x_end() >= self._next_end:
             windows.append(self._window(self._next_end, final=False))
             self._next_end += self.cfg.hop_m
         out = self._analyse(windows)
         if self._off:                                  # what no later window needs
-            for rail in self._buf:
-                self._buf[rail] = self._buf[rail][self._off:]
+            self._buf.drop_before(self._buf.g_begin + self._off)
             self._off = 0
         return out
 
     def finish(self) -> list[dict]:
         """End of data: judge what is left (to the last point)."""
-        if self._x0 is None or self._buf["left"].size < 3:
+        if self._x0 is None or self._buf.size < 3:
             return []
         return self._analyse([self._window(self._x_end(), final=True)])
 
@@ -431,12 +435,13 @@ class DefectDetector:
         return self._judged_to if self._x0 is not None else -np.inf
 
     def _x_end(self) -> float:
-        return (self._x0 + (self._buf["left"].size - self._off - 1) * self.dx if self._x0 is not None
+        return (self._x0 + (self._buf.size - self._off - 1) * self.dx if self._x0 is not None
                 else -np.inf)
 
     # ------------------------------------------------------------- analysis
     def _window(self, end_m: float, final: bool) -> tuple | None:
-        """The analysis window ending at end_m: (x, {rail: z}, lo, hi) to judge [lo, hi), or None
+        """The analysis window ending at end_m: (x, {rail: z}, lo, hi, Z) to judge [lo, hi), Z the
+        rails' rows (views of the buffer, left then right), or None
         when it judges nothing; the chainage judged so far advances to hi, and the samples no
         later window needs are marked dropped (``_off``; ``add`` drops them after its windows)."""
         c = self.cfg
@@ -448,7 +453,8 @@ class DefectDetector:
         win = None
         if hi > lo and i_end - i_start > 3 * max(t.g.size for t in self.templates):
             x = self._x0 + np.arange(i_start, i_end) * dx
-            win = (x, {r: self._buf[r][self._off + i_start:self._off + i_end] for r in self._buf}, lo, hi)
+            Z = self._buf.C[:, self._off + i_start:self._off + i_end]          # a view (rails, samples)
+            win = (x, {"left": Z[0], "right": Z[1]}, lo, hi, Z)
         self._judged_to = max(lo, hi)
         keep_from = max(0, i_end - int(round(c.window_m / dx)) + int(round(c.hop_m / dx)))
         if not final and keep_from > 0:
@@ -462,9 +468,9 @@ class DefectDetector:
         ``threshold`` there has nothing to report. (Screening several windows in one pass is no
         cheaper: the arrays outgrow the cache.)"""
         out: list[dict] = []
-        for x, zs, lo, hi in (w for w in windows if w is not None):
+        for x, zs, lo, hi, Z in (w for w in windows if w is not None):
             o0, o1 = self._gate(x, lo, hi)
-            rails = tuple(r for r, hit in zip(zs, self._stream_screen(x, zs, o0, o1)) if hit)
+            rails = tuple(r for r, hit in zip(zs, self._stream_screen(x, Z, o0, o1)) if hit)
             if not rails:
                 continue
             gate = np.zeros(x.size, bool)
@@ -505,7 +511,7 @@ class DefectDetector:
         o0, o1 = (int(k) for k in np.searchsorted(x, [a, b], side="left"))
         return o0, max(o0, o1)
 
-    def _stream_screen(self, x: np.ndarray, zs: dict, o0: int, o1: int) -> list[bool]:
+    def _stream_screen(self, x: np.ndarray, Z: np.ndarray, o0: int, o1: int) -> list[bool]:
         """Per rail, whether the window can hold a defect to fit: a bank scores at least
         ``screen_factor`` × ``threshold`` at a judged sample. Each sample is correlated once, by
         every bank's composite filters in one FFT (``_ScreenFilters``, where the window judges, not
@@ -513,13 +519,12 @@ class DefectDetector:
         window's span so far (kept per rail and filter, ``_Kept``; every sixth grid sample); only
         a window that passes is screened as it came (``_screen``) and judged, so the screen's
         approximations (truncated filters, no window edges, σ from the stream, single precision)
-        decide only which windows are looked at, with a margin. [o0, o1): the judged samples
-        near the reported centres (``_gate``)."""
+        decide only which windows are looked at, with a margin. Z: the window's rails (rows);
+        [o0, o1): the judged samples near the reported centres (``_gate``)."""
         c = self.cfg
         if o1 <= o0:
-            return [False] * len(zs)
+            return [False] * Z.shape[0]
         g0 = int(round((x[0] - self._x_first) / self.dx))          # the window's first grid index
-        Z = np.array([zs[r] for r in zs])
         if self._filters is None:
             self._filters = _ScreenFilters(self.banks, c.screen_half_m, self.dx)
         f, kept = self._filters, self._kept
@@ -538,7 +543,8 @@ class DefectDetector:
         limit = c.screen_factor * c.threshold
         # each rail and filter's best score: |c| / σ rounds monotonically, so the largest |c|
         # gives the largest score, to the last bit
-        up = np.abs(span).max(axis=-1) / sigma[..., 0] >= limit
+        # (max |c| as the larger of max c and −min c: no |c| array; the same value)
+        up = np.maximum(span.max(axis=-1), -span.min(axis=-1)) / sigma[..., 0] >= limit
         hit = up[:, ~f.squat].any(axis=1)
         check = ~hit & up[:, f.squat].any(axis=1)                   # squats alone: their depths decide
         if check.any():
@@ -620,7 +626,18 @@ class DefectDetector:
         Δ(c²/E) / 2σ² with σ² the whitened window's robust variance). Returns (template,
         centre index, explained energy, confidence, other kind). One matrix product per
         kind: the whitened templates (rows, ``_whitened_bank``) against the window's
-        samples around i (``cache`` keeps them for the window)."""
+        samples around i (``cache`` keeps them for the window, and each search's result: a
+        candidate left as a misfit can send the pursuit to the same centre of the same
+        whitened window again)."""
+        done = cache.setdefault("searched", {})            # i: (zw, var, result); w is the cache's
+        if i in done and done[i][0] is zw and done[i][1] == var:
+            return done[i][2]
+        r = done[i] = (zw, var, self._gls_search(bank, zw, w, i, var, cache))
+        return r[2]
+
+    def _gls_search(self, bank: _Bank, zw: np.ndarray, w: np.ndarray, i: int, var: float, cache: dict
+                    ) -> tuple[_Template, int, float, float, str | None]:
+        """``_refine_ar``'s search itself."""
         best: dict[str, tuple[float, float, int]] = {}
         for kind, lengths, G, E, reach in self._whitened_bank(bank, w, cache):
             h, s = G.shape[1] // 2, int(reach.max())
@@ -628,7 +645,7 @@ class DefectDetector:
             seg = zw[max(0, a0):min(zw.size, a1)]
             if a0 < 0 or a1 > zw.size:
                 seg = np.pad(seg, (max(0, -a0), max(0, a1 - zw.size)))
-            C = np.ascontiguousarray(np.lib.stride_tricks.sliding_window_view(seg, G.shape[1])) @ G.T  # BLAS
+            C = np.ascontiguousarray(windows_of(seg, G.shape[1])) @ G.T             # BLAS
             e = C * C
             e /= E
             e[_far(s, reach)] = 0.0                          # centres within ±½ of each length
@@ -1054,17 +1071,23 @@ _FAR: dict = {}
 
 
 class _Kept:
-    """The stream screen's correlations (rows, filters, samples) from grid index ``g_begin`` on,
-    in a buffer with room to append: the samples a window no longer needs are dropped by moving
-    a start, and the kept ones are moved to a new buffer only when it is full (every few
-    windows), not concatenated anew at every window."""
+    """Samples along the last axis from grid index ``g_begin`` on (the stream screen's
+    correlations: rows, filters, samples; the profiles: rails, samples), in a buffer with room
+    to append: the samples no later window needs are dropped by moving a start, and the kept
+    ones are moved to a new buffer only when it is full (every few windows), not concatenated
+    anew at every window or call. What was appended is never written again (views of it stay
+    valid)."""
 
     def __init__(self, g_begin: int, C: np.ndarray):
         self.g_begin, self.buf, self.i0, self.i1 = g_begin, C, 0, C.shape[-1]
 
     @property
     def C(self) -> np.ndarray:
-        return self.buf[:, :, self.i0:self.i1]
+        return self.buf[..., self.i0:self.i1]
+
+    @property
+    def size(self) -> int:
+        return self.i1 - self.i0
 
     @property
     def g_end(self) -> int:
@@ -1079,10 +1102,10 @@ class _Kept:
         n = new.shape[-1]
         if self.i1 + n > self.buf.shape[-1]:
             kept = self.i1 - self.i0
-            buf = np.empty(self.buf.shape[:2] + (4 * (kept + n),), self.buf.dtype)
-            buf[:, :, :kept] = self.buf[:, :, self.i0:self.i1]
+            buf = np.empty(self.buf.shape[:-1] + (4 * (kept + n),), self.buf.dtype)
+            buf[..., :kept] = self.buf[..., self.i0:self.i1]
             self.buf, self.i0, self.i1 = buf, 0, kept
-        self.buf[:, :, self.i1:self.i1 + n] = new
+        self.buf[..., self.i1:self.i1 + n] = new
         self.i1 += n
 
 
@@ -1170,8 +1193,10 @@ def _median_rows(a: np.ndarray, scratch: bool = False) -> np.ndarray:
 
 def _mad_rows(a: np.ndarray) -> np.ndarray:
     """MAD along the last axis, keepdims: ``_median_rows(np.abs(a - _median_rows(a)))``, the
-    deviations made and partitioned in one scratch array."""
-    d = a - _median_rows(a)
+    deviations made from the median's own contiguous, partitioned copy (a median does not
+    depend on the order: the same values to the last bit) and partitioned in one scratch array."""
+    p = np.array(a, order="C")
+    d = p - _median_rows(p, scratch=True)
     np.abs(d, out=d)
     return _median_rows(d, scratch=True)
 
