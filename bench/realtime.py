@@ -107,14 +107,17 @@ def run_once(node, args, tree: Path) -> dict:
                                                     f"duration_s:={args.duration}", "-p", f"input:={args.input}",
                                                     "-p", f"wait_for_subscribers:={2 if args.input == 'block' else 1}",
                                                     "-p", "start_delay_s:=0.0", "-p", "shutdown_when_done:=true"],
-                           env=env, stdout=subprocess.DEVNULL, stderr=open(os.path.join(logdir, "sim.log"), "a"))
+                           env=env, cwd=HERE, stdout=subprocess.DEVNULL,
+                           stderr=open(os.path.join(logdir, "sim.log"), "a"))
     in_topic = "axle_box/accel" if args.input == "block" else "axle_box/w1_left/imu"
     while node.count_publishers(in_topic) == 0 and sim.poll() is None:
         rclpy.spin_once(node, timeout_sec=0.05)
     load = os.getloadavg()[0]
     t_start = time.monotonic()
+    # cwd: ``python -m`` puts the working directory first on sys.path, ahead of PYTHONPATH (run from a
+    # checkout, both trees' estimators would be that checkout's)
     est = subprocess.Popen(exe("estimator_node") + ["--ros-args", "-p", f"input:={args.input}"], env=env_est,
-                           stdout=subprocess.DEVNULL, stderr=open(os.path.join(logdir, "est.log"), "a"))
+                           cwd=tree, stdout=subprocess.DEVNULL, stderr=open(os.path.join(logdir, "est.log"), "a"))
     cpu0 = t0 = acc0 = None
     try:
         while sim.poll() is None:
@@ -174,6 +177,7 @@ def replay(args) -> None:
     """The estimator's callbacks in this process over an S2 run's messages (see the module docstring)."""
     import cProfile
 
+    import numpy as np
     import rclpy
 
     from train_track_monitor.io import messages as m
@@ -181,13 +185,14 @@ def replay(args) -> None:
     from train_track_monitor.pipeline.recording import DEFAULT_START_NS, run_messages
     from train_track_monitor.sim.scenarios import SCENARIOS, simulate_scenario
     run = simulate_scenario(SCENARIOS["S2"], seed=1, duration_s=args.duration)
-    bursts, burst = [], []
-    for _, msgs in run_messages(run, args.input, 20, DEFAULT_START_NS):
+    bursts, burst, ends_ns = [], [], []
+    for done, msgs in run_messages(run, args.input, 20, DEFAULT_START_NS):
         for topic, _, data in msgs:
             if topic == m.ODOM_TOPIC or topic == m.ACCEL_TOPIC:
                 burst.append((topic == m.ACCEL_TOPIC, data))
             if topic == m.ACCEL_TOPIC:
                 bursts.append(burst)
+                ends_ns.append(DEFAULT_START_NS + int(round(run.t_s[done - 1] * 1e9)))   # its last sample
                 burst = []
     if args.input != "block":
         raise SystemExit("--replay: block input only (the Imu form is polled from DDS)")
@@ -199,6 +204,17 @@ def replay(args) -> None:
     while est.pub_profile.get_subscription_count() == 0 and time.monotonic() < end:
         time.sleep(0.05)
     spent: dict[str, float] = {}
+    # latency in stream time: a burst is processed at the stamp of its block's last sample (when the
+    # simulator sends it); the node's own figure uses the wall clock, which the replay's stamps are not
+    now_ns, lat_ms = [0], []
+    publish = est._publish
+
+    def publish_stamped(blocks):
+        for b in blocks:
+            if b.x_m.size:
+                lat_ms.extend(((now_ns[0] - b.final_stamp_ns) * 1e-6).tolist())
+        return publish(blocks)
+    est._publish = publish_stamped
 
     def timed(name, fn):
         def wrapper(*a):
@@ -234,6 +250,7 @@ def replay(args) -> None:
             next_t += gap
             while time.monotonic() < next_t:
                 time.sleep(max(0.0, next_t - time.monotonic()))
+            now_ns[0] = ends_ns[k]
             c0 = time.thread_time()
             if prof is not None:
                 prof.enable()
@@ -260,6 +277,9 @@ def replay(args) -> None:
           f"per data s, {est.points_published} points")
     print("  of which (ms CPU per data s): " + ", ".join(f"{k} {1000 * v / data_s:.1f}" for k, v in spent.items())
           + " (outputs: encoding, publishing, latency and defects)")
+    lat = np.array(lat_ms)
+    print(f"  profile latency in stream time (publication at its burst's last sample stamp, no transport): "
+          f"p50 {np.percentile(lat, 50):.1f} ms, p95 {np.percentile(lat, 95):.1f} ms, max {lat.max():.1f} ms")
     if prof is not None:
         prof.dump_stats(args.profile)
 
