@@ -93,6 +93,7 @@ class InputLag:
 
 
 IMU_POLL_S = 0.01      # the Imu form: how often the eight subscriptions are drained
+ODOM_HOLD_S = 0.005    # block form: the longest accepted odometry waits for the next block to be mapped with it
 IMU_BEHIND_S = 0.1     # more than this much data of a channel waiting at a poll: WARN, behind the input
 
 
@@ -140,6 +141,7 @@ def _guarded(callback):
                 self.get_logger().error(f"internal error, stream restarted: {reason}")
             self.last_internal_error = reason
             try:
+                self._release_odom()
                 self.est.restart()
             except Exception:  # noqa: BLE001
                 pass
@@ -190,6 +192,8 @@ class EstimatorNode(Node):
         self.last_odom_stamp: int | None = None
         self.last_odom_wall = None
         self.last_odom_rejected_wall = None              # the latest odometry message not believed
+        self._odom_wait: list[tuple[int, float, float, float]] = []   # accepted, not yet given to the core
+        self._odom_timer: Timer | None = None           # block form: maps held odometry no block followed
         self.internal_errors = 0
         self.last_internal_error = ""
         self.last_sample_wall = None
@@ -227,6 +231,9 @@ class EstimatorNode(Node):
             self._block_layout = cdr.AccelBlockLayout()
             self.inputs.append(self.create_subscription(PointCloud2, m.ACCEL_TOPIC, self._on_block,
                                                         qos_profile(self.p["accel_qos_depth"]), raw=True))
+            self._odom_timer = self.create_timer(ODOM_HOLD_S, self._on_odom_hold)
+            self._odom_timer.cancel()                   # armed by held odometry only
+            self.inputs.append(self._odom_timer)
         else:
             q = qos_profile(self.p["imu_qos_depth"], reliable=not self.p["imu_best_effort"])
             self._imu_layout = [cdr.ImuLayout(m.imu_frame(c)) for c in m.CHANNELS]
@@ -239,7 +246,10 @@ class EstimatorNode(Node):
                                f"{self.info['model']} ({self.info['states']} states)")
 
     def close_inputs(self) -> None:
-        """End the subscriptions (and the Imu timer); the filter, its state and the counters stay."""
+        """End the subscriptions (and the timers); the filter, its state and the counters stay."""
+        if getattr(self, "_odom_wait", None):
+            self._publish(self._release_odom())
+        self._odom_timer = None
         for h in getattr(self, "inputs", []):
             if isinstance(h, PolledSubscription):
                 h.destroy()
@@ -250,6 +260,7 @@ class EstimatorNode(Node):
     # ------------------------------------------------------------ services
     def _on_reset(self, request, response):
         """``~/reset``: finish the current stretch (published), then restart the filter cold."""
+        self._publish(self._release_odom())
         self._publish(self.est.restart())
         response.success = True
         response.message = (f"filter restarted (restart {self.est.restarts}); the profile resumes once every "
@@ -365,6 +376,7 @@ class EstimatorNode(Node):
         self.intake.count.incomplete = self.aligner.incomplete
         if st.size:
             self._feed(st, rows)
+        self._publish(self._release_odom())             # odometry no sample of this poll took along
         self.proc_s += time.perf_counter() - t0
 
     @_guarded
@@ -395,13 +407,42 @@ class EstimatorNode(Node):
         self.last_odom_stamp = self.gate.last[0]
         self.last_odom_wall = time.monotonic()
         if verdict == ODOM_ACCEPT:
-            self._publish(self.est.add_odometry(*msgs[0], var))
+            self._hold_odom(*msgs[0], var)
         else:
+            self._publish(self._release_odom())         # the frame's odometry before the jump first
             before = self.est.relocalisations
             self._publish(self.est.relocalise(msgs))
             if self.est.relocalisations > before:      # else a fix the corrected chainage agreed with
                 self.get_logger().warning(f"odometry moved to {msgs[-1][1]:.1f} m ({len(msgs)} consistent "
                                           f"messages after {self.gate.count.last_reason}): the profile restarts there")
+        self.proc_s += time.perf_counter() - t0
+
+    def _hold_odom(self, stamp_ns: int, chainage_m: float, speed_mps: float, variance_m2: float) -> None:
+        """Accepted odometry waits for the samples that follow it (the block form's source sends a
+        block's odometry just before it; the Imu form's next poll): one mapping, fusion and profile
+        message with them instead of one per message, as ``estimate`` gives them (``add_odometry_many``
+        and then the samples). A block that does not come within ``ODOM_HOLD_S`` (wall) maps it alone."""
+        if not self._odom_wait and self._odom_timer is not None:
+            self._odom_timer.reset()
+        self._odom_wait.append((stamp_ns, chainage_m, speed_mps, variance_m2))
+
+    def _release_odom(self, samples_follow: bool = False) -> list[ProfileBlock]:
+        """The held odometry into the core, in arrival order; ``samples_follow``: the caller gives
+        samples right after (their ``add_samples`` maps what it covers), else mapped now."""
+        wait, self._odom_wait = self._odom_wait, []
+        if self._odom_timer is not None:
+            self._odom_timer.cancel()
+        if not wait:
+            return []
+        last = [] if samples_follow else [wait.pop()]
+        out = self.est.add_odometry_many(*(np.array(c) for c in zip(*wait))) if wait else []
+        return out + (self.est.add_odometry(*last[0]) if last else [])
+
+    @_guarded
+    def _on_odom_hold(self) -> None:
+        """Held odometry that no block followed within ``ODOM_HOLD_S``: mapped on its own."""
+        t0 = time.perf_counter()
+        self._publish(self._release_odom())
         self.proc_s += time.perf_counter() - t0
 
     def _feed(self, stamps: np.ndarray, accel: np.ndarray) -> None:
@@ -410,6 +451,7 @@ class EstimatorNode(Node):
             self.input_lag.update(int(stamps[-1]))
         self.last_sample_wall = time.monotonic()
         self._period_samples += sum(st.size for _, st, _ in segments)
+        self._publish(self._release_odom(samples_follow=bool(segments)))
         self._publish(drive(self.est, segments))
 
     # ------------------------------------------------------------- outputs
