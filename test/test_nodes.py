@@ -319,6 +319,40 @@ def test_odometry_absent_then_back(clean_run):
     assert not v["odom_absent"]
 
 
+def test_block_form_publishes_one_profile_message_per_block(clean_run):
+    # a block's odometry (sent before it) waits for it: mapped and published with its samples
+    # (the callbacks called in the source's order, as the executor runs them when nothing is late)
+    msgs = _clean_messages(clean_run)
+    with ros_context() as (ctx, ex, nodes):
+        est = EstimatorNode(context=ctx)
+        add_nodes(ex, nodes, est)
+        for topic, _, data in msgs:
+            (est._on_block if topic == m.ACCEL_TOPIC else est._on_odom)(data)
+        v = est.status_values()
+    assert v["samples_accepted"] == clean_run.t_s.size and v["profile_points"] > 1000
+    assert 0 < v["profile_blocks"] <= [t for t, _, _ in msgs].count(m.ACCEL_TOPIC)
+
+
+def test_odometry_after_its_samples_is_mapped_without_another_block(clean_run):
+    # the last second's odometry comes only after its blocks: held for a block that never comes,
+    # the node maps it alone (ODOM_HOLD_S)
+    msgs = _clean_messages(clean_run)
+    stamps = [m.decode_odometry(m.deserialize(d, m.ODOMETRY))[0] if t == m.ODOM_TOPIC else None
+              for t, _, d in msgs]
+    cut = DEFAULT_START_NS + 2_000_000_000
+    late = [x for x, st in zip(msgs, stamps) if st is not None and st >= cut]
+    msgs = [x for x, st in zip(msgs, stamps) if st is None or st < cut] + late
+    seen = {}
+
+    def before_late(k, est, ex):
+        if k == len(msgs) - len(late):
+            spin_until(ex, lambda: False, 0.5)
+            seen["points"] = est.points_published
+    v, _, _ = _drive(msgs, extra=before_late)
+    assert v["samples_accepted"] == clean_run.t_s.size and seen["points"] > 500
+    assert v["profile_points"] > seen["points"] + 500      # the last second mapped by its late odometry
+
+
 def test_parameters_refused_with_reason_and_old_value_kept():
     from rclpy.parameter import Parameter
     with ros_context() as (ctx, ex, nodes):

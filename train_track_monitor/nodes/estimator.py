@@ -48,19 +48,42 @@ SENSORS_NAME = "train_track_monitor/sensors"         # per-channel health (healt
 
 
 class LatencyHistogram:
-    """Profile latencies (ms) since the start in 1 ms bins up to 60 s: percentiles in bounded memory."""
+    """Profile latencies (ms) since the start in 1 ms bins up to 60 s: percentiles in bounded memory.
+    ``add`` keeps each message's few latencies aside; they go into the bins together (one
+    ``bincount``) before a percentile or the maximum is read, or once ``FOLD`` have waited."""
+
+    FOLD = 10_000
 
     def __init__(self, top_ms: int = 60_000):
         self.counts = np.zeros(top_ms + 1, np.int64)
-        self.max_ms = float("nan")
+        self._max_ms = float("nan")
+        self._waiting: list[np.ndarray] = []
+        self._n_waiting = 0
 
     def add(self, lat_ms: np.ndarray) -> None:
         if lat_ms.size:
-            np.add.at(self.counts, np.clip(np.round(lat_ms), 0, self.counts.size - 1).astype(np.int64), 1)
-            top = float(lat_ms.max())
-            self.max_ms = max(self.max_ms, top) if np.isfinite(self.max_ms) else top
+            self._waiting.append(lat_ms)
+            self._n_waiting += lat_ms.size
+            if self._n_waiting >= self.FOLD:
+                self._fold()
+
+    def _fold(self) -> None:
+        if not self._waiting:
+            return
+        lat_ms = np.concatenate(self._waiting)
+        self._waiting, self._n_waiting = [], 0
+        top = self.counts.size - 1
+        self.counts += np.bincount(np.clip(np.round(lat_ms), 0, top).astype(np.int64), minlength=top + 1)
+        high = float(lat_ms.max())
+        self._max_ms = max(self._max_ms, high) if np.isfinite(self._max_ms) else high
+
+    @property
+    def max_ms(self) -> float:
+        self._fold()
+        return self._max_ms
 
     def percentile(self, q: float) -> float:
+        self._fold()
         n = int(self.counts.sum())
         if n == 0:
             return float("nan")
@@ -376,7 +399,6 @@ class EstimatorNode(Node):
         self.intake.count.incomplete = self.aligner.incomplete
         if st.size:
             self._feed(st, rows)
-        self._publish(self._release_odom())             # odometry no sample of this poll took along
         self.proc_s += time.perf_counter() - t0
 
     @_guarded
@@ -406,8 +428,10 @@ class EstimatorNode(Node):
         self.odom_received += len(msgs)
         self.last_odom_stamp = self.gate.last[0]
         self.last_odom_wall = time.monotonic()
-        if verdict == ODOM_ACCEPT:
+        if verdict == ODOM_ACCEPT and self._odom_timer is not None:
             self._hold_odom(*msgs[0], var)
+        elif verdict == ODOM_ACCEPT:                   # the Imu form: at once (its polls' phase is not the source's)
+            self._publish(self.est.add_odometry(*msgs[0], var))
         else:
             self._publish(self._release_odom())         # the frame's odometry before the jump first
             before = self.est.relocalisations
@@ -418,11 +442,12 @@ class EstimatorNode(Node):
         self.proc_s += time.perf_counter() - t0
 
     def _hold_odom(self, stamp_ns: int, chainage_m: float, speed_mps: float, variance_m2: float) -> None:
-        """Accepted odometry waits for the samples that follow it (the block form's source sends a
-        block's odometry just before it; the Imu form's next poll): one mapping, fusion and profile
-        message with them instead of one per message, as ``estimate`` gives them (``add_odometry_many``
-        and then the samples). A block that does not come within ``ODOM_HOLD_S`` (wall) maps it alone."""
-        if not self._odom_wait and self._odom_timer is not None:
+        """Block form: accepted odometry waits for the block that follows it (a source sends a block's
+        odometry just before it): one mapping, fusion and profile message with its samples instead of
+        one per message, as ``estimate`` gives them (``add_odometry_many``, then the samples). A block
+        that does not come within ``ODOM_HOLD_S`` (wall) leaves it mapped alone. (The Imu form maps
+        odometry at once: its 10 ms polls run at their own phase, a hold would add up to a poll.)"""
+        if not self._odom_wait:
             self._odom_timer.reset()
         self._odom_wait.append((stamp_ns, chainage_m, speed_mps, variance_m2))
 
