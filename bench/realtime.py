@@ -313,7 +313,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--input", choices=("block", "imu"), default="block")
-    ap.add_argument("--domain", type=int, default=77)
+    ap.add_argument("--domain", type=int, help="ROS domain (default: one no other run here holds)")
     ap.add_argument("--load", action="store_true", help="a competing process keeps one core busy")
     ap.add_argument("--vs", type=Path, help="another source tree: its estimator alternately with this one's")
     ap.add_argument("--repeat", type=int, default=3, help="runs per tree with --vs")
@@ -326,6 +326,10 @@ def main() -> None:
     if args.vs is not None:                      # and the other tree's, whose cache key may differ
         subprocess.run([sys.executable, "-c", "from train_track_monitor.estimation.setup import build_estimator; "
                         "build_estimator(None, 16, 1000.0)"], check=True, env=tree_env(args.vs.resolve()))
+    if args.domain is None:                      # two benches (or a suite) on one domain hear each other
+        sys.path.insert(0, str(HERE / "test"))
+        from rosutil import next_domain          # (the suite's claim: an flock per domain)
+        args.domain = next_domain()
     os.environ.update(ROS_DOMAIN_ID=str(args.domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                       ROS_LOG_DIR=tempfile.mkdtemp(prefix="ttm_rt_"))
     if args.replay:
