@@ -10,7 +10,6 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.task import Future
 
 from .params import ParamSpec
 from .usage import wants_help
@@ -116,13 +115,8 @@ def run(node_factory: Callable[..., Node], args: list[str] | None = None,
         node = node_factory()
         executor = executor_factory()
         executor.add_node(node)
-        if hasattr(node, "done"):                # a node that ends its own run (the simulator)
-            while rclpy.ok() and not node.done:
-                executor.spin_once(timeout_sec=0.1)
-        else:                                    # the executor's own loop, not a Python round per callback
-            never = Future()                     # (~20 us each: ~3 ms per data s of the block form's 150)
-            while rclpy.ok():
-                executor.spin_until_future_complete(never, timeout_sec=1.0)
+        while rclpy.ok() and not getattr(node, "done", False):
+            executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RuntimeError:
