@@ -48,6 +48,28 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent.parent
 
 
+def claim_domain(first: int = 102, last: int = 200) -> int:
+    """A ROS domain no other bench holds (an flock per domain, held until this process ends), above
+    the suite's 1-101 (tools/test.sh's and test/rosutil's): one found on a suite's domain heard its
+    estimators' /diagnostics."""
+    import fcntl
+    locks = Path(tempfile.gettempdir()) / "ttm_ros_domains"
+    locks.mkdir(exist_ok=True)
+    for domain in range(first, last + 1):
+        fh = open(locks / f"{domain}.lock", "a")
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            fh.close()
+            continue
+        _CLAIMED.append(fh)
+        return domain
+    raise SystemExit(f"no free ROS domain in {first}-{last}: pass --domain")
+
+
+_CLAIMED: list = []                                 # the open lock files (closing one releases its domain)
+
+
 def cpu_s(pid: int) -> float:
     with open(f"/proc/{pid}/stat") as fh:
         f = fh.read().rsplit(")", 1)[1].split()
@@ -313,7 +335,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--input", choices=("block", "imu"), default="block")
-    ap.add_argument("--domain", type=int, help="ROS domain (default: one no other run here holds)")
+    ap.add_argument("--domain", type=int, help="ROS domain (default: one of 102-200 no other bench holds)")
     ap.add_argument("--load", action="store_true", help="a competing process keeps one core busy")
     ap.add_argument("--vs", type=Path, help="another source tree: its estimator alternately with this one's")
     ap.add_argument("--repeat", type=int, default=3, help="runs per tree with --vs")
@@ -327,9 +349,7 @@ def main() -> None:
         subprocess.run([sys.executable, "-c", "from train_track_monitor.estimation.setup import build_estimator; "
                         "build_estimator(None, 16, 1000.0)"], check=True, env=tree_env(args.vs.resolve()))
     if args.domain is None:                      # two benches (or a suite) on one domain hear each other
-        sys.path.insert(0, str(HERE / "test"))
-        from rosutil import next_domain          # (the suite's claim: an flock per domain)
-        args.domain = next_domain()
+        args.domain = claim_domain()
     os.environ.update(ROS_DOMAIN_ID=str(args.domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                       ROS_LOG_DIR=tempfile.mkdtemp(prefix="ttm_rt_"))
     if args.replay:
