@@ -49,3 +49,23 @@ def test_other_formats_and_values_fall_back():
     assert csvfmt.rows("%g;%s", arr) == reference("%g;%s", arr)
     assert csvfmt.rows("%.3f,%d", np.array([[1.0, 2.0]])) == "1.000,2\n"      # %d of 2: % formatting
     assert csvfmt.rows(FMT, np.zeros((0, 6))) == ""
+
+
+@pytest.mark.parametrize("fmt", ["%.0f,%.1f,%.2f,%.3f", "%.2f,%.2f,%.1f", "%.1f,%.1f", "%.4f,%.5f,%d", "%.1e,%.2e,%.10e,%.11e", "%.8f,%.7e,%.7e,%.4e"])
+def test_other_digit_counts(fmt):
+    """Fields of one format side by side, digit groups that end inside a field or at the row's
+    end, %e with the most digits the fast path takes (and one more: % formatting)."""
+    rng = np.random.default_rng(7)
+    n, c = 20_000, len(fmt.split(","))
+    vals = rng.normal(size=(n, c)) * 10.0 ** rng.uniform(-12, 12, (n, c))
+    pick = rng.uniform(size=(n, c))
+    vals = np.where(pick < 0.05, np.round(vals * 1e3) / 1e3 + 5e-4, vals)                   # near ties
+    vals = np.where((pick > 0.05) & (pick < 0.1), 10.0 ** rng.integers(-20, 20, (n, c)) *
+                    (1 - rng.choice([0.0, 1e-16, 2e-16, 5e-11], (n, c))), vals)              # powers of ten
+    vals = np.where((pick > 0.1) & (pick < 0.12),
+                    rng.choice([0.0, -0.0, np.nan, np.inf, 5e-324, 1.0, -1.0], (n, c)), vals)
+    for j, p in enumerate(fmt.split(",")):
+        if p == "%d":
+            vals[:, j] = rng.integers(0, 2, n)
+    same(fmt, vals)
+    same(fmt, vals[:3])
