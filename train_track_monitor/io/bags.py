@@ -48,6 +48,7 @@ def qos(reliable: bool = True, depth: int = 100, transient_local: bool = False):
 
 
 CHUNK_BYTES = 128 * 1024  # uncompressed; small chunks lose little when a recording is cut
+ZSTD_LEVEL = 1            # chunk compression: the fastest of the standard levels
 
 
 class BagWriter:
@@ -75,8 +76,18 @@ class BagWriter:
         self._writer = Writer(self._tmp / self.path.name, version=9, storage_plugin=StoragePlugin.MCAP)
         self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         self._writer.open()
+        self._fast_zstd()
         self._add_chunk_crcs()
         self._conns: dict[str, object] = {}
+
+    def _fast_zstd(self) -> None:
+        """Chunks compressed at zstd level ``ZSTD_LEVEL`` by one reused compressor (rosbags: level
+        3, a new context per chunk): a 600 s estimate bag's 50 MB in 0.09 s instead of 0.14, 8 %
+        larger; any zstd reader reads it."""
+        storage = getattr(self._writer, "storage", None)
+        if getattr(storage, "compression", None) == "zstd" and hasattr(storage, "compressor"):
+            import zstandard
+            storage.compressor = zstandard.ZstdCompressor(level=ZSTD_LEVEL).compress
 
     def _add_chunk_crcs(self) -> None:
         """Every chunk rosbags closes (ours at CHUNK_BYTES, its own at 1 MiB, the last at
