@@ -183,11 +183,12 @@ def imu_values(head: np.ndarray | None, az_bytes: np.ndarray | None, n: int, len
     where ``wanted`` (the rows that are Imu messages; default all)."""
     stamps, az = np.zeros(n, np.int64), np.zeros(n)
     if head is not None:
-        flen = head[:, 12:16].copy().view("<u4")[:, 0].astype(np.int64)
+        words = np.ascontiguousarray(head).view("<u4")  # (n, 4): encapsulation, sec, nanosec, frame length
+        flen = words[:, 3].astype(np.int64)
         base = 4 + ((12 + flen + 7) // 8) * 8           # orientation, 8-aligned after the frame id
         ok = (head[:, 1] == 1) & (base + 8 * 37 == length)
-        stamps[ok] = _stamps(head)[ok]
-        az[ok] = az_bytes.copy().view("<f8")[ok, 0]
+        stamps[ok] = (words[:, 1].view("<i4").astype(np.int64) * 1_000_000_000 + words[:, 2])[ok]
+        az[ok] = np.ascontiguousarray(az_bytes).view("<f8")[ok, 0]
     else:
         flen, ok = np.zeros(n, np.int64), np.zeros(n, bool)
     for k in np.flatnonzero(~ok if wanted is None else ~ok & wanted).tolist():   # not the plain layout
@@ -276,18 +277,30 @@ def decode_accel_batch(datas: "list[bytes | memoryview] | Grouped",
 
 
 PROFILE_FIELDS = ("x", "y", "z", "sigma")
+# message length → (bytes 12 up to the data, layout, field names) of a profile message read before: a
+# batch whose messages all have those bytes (frame id, fields, sizes) is read without deserialising one
+_PROFILE_LAYOUTS: dict[int, tuple[np.ndarray, AccelLayout, list[str]]] = {}
 
 
 def decode_profile_batch(datas: "list[bytes | memoryview] | Grouped") -> dict[str, np.ndarray]:
     """``messages.decode_profile`` of many profile messages (``roughness/profile``,
     ``ground_truth/profile``), their points joined in message order. Messages laid out like
-    the first one of their length (the same bytes from the frame id to the data) are read
-    as one strided view; any other is deserialised."""
+    the first one of their length (the same bytes from the frame id to the data), or like one
+    read before (``_PROFILE_LAYOUTS``), are read as one strided view; any other is deserialised."""
     per: list[dict | None] = [None] * len(datas)
     for idx, raw in _by_length(datas):
-        first = deserialize(raw[0], POINTCLOUD2)
-        names = [*PROFILE_FIELDS, *(["valid"] if any(f.name == "valid" for f in first.fields) else [])]
-        lay = AccelLayout.of(raw[0].tobytes(), first, names=names) if len(idx) > 1 else None
+        known = _PROFILE_LAYOUTS.get(raw.shape[1])
+        if known is not None and bytes(raw[0, :2]) == b"\x00\x01" \
+                and bool(np.all(raw[:, 12:known[1].offset] == known[0])):
+            names, lay = known[2], known[1]            # bytes 12 up to the data as a message read before
+        else:
+            first = deserialize(raw[0], POINTCLOUD2)
+            names = [*PROFILE_FIELDS, *(["valid"] if any(f.name == "valid" for f in first.fields) else [])]
+            lay = AccelLayout.of(raw[0].tobytes(), first, names=names)   # one message too: decode_cloud's values
+            if lay is not None:
+                if len(_PROFILE_LAYOUTS) >= 16:
+                    _PROFILE_LAYOUTS.clear()
+                _PROFILE_LAYOUTS[raw.shape[1]] = (raw[0, 12:lay.offset].copy(), lay, names)
         if lay is None or not bool(np.all(raw[:, 12:lay.offset] == raw[0, 12:lay.offset])):
             for k, i in enumerate(idx):
                 per[i] = decode_profile(first if k == 0 else deserialize(raw[k], POINTCLOUD2))
