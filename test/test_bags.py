@@ -345,3 +345,16 @@ def test_cloud_bytes_are_the_type_stores(frame_id):
                     point_step=8 * len(names), row_step=8 * len(names) * n,
                     data=np.frombuffer(arr.tobytes(), np.uint8), is_dense=True)
                 assert m.encode_cloud(stamp, frame_id, cols) == m.serialize(msg)
+
+
+def test_crc32_is_zlibs():
+    """The CRC the bags are written and checked with (ISA-L's where installed) is zlib's CRC-32,
+    on bytes, a running value and the buffers the writer and reader hand it."""
+    import io as _io
+    import zlib
+
+    from train_track_monitor.io import mcap_scan
+    data = np.random.default_rng(3).integers(0, 256, 300_001, dtype=np.uint8).tobytes()
+    assert mcap_scan.crc32(data) == zlib.crc32(data)
+    assert mcap_scan.crc32(data[1000:], mcap_scan.crc32(data[:1000])) == zlib.crc32(data)
+    assert mcap_scan.crc32(_io.BytesIO(data).getbuffer()) == zlib.crc32(data) and mcap_scan.crc32(b"") == 0

@@ -22,7 +22,6 @@ from __future__ import annotations
 import os
 import shutil
 import tempfile
-import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
@@ -98,7 +97,7 @@ class BagWriter:
             return
 
         def close_with_crc() -> None:
-            crc = zlib.crc32(storage.chunk.bio.getbuffer())
+            crc = mcap_scan.crc32(storage.chunk.bio.getbuffer())
             close_chunk()
             at = mcap_scan.chunk_crc_offset(storage.chunks[-1].getbuffer())
             end = storage.bio.tell()

@@ -24,10 +24,23 @@ from __future__ import annotations
 
 import os
 import struct
-import zlib
 from dataclasses import dataclass, field
 
 import numpy as np
+
+
+def _crc32():
+    """``zlib.crc32``, or ISA-L's where python-isal is installed: the same CRC-32 (a test), 15x
+    faster (72 against 4.6 GB/s here; the Imu form's 600 s are 1.8 GB of chunks)."""
+    try:
+        from isal.isal_zlib import crc32 as fast
+    except ImportError:
+        from zlib import crc32 as plain
+        return plain
+    return fast
+
+
+crc32 = _crc32()
 
 MAGIC = b"\x89MCAP0\r\n"
 MAX_CHUNK_BYTES = 1 << 30
@@ -175,7 +188,7 @@ def _summary(buf, name: str, notes: list[str]) -> _Summary | None:
     if not 8 <= summary_start <= fpos:
         notes.append(f"{name}: footer damaged (summary start {summary_start}); the chunk index is not used")
         return None
-    if crc and zlib.crc32(buf[summary_start:fpos + 1 + 8 + 16]) != crc:
+    if crc and crc32(buf[summary_start:fpos + 1 + 8 + 16]) != crc:
         notes.append(f"{name}: summary fails its CRC; the chunk index is not used")
         return None
     end = summary_offset_start if summary_start < summary_offset_start <= fpos else fpos
@@ -293,7 +306,7 @@ def scan_iter(buf, name: str, out: ScanResult, release=None, columns: bool = Fal
     def crc_to(upto: int) -> int:
         while crc[1] < upto:
             step = min(upto, crc[1] + CRC_STEP)
-            crc[0] = zlib.crc32(buf[crc[1]:step], crc[0])
+            crc[0] = crc32(buf[crc[1]:step], crc[0])
             crc[1] = step
             if release is not None:
                 release(crc[1])
@@ -379,7 +392,7 @@ def _chunk(buf, start: int, end: int, out: ScanResult, unzstd: list | None = Non
     raw = _decompress(comp, data, usize, unzstd)
     if len(raw) != usize:
         raise FormatError(f"decompresses to {len(raw)} bytes, the header says {usize}")
-    if crc and zlib.crc32(raw) != crc:
+    if crc and crc32(raw) != crc:
         raise FormatError("CRC mismatch")
     return _records(raw, 0, len(raw), out, (t0, t1)), int(crc != 0)
 
@@ -566,13 +579,13 @@ def finish_crcs(path) -> None:
         fh.seek(0)
         while pos < de:
             block = fh.read(min(CRC_STEP, de - pos))
-            crc = zlib.crc32(block, crc)
+            crc = crc32(block, crc)
             pos += len(block)
         fh.seek(de + 9)
         fh.write(struct.pack("<I", crc))
         summary = _read_at(fh, summary_start, fpos + 1 + 8 + 16 - summary_start)
         fh.seek(fpos + 1 + 8 + 16)
-        fh.write(struct.pack("<I", zlib.crc32(summary)))
+        fh.write(struct.pack("<I", crc32(summary)))
 
 
 def _read_at(fh, offset: int, size: int) -> bytes:
