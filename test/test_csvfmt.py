@@ -69,3 +69,19 @@ def test_other_digit_counts(fmt):
             vals[:, j] = rng.integers(0, 2, n)
     same(fmt, vals)
     same(fmt, vals[:3])
+
+
+@pytest.mark.parametrize("x0", [9.0, 1000.0, 9990.0, 123456.0])
+def test_profile_batches_as_estimate_writes_them(x0):
+    """Chainage of one digit count in a batch (written without zero bytes), or crossing a power
+    of ten; sigma columns with no negative value (no sign byte), and with one."""
+    rng = np.random.default_rng(int(x0))
+    n = 8192
+    x = x0 + np.arange(n) * 0.04
+    lr = rng.normal(size=(n, 2)) * 1e-4
+    sig = np.abs(rng.normal(size=(n, 2))) * 1e-6
+    arr = np.column_stack([x, lr, sig, rng.uniform(size=n) > 0.5])
+    same(FMT, arr)
+    arr[17, 3] = -arr[17, 3]
+    same(FMT, arr)
+    same(TRUTH, np.abs(arr[:, :3]))

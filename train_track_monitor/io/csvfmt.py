@@ -139,8 +139,13 @@ def _digits(x: np.ndarray, m: int, offset: int) -> list[tuple]:
     return out
 
 
-def _sign(v: np.ndarray) -> tuple:
-    return (0, np.uint8, np.signbit(v).view(np.uint8) * np.uint8(_MINUS))
+def _sign(v: np.ndarray) -> tuple[list, int]:
+    """The sign byte's piece ('-' or a zero byte) and its width; none where no value is
+    negative (fewer zero bytes to drop)."""
+    neg = np.signbit(v)
+    if not neg.any():
+        return [], 0
+    return [(0, np.uint8, neg.view(np.uint8) * np.uint8(_MINUS))], 1
 
 
 def _near_tie(r: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -159,28 +164,39 @@ def _fixed(v: np.ndarray, digits: int):
     di = d.astype(np.int64)
     unit = 10 ** digits
     ip = whole = di // unit
-    groups = max(1, (len(str(int(ip.max()))) + 3) // 4)  # of the integer part, 4 digits each
-    g = []
-    for _ in range(groups - 1):
-        q = ip // 10_000
-        g.append(ip - q * 10_000)
-        ip = q
-    g.append(ip)                                         # g[k]: digits 4k..4k+3 from the right
-    pieces = [_sign(v)]
-    higher = None                                        # a nonzero group above: zeros are digits
-    for k in range(groups - 1, -1, -1):
-        blank = _LUT_UNITS if k == 0 else _LUT_BLANK
-        word = blank[g[k]] if higher is None else np.where(higher, _LUT[4][g[k]], blank[g[k]])
-        pieces.append((1 + 4 * (groups - 1 - k), _U4, word))
-        if k:
-            higher = g[k] > 0 if higher is None else higher | (g[k] > 0)
-    at = 1 + 4 * groups
+    pieces, s = _sign(v)
+    n_int = len(str(int(ip.max())))
+    if digits and n_int == len(str(int(ip.min()))):     # one width: the digits as they are (no zeros to drop)
+        pieces += _digits(ip, n_int, s)                  # (a spare byte of the first word: the point, the fraction)
+        at = s + n_int
+    else:
+        at = _int_part(ip, n_int, s, pieces)
     if digits:
         frac = di - whole * unit
         pieces.append((at, np.uint8, np.uint8(_DOT)))
         pieces += (_digits if digits >= 3 else _byte_digits)(frac, digits, at + 1)
         at += 1 + digits
     return at, pieces, bad
+
+
+def _int_part(ip: np.ndarray, n_int: int, offset: int, pieces: list) -> int:
+    """An integer part of up to ``n_int`` digits at ``offset`` in 4-digit groups, its leading
+    zeros zero bytes (to be dropped); where it ends."""
+    groups = max(1, (n_int + 3) // 4)
+    g = []
+    for _ in range(groups - 1):
+        q = ip // 10_000
+        g.append(ip - q * 10_000)
+        ip = q
+    g.append(ip)                                         # g[k]: digits 4k..4k+3 from the right
+    higher = None                                        # a nonzero group above: zeros are digits
+    for k in range(groups - 1, -1, -1):
+        blank = _LUT_UNITS if k == 0 else _LUT_BLANK
+        word = blank[g[k]] if higher is None else np.where(higher, _LUT[4][g[k]], blank[g[k]])
+        pieces.append((offset + 4 * (groups - 1 - k), _U4, word))
+        if k:
+            higher = g[k] > 0 if higher is None else higher | (g[k] > 0)
+    return offset + 4 * groups
 
 
 def _byte_digits(x: np.ndarray, m: int, offset: int) -> list[tuple]:
@@ -228,9 +244,10 @@ def _sci(v: np.ndarray, digits: int):
     e = np.where(good, e, 0)
     unit = 10 ** (digits - 1)
     top = di // unit                                     # the first two digits
-    pieces = [_sign(v), (1, _U4, _LUT_DD[top])] + _digits(di - top * unit, digits - 1, 4) + \
-        [(digits + 3, _U4, _LUT_EXP[e + 99])]
-    return digits + 7, pieces, bad
+    pieces, s = _sign(v)
+    pieces += [(s, _U4, _LUT_DD[top])] + _digits(di - top * unit, digits - 1, s + 3) + \
+        [(s + digits + 2, _U4, _LUT_EXP[e + 99])]
+    return s + digits + 6, pieces, bad
 
 
 def _scaled(a: np.ndarray, k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
