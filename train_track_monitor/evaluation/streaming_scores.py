@@ -41,6 +41,7 @@ MIN_POINTS = 64                          # a piece with fewer kept points is not
 WINDOW_OVERLAPS = 4                      # a backward window is this many overlaps long (the overlap is re-filtered)
 MIN_WINDOW = 1 << 17
 FORWARD_BATCH = 32_768                   # points gathered before they are band-passed
+WINDOW_ROWS = 32                         # worst-window windows scored together (each row on its own)
 
 
 class _ZeroPhaseStream:
@@ -354,10 +355,13 @@ class WorstWindow:
             last = i + self.step * (k - 1) + 1                           # the windows as views, not copies
             e = np.lib.stride_tricks.sliding_window_view(be, self.n_win)[i:last:self.step]
             t = np.lib.stride_tricks.sliding_window_view(bt, self.n_win)[i:last:self.step]
-            de, dt = e - e.mean(axis=1, keepdims=True), t - t.mean(axis=1, keepdims=True)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                corr = np.clip((de * dt).sum(axis=1) / np.sqrt((de * de).sum(axis=1) * (dt * dt).sum(axis=1)),
-                               -1.0, 1.0)
+            corr = np.empty(k)
+            for a in range(0, k, WINDOW_ROWS):                   # a few windows at a time: in cache
+                ea, ta = e[a:a + WINDOW_ROWS], t[a:a + WINDOW_ROWS]
+                de, dt = ea - ea.mean(axis=1, keepdims=True), ta - ta.mean(axis=1, keepdims=True)
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    corr[a:a + WINDOW_ROWS] = np.clip((de * dt).sum(axis=1) / np.sqrt(
+                        (de * de).sum(axis=1) * (dt * dt).sum(axis=1)), -1.0, 1.0)
             if self.worst is None:
                 self._take(0, corr, e, t, bx, starts)
             lower = np.flatnonzero(corr < self.worst["corr"])           # the first lowest, as a loop would
