@@ -513,14 +513,18 @@ class BagStream:
         if not stamps.size:
             return
         d = np.diff(stamps) if self.last_ns is None else np.diff(stamps, prepend=self.last_ns)
-        v, c = np.unique(d, return_counts=True)
-        for a, b in zip(v.tolist(), c.tolist()):
-            self._steps[a] = self._steps.get(a, 0) + b
-        self.steps_not_increasing += int(np.sum(d <= 0))
+        if d.size and d[0] > 0 and bool((d == d[0]).all()):   # the usual: one sample step throughout
+            step = int(d[0])
+            self._steps[step] = self._steps.get(step, 0) + d.size
+        else:
+            v, c = np.unique(d, return_counts=True)
+            for a, b in zip(v.tolist(), c.tolist()):
+                self._steps[a] = self._steps.get(a, 0) + b
+            self.steps_not_increasing += int(np.sum(d <= 0))
         self.first_ns = int(stamps[0]) if self.first_ns is None else self.first_ns
         self.last_ns = int(stamps[-1])
         self.samples += stamps.size
-        self.nonfinite += int((~np.isfinite(accel)).sum())
+        self.nonfinite += accel.size - int(np.count_nonzero(np.isfinite(accel)))
 
     def _odometry(self, b: StreamBatch) -> None:
         if not b.odom_stamps_ns.size:
