@@ -594,8 +594,10 @@ class BagStream:
             if self._imu_released is not None:
                 for j in np.unique(col[st <= self._imu_released]).tolist():
                     self.inexact.append("an Imu value came after its instant had been aligned")
+            tops = np.full(n_ch, np.iinfo(np.int64).min)
+            np.maximum.at(tops, col, st)                    # each channel's latest stamp in the batch
             for j in present:
-                top = int(st[col == j].max())
+                top = int(tops[j])
                 self._imu_latest[m.CHANNELS[j]] = max(self._imu_latest.get(m.CHANNELS[j], top), top)
             self._imu_seen.update(present)
             old = self._imu_left
