@@ -51,7 +51,8 @@ def test_other_formats_and_values_fall_back():
     assert csvfmt.rows(FMT, np.zeros((0, 6))) == ""
 
 
-@pytest.mark.parametrize("fmt", ["%.0f,%.1f,%.2f,%.3f", "%.2f,%.2f,%.1f", "%.1f,%.1f", "%.4f,%.5f,%d", "%.1e,%.2e,%.10e,%.11e", "%.8f,%.7e,%.7e,%.4e"])
+@pytest.mark.parametrize("fmt", ["%.0f,%.1f,%.2f,%.3f", "%.2f,%.2f,%.1f", "%.1f,%.1f", "%.4f,%.5f,%d",
+                                 "%.1e,%.2e,%.10e,%.11e", "%.8f,%.7e,%.7e,%.4e"])
 def test_other_digit_counts(fmt):
     """Fields of one format side by side, digit groups that end inside a field or at the row's
     end, %e with the most digits the fast path takes (and one more: % formatting)."""
