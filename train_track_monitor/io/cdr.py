@@ -183,12 +183,11 @@ def imu_values(head: np.ndarray | None, az_bytes: np.ndarray | None, n: int, len
     where ``wanted`` (the rows that are Imu messages; default all)."""
     stamps, az = np.zeros(n, np.int64), np.zeros(n)
     if head is not None:
-        words = np.ascontiguousarray(head).view("<u4")  # (n, 4): encapsulation, sec, nanosec, frame length
-        flen = words[:, 3].astype(np.int64)
+        flen = head[:, 12:16].copy().view("<u4")[:, 0].astype(np.int64)
         base = 4 + ((12 + flen + 7) // 8) * 8           # orientation, 8-aligned after the frame id
         ok = (head[:, 1] == 1) & (base + 8 * 37 == length)
-        stamps[ok] = (words[:, 1].view("<i4").astype(np.int64) * 1_000_000_000 + words[:, 2])[ok]
-        az[ok] = np.ascontiguousarray(az_bytes).view("<f8")[ok, 0]
+        stamps[ok] = _stamps(head)[ok]
+        az[ok] = az_bytes.copy().view("<f8")[ok, 0]
     else:
         flen, ok = np.zeros(n, np.int64), np.zeros(n, bool)
     for k in np.flatnonzero(~ok if wanted is None else ~ok & wanted).tolist():   # not the plain layout
