@@ -412,12 +412,16 @@ class StreamingEstimator:
         stamps_ns = np.asarray(stamps_ns, dtype=np.int64)
         span_ns = self.cfg.limits.max_unmapped_s * 0.25e9
         if stamps_ns.size > 1 and stamps_ns[-1] - stamps_ns[0] > span_ns:
-            # a block longer than a quarter of max_unmapped_s goes in pieces: its oldest samples
-            # would otherwise be dropped as waiting too long before the block's odometry is mapped
-            k = min(max(int(np.searchsorted(stamps_ns, stamps_ns[0] + span_ns, side="right")), 1),
-                    stamps_ns.size - 1)
-            return self.add_samples(stamps_ns[:k], accel[:k], sat[:k]) + \
-                self.add_samples(stamps_ns[k:], accel[k:], sat[k:])
+            # a block longer than a quarter of max_unmapped_s goes in pieces (in turn, not nested:
+            # an hour in one call is ~500 of them): its oldest samples would otherwise be dropped as
+            # waiting too long before the block's odometry is mapped
+            out, i, n = [], 0, stamps_ns.size
+            while i < n:
+                k = i + max(int(np.searchsorted(stamps_ns[i:], stamps_ns[i] + span_ns, side="right")), 1)
+                k = min(k, n if i else n - 1)            # (never the whole block again: stamps out of order)
+                out += self.add_samples(stamps_ns[i:k], accel[i:k], sat[i:k])
+                i = k
+            return out
         if self._resume_ns is not None and stamps_ns.size and stamps_ns[-1] >= self._resume_ns:
             # motion resumed after a standstill (or a reversal): the filter restarts cold there
             k = int(np.searchsorted(stamps_ns, self._resume_ns))

@@ -35,7 +35,9 @@ INTAKE_BLOCK_SAMPLES = 500       # samples per block through the intake and the 
 # Samples per call of the streaming estimator offline (``Gathered``). Each call costs some 150 small
 # numpy operations whatever its size: 10 s calls run the 600 s S5 bag in 7.1 s where 0.5 s calls
 # took 9.8 s (one sitting), for 40 MB more peak RSS. The result does not depend on it beyond
-# round-off (test_streaming_is_independent_of_block_size_and_interleaving: 1e-10 m).
+# round-off (test_streaming_is_independent_of_block_size_and_interleaving: 1e-10 m). add_samples
+# cuts a call longer than max_unmapped_s/4 (7.5 s) into pieces that long itself: uncut 10 s calls
+# measured the same within 2 % (600 s S5, farm-bench, n = 3), so the cut stays as the one bound.
 OFFLINE_CALL_SAMPLES = 10_000
 
 
